@@ -56,11 +56,16 @@ def test_hook_reward_matches_offline_reward_and_settings_switch_terms(prior):
     cfg = PPOConfig(num_envs=4, rollout_length=40, num_minibatches=2, update_epochs=1, episode_length=1000,
                     total_env_steps=4 * 40, updates_per_chunk=1)
     results = {}
+    # one PPO and one compiled iteration for all four settings: the setting is data in the hook state
+    hook = RewardPriorHook(prior, "dynamic_safety")
+    ppo = make_train(cfg, FeatureEnv(), hooks=[hook])
+    fresh = jax.jit(ppo.init)(jax.random.PRNGKey(0))
     for setting in ("task", "dynamic", "safety", "dynamic_safety"):
-        ppo = make_train(cfg, FeatureEnv(), hooks=[RewardPriorHook(prior, setting)])
-        state = jax.jit(ppo.init)(jax.random.PRNGKey(0))
+        state = fresh.replace(hook_states=(hook.state_for(setting),))
         _, m = ppo.chunk(state, 1)
         results[setting] = jax.device_get(m)
+    assert len(ppo._chunk_cache) == 1 and ppo._chunk_cache[1]._cache_size() == 1
+    np.testing.assert_array_equal(np.asarray(hook.init(None, None)["weights"]), [1.0, 1.0])
     # same seed -> same rollout in every setting; the added reward is exactly the enabled terms
     task = results["task"]["reward"][0]
     d, s = results["task"]["prior/dynamic_reward"][0], results["task"]["prior/safety_reward"][0]
@@ -88,3 +93,5 @@ def test_online_rewards_equal_offline_windows(prior):
 def test_unknown_setting_is_rejected(prior):
     with pytest.raises(ValueError, match="dynamic_safety"):
         RewardPriorHook(prior, "both")
+    with pytest.raises(ValueError, match="unknown reward setting 'neither'"):
+        RewardPriorHook(prior, "task").state_for("neither")

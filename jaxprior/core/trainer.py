@@ -56,6 +56,7 @@ def run_ppo(
     show_progress: bool = True,
     evaluate: bool = True,
     stop_after_updates: Optional[int] = None,
+    initial_state: Any = None,
 ) -> dict:
     """Train ``ppo`` (a :class:`~jaxprior.core.ppo.PPO`) to ``config.num_updates`` iterations.
 
@@ -65,6 +66,8 @@ def run_ppo(
       resume: continue from the newest checkpoint in ``run_dir/checkpoints`` (error if there is none).
       stop_after_updates: stop (after checkpointing) once this many iterations are done — a deliberate
         interruption, used to test that resume is exact.
+      initial_state: start from this train state instead of ``ppo.init(PRNGKey(seed))`` (ignored on resume,
+        which restores the checkpoint); e.g. a fresh state whose hook state was edited.
 
     Returns a summary dict (updates, env steps, wall-clock, steps/s, last metrics, evaluation).
     """
@@ -95,7 +98,7 @@ def run_ppo(
                 f"{ckpt.directory} already holds checkpoints (latest step {ckpt.latest_step()}); "
                 "pass --resume to continue that run or choose another --run-dir"
             )
-        state = init(key)
+        state = init(key) if initial_state is None else initial_state
     done = int(state.update_step)
     total = c.num_updates if stop_after_updates is None else min(c.num_updates, stop_after_updates)
     logger = MetricsLogger(run_dir, resume_step=done if resume else None)

@@ -78,8 +78,28 @@ class RewardExperimentConfig:
             raise ValueError(f"RewardExperimentConfig.settings: unknown {bad}; expected a subset of {sorted(SETTINGS)}")
 
 
+_EVAL_FNS: dict = {}
+
+
 def evaluate_policy(ppo, state, key, num_envs: int) -> dict:
-    """Deterministic episode per world; Table 2.1 averages and infraction totals at each world's first episode end."""
+    """Deterministic episode per world; Table 2.1 averages and infraction totals at each world's first episode end.
+
+    The jitted evaluation is cached per ``(ppo, num_envs)``, so evaluating several seeds or settings that
+    share one PPO object compiles it once.
+    """
+    fn = _EVAL_FNS.get((id(ppo), num_envs))
+    if fn is None or fn[0] is not ppo:
+        fn = (ppo, _make_eval(ppo, num_envs))
+        _EVAL_FNS[(id(ppo), num_envs)] = fn
+    final = jax.device_get(fn[1](state.params, state.obs_stats, key))
+    result = {k: float(np.mean(final[k])) for k in TABLE_ROWS.values()}
+    result["total_infractions"] = float(np.mean(sum(final[f"total_{c}"] for c in COUNTERS)))
+    result["final_goal_distance"] = float(np.mean(final["bucket_goal_distance"]))
+    result["success_rate"] = float(np.mean(final["success"]))
+    return result
+
+
+def _make_eval(ppo, num_envs: int):
     keys = list(TABLE_ROWS.values()) + [f"total_{c}" for c in COUNTERS] + ["bucket_goal_distance", "success"]
 
     @jax.jit
@@ -98,12 +118,7 @@ def evaluate_policy(ppo, state, key, num_envs: int) -> dict:
         (_, _, final), _ = jax.lax.scan(body, (worlds, jnp.ones((num_envs,)), init), None, length=ppo.config.episode_length)
         return final
 
-    final = jax.device_get(run(state.params, state.obs_stats, key))
-    result = {k: float(np.mean(final[k])) for k in TABLE_ROWS.values()}
-    result["total_infractions"] = float(np.mean(sum(final[f"total_{c}"] for c in COUNTERS)))
-    result["final_goal_distance"] = float(np.mean(final["bucket_goal_distance"]))
-    result["success_rate"] = float(np.mean(final["success"]))
-    return result
+    return run
 
 
 def expert_ranges(dataset, ids) -> dict:
@@ -220,13 +235,20 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progre
     finals: dict = {s: [] for s in cfg.settings}
     curves: dict = {s: [] for s in cfg.settings}
     t2 = time.perf_counter()
+    # One hook and one PPO for every setting and seed: the setting's weights live in the hook state, so the
+    # compiled PPO iteration (and the evaluation) is built once, not once per run.
+    hook = RewardPriorHook(prior, cfg.settings[0])
+    ppo = make_train(cfg.ppo, env, hooks=[hook])
+    init = jax.jit(ppo.init)
     for setting in cfg.settings:
         for seed in cfg.seeds:
             run_dir = out / "ppo" / setting / f"seed{seed}"
-            ppo = make_train(cfg.ppo, env, hooks=[RewardPriorHook(prior, setting)])
+            fresh = init(jax.random.PRNGKey(seed))
+            fresh = fresh.replace(hook_states=(hook.state_for(setting),))
             resume = (run_dir / "checkpoints").exists() and any((run_dir / "checkpoints").iterdir())
             summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": to_dict(cfg.ppo)},
-                              resume=resume, show_progress=show_progress, evaluate=False)
+                              resume=resume, show_progress=show_progress, evaluate=False,
+                              initial_state=None if resume else fresh)
             finals[setting].append(evaluate_policy(ppo, summary["state"], jax.random.PRNGKey(1000 + seed), cfg.eval_envs))
             rows = read_metrics(run_dir / "metrics.jsonl")
             curves[setting].append({k: [r[k] for r in rows] for k in ("env_steps", "prior/goal_distance",

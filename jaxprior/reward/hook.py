@@ -7,7 +7,9 @@ dynamic features (Eq. 2.8) and R_S = 1 − KL(p_NI ‖ q_I) over the safety inpu
 
 Everything runs inside the compiled rollout: the frozen :class:`~jaxprior.reward.kl_reward.ExpertPrior`
 is the hook's state (so it travels with checkpoints), the per-world feature windows are its carry, and
-no host round-trip happens. Both terms are always computed and logged (``prior/dynamic_reward``,
+no host round-trip happens. The setting's weights ``(w_D, w_S)`` are part of the hook state (arrays, not
+Python constants), so the four settings share one compiled PPO iteration: :meth:`RewardPriorHook.state_for`
+builds the state of another setting, to be put into a fresh train state, without a recompile. Both terms are always computed and logged (``prior/dynamic_reward``,
 ``prior/safety_reward``, the KLs) so the four reward settings of Table 2.6 / Fig. 2.12 can be compared
 on the same curves; only the enabled ones are added to the reward.
 """
@@ -39,27 +41,38 @@ class RewardPriorHook(Hook):
         if setting not in SETTINGS:
             raise ValueError(f"RewardPriorHook: unknown reward setting {setting!r}; expected one of {sorted(SETTINGS)}")
         self.prior = prior
-        self.setting = setting
+        self.dynamic_weight = float(dynamic_weight)
+        self.safety_weight = float(safety_weight)
         use_d, use_s = SETTINGS[setting]
-        self.w_d = dynamic_weight if use_d else 0.0
-        self.w_s = safety_weight if use_s else 0.0
+        self.setting = setting
+        self.w_d = self.dynamic_weight if use_d else 0.0
+        self.w_s = self.safety_weight if use_s else 0.0
+
+    def state_for(self, setting: str) -> dict:
+        """The hook state of ``setting`` (same tree as :meth:`init`'s, only the weights differ)."""
+        if setting not in SETTINGS:
+            raise ValueError(f"RewardPriorHook: unknown reward setting {setting!r}; expected one of {sorted(SETTINGS)}")
+        use_d, use_s = SETTINGS[setting]
+        weights = [self.dynamic_weight if use_d else 0.0, self.safety_weight if use_s else 0.0]
+        return {"prior": self.prior, "weights": jnp.asarray(weights, jnp.float32)}
 
     def init(self, key, env):
         # Frozen: it is returned unchanged by ``update``; as state it is saved in every checkpoint.
-        return self.prior
+        return self.state_for(self.setting)
 
     def init_carry(self, key, num_envs: int):
         return kl_reward.init_reward_windows(self.prior, num_envs)
 
-    def reward(self, prior, carry, step: StepData):
+    def reward(self, state, carry, step: StepData):
+        prior, (w_d, w_s) = state["prior"], state["weights"]
         features = kl_reward.features_from_info(prior, step.info)
         increments = kl_reward.increments_from_info(prior, step.info)
         carry, r_d, r_s, kls = kl_reward.reward_step(prior, carry, features, increments, step.done)
-        reward = self.w_d * r_d + self.w_s * r_s
+        reward = w_d * r_d + w_s * r_s
         metrics = {"dynamic_reward": r_d, "safety_reward": r_s, **kls}
         if "bucket_goal_distance" in step.info:  # the goal error of Fig. 2.12a
             metrics["goal_distance"] = step.info["bucket_goal_distance"]
         return carry, reward, metrics
 
-    def update(self, prior, batch, key):
-        return jax.tree.map(jax.lax.stop_gradient, prior), {}
+    def update(self, state, batch, key):
+        return jax.tree.map(jax.lax.stop_gradient, state), {}

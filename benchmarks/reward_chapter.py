@@ -1,0 +1,118 @@
+"""Chapter 2 on one device: the cost of each phase and the projected wall-clock of the ``paper`` preset.
+
+Three measurements, each of the real code path of ``jaxprior reward train`` (:mod:`jaxprior.reward.experiment`):
+
+1. **dataset**: :func:`jaxprior.reward.operators.make_dataset` for ``--operators`` sessions (all operators
+   run as one batch of MJX worlds), wall-clock including compilation;
+2. **priors**: :func:`jaxprior.reward.kl_reward.fit_expert_prior` for ``--prior-epochs`` epochs (batch 8,
+   Adam 1e-4, every window, as the thesis), seconds per epoch after the first, projected to the preset's
+   epochs;
+3. **PPO**: the compiled PPO iteration with the learned reward in the loop (``RewardPriorHook``, setting
+   ``dynamic_safety``; every setting computes both LSTM-VAE and infraction-VAE posteriors per world and
+   step, since all four log both terms) and, as the reference, PPO on the bare env with no hook — steady env-steps/s over ``--ppo-updates`` iterations at
+   ``--num-envs`` worlds (compilation excluded, reported apart).
+
+The projection for the preset: dataset + priors (measured s/epoch × epochs) + settings × seeds ×
+(compile + total_env_steps / steady rate). It is a projection from measured rates, labelled as such.
+
+Usage: ``python -m benchmarks.reward_chapter [--preset paper] [--num-envs 4096] [--prior-epochs 3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import jax
+import numpy as np
+
+
+def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int) -> dict:
+    from jaxprior.core.ppo import make_train
+    from jaxprior.envs.excavator.env import ExcavatorEnv
+    from jaxprior.reward.hook import RewardPriorHook
+
+    hooks = [] if setting == "none" else [RewardPriorHook(prior, setting)]
+    ppo = make_train(ppo_cfg, ExcavatorEnv(), hooks=hooks)
+    state = jax.block_until_ready(jax.jit(ppo.init)(jax.random.PRNGKey(seed)))
+    t0 = time.perf_counter()
+    state, m = ppo.chunk(state, 1)  # compiles the 1-iteration chunk
+    jax.block_until_ready(m)
+    compile_s = time.perf_counter() - t0
+    fn = jax.jit(lambda s: ppo._scan_updates(s, updates)).lower(state).compile()
+    state, m = jax.block_until_ready(fn(state))  # warm-up of the timed function
+    t1 = time.perf_counter()
+    state, m = jax.block_until_ready(fn(state))
+    wall = time.perf_counter() - t1
+    steps = updates * ppo_cfg.batch_size
+    return {"setting": setting, "compile_s": compile_s, "timed_updates": updates, "timed_env_steps": steps,
+            "timed_s": wall, "env_steps_per_s": steps / wall,
+            "finite": bool(np.isfinite(np.asarray(m["episode_return"])).all())}
+
+
+def run(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--preset", default="paper", help="experiments/reward.py preset whose wall-clock is projected")
+    p.add_argument("--num-envs", type=int, default=0, help="PPO worlds (0: the preset's)")
+    p.add_argument("--ppo-updates", type=int, default=10, help="PPO iterations in the timed call")
+    p.add_argument("--operators", type=int, default=40)
+    p.add_argument("--prior-epochs", type=int, default=3, help="epochs actually run (>= 2); projected to the preset's")
+    p.add_argument("--dataset", default="", help="reuse this dataset directory instead of generating one (dataset_s is then its load time)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    if args.prior_epochs < 2 or args.ppo_updates < 1:
+        raise SystemExit(f"reward_chapter: --prior-epochs must be >= 2 and --ppo-updates >= 1, got {vars(args)}")
+    import dataclasses
+
+    from experiments import get as get_preset
+    from jaxprior.reward import kl_reward, operators
+    from jaxprior.reward.dataset import split_experts
+
+    cfg = get_preset("reward", args.preset)
+    ppo_cfg = cfg.ppo if not args.num_envs else dataclasses.replace(cfg.ppo, num_envs=args.num_envs)
+    figures: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        if args.dataset:
+            from jaxprior.reward.dataset import load_dataset
+
+            dataset = load_dataset(args.dataset)
+        else:
+            dataset = operators.make_dataset(tmp, operators=args.operators, seed=args.seed, progress=False)
+        figures["dataset_s"] = time.perf_counter() - t0
+        figures["dataset"] = operators.dataset_summary(dataset)
+        print(f"dataset: {figures['dataset_s']:.1f} s {figures['dataset']}", flush=True)
+        split = split_experts(dataset, cfg.n_train_experts, seed=args.seed)
+        times = []
+        for epochs in (1, args.prior_epochs):
+            t = time.perf_counter()
+            prior, _ = kl_reward.fit_expert_prior(dataset, split, key=jax.random.PRNGKey(args.seed), epochs=epochs,
+                                                  batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride)
+            times.append(time.perf_counter() - t)
+        per_epoch = (times[1] - times[0]) / (args.prior_epochs - 1)
+        figures["prior"] = {"one_epoch_run_s": times[0], f"{args.prior_epochs}_epoch_run_s": times[1],
+                            "s_per_epoch": per_epoch, "projected_s": times[0] + per_epoch * (cfg.prior_epochs - 1)}
+        print(f"priors: {figures['prior']}", flush=True)
+    figures["ppo"] = {}
+    for setting in ("none", "dynamic_safety"):
+        figures["ppo"][setting] = _ppo_rate(prior, setting, ppo_cfg, args.ppo_updates, args.seed)
+        print(f"ppo {setting}: {figures['ppo'][setting]}", flush=True)
+    runs = len(cfg.settings) * len(cfg.seeds)
+    rate = figures["ppo"]["dynamic_safety"]["env_steps_per_s"]
+    per_run = figures["ppo"]["dynamic_safety"]["compile_s"] + ppo_cfg.total_env_steps / rate
+    figures["projection"] = {
+        "preset": args.preset, "runs": runs, "env_steps_per_run": ppo_cfg.total_env_steps, "num_envs": ppo_cfg.num_envs,
+        "ppo_s_per_run": per_run,
+        "total_s": figures["dataset_s"] + figures["prior"]["projected_s"] + runs * per_run,
+        "note": "projection from the measured rates above, not a timed end-to-end run",
+    }
+    print(f"projection: {figures['projection']}", flush=True)
+    from benchmarks.common import write_result
+
+    write_result("reward_chapter", vars(args), figures)
+    return figures
+
+
+if __name__ == "__main__":
+    run()

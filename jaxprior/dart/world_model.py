@@ -1,0 +1,718 @@
+"""DART world model: a GPT over interleaved observation and action tokens (thesis ch. 3, Sec. 3.3.2, Table 3.7).
+
+Sequence layout (thesis Sec. 3.3.2; Micheli et al. 2023, IRIS). A step ``t`` of a trajectory is the K tokens
+``z_t^1..z_t^K`` of the tokenized observation (VQ-VAE indices, Table 3.6: K = 16 of N = 512 codes) followed by
+the action ``a_t``; a segment of T steps is the flat sequence::
+
+    [z_1^1 .. z_1^K, a_1, z_2^1 .. z_2^K, a_2, ..., z_T^1 .. z_T^K, a_T]        T * (K + 1) positions
+
+Observation tokens and actions have separate embedding tables (IRIS); :class:`~jaxprior.core.transformer.
+CausalTransformer` adds the learned positional embedding (Table 3.7: 256-d, 10 layers, 4 heads, all dropouts
+0.1, 20 steps x 17 tokens = 340 positions). Three heads read its output (each an IRIS-style
+``Dense(D) -> ReLU -> Dense(out)``):
+
+* observation head: the output at a position gives the logits of the *next* observation token, so
+  ``z_t^{k+1}`` is predicted at ``z_t^k`` and ``z_{t+1}^1`` at ``a_t``; the output at the last observation
+  token ``z_t^K`` (which would predict the action) is not used. ``z_1^1`` has no predecessor and no loss.
+* reward head, at the action position ``a_t``: logits over the 3 classes of ``sign(r_t)`` in {-1, 0, +1}.
+* termination head, at ``a_t``: logits over {continue, done} for ``d_t``.
+
+This is the factorisation ``z_t^k ~ p(z_t^k | z_<t, a_<t, z_t^<k)``, ``r_t ~ p(r_t | z_<=t, a_<=t)``,
+``d_t ~ p(d_t | z_<=t, a_<=t)`` of Sec. 3.3.2 with ``z_ct`` the transformer state.
+
+Deviation from the thesis text: Sec. 3.3.2 says the reward is trained with mean squared error. Here, as in
+IRIS, in the task's issue and in the Atari 100k protocol of DESIGN.md ("reward targets in the world model are
+sign(r)"), the reward is a 3-class cross-entropy over ``sign(r)``: rewards of Atari are clipped to their sign
+anyway and a classifier cannot blur +1 and -1 into 0. Every loss is a cross-entropy, summed with weight 1
+(IRIS).
+
+Training (:func:`loss`, :func:`train_step`): AdamW (Loshchilov & Hutter 2019) with lr 1e-4, weight decay 0.01
+and global-norm gradient clipping at 10 (Table 3.7; IRIS). Weight decay is applied to Dense kernels only, not
+to biases, LayerNorm parameters, token/action embeddings or the positional table, as in minGPT and IRIS
+(whose optimizer puts ``nn.Embedding`` and ``nn.LayerNorm`` in the no-decay group);
+``WorldModelConfig.decay_embeddings=True`` also decays the embedding tables.
+
+Imagination (:func:`imagine`): a context of real frames is prefilled into a :class:`KVCache`, then each of the
+H steps asks the policy for an action from the current frame's tokens, decodes ``[z^K, a]`` into the cache,
+reads reward and termination at the action position and samples the next frame's K tokens one by one through
+:meth:`CausalTransformer.decode`. The whole rollout is one jit-compiled ``lax.scan`` (no Python loop over
+steps). Cache overflow is handled like IRIS' ``WorldModelEnv``: when the next step would not fit into the
+``max_len`` positions, the cache is emptied and refilled with the current frame alone (positions restart at 0)
+before the step; the model then only sees that frame and what follows it. With ``C + H <= context_steps``
+(e.g. a 1-frame context and H = 19, or C = 4 and H = 16 at the paper size) this never happens and the
+imagined logits equal a full forward pass over the whole imagined segment.
+
+The thesis' imagination "stops on episode-end prediction" (Sec. 3.3.3). Shapes are static here, so the rollout
+always runs H steps and returns the sampled ``dones`` (and their probabilities); the caller masks the steps
+after the first done, as IRIS does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping
+from typing import Any, Literal, Optional
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from jaxprior.config import field, validate
+from jaxprior.core.transformer import CausalTransformer, KVCache, TransformerConfig, init_kv_cache
+
+__all__ = [
+    "WorldModelConfig",
+    "WorldModelNet",
+    "WorldModelOutput",
+    "WorldModelBatch",
+    "WorldModelTrainState",
+    "Rollout",
+    "init",
+    "forward",
+    "loss",
+    "make_optimizer",
+    "decay_mask",
+    "create_train_state",
+    "train_step",
+    "imagine",
+    "param_count",
+    "train_step_flops",
+]
+
+_INIT_STD = 0.02  # GPT-2 / IRIS init of Dense kernels and embedding tables.
+NUM_REWARD_CLASSES = 3  # sign(r) in {-1, 0, +1} -> class sign(r) + 1
+NUM_DONE_CLASSES = 2
+
+
+# --------------------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldModelConfig:
+    """Hyper-parameters of the DART world model (thesis Table 3.7 and Table 3.6 for K and N).
+
+    The transformer's fields are spelled out here (documented, overridable as ``embed_dim=...``) rather than
+    nested as a :class:`TransformerConfig`, because its ``max_len`` must equal ``context_steps * (K + 1)``;
+    :attr:`transformer` builds the matching :class:`TransformerConfig`.
+    """
+
+    num_actions: int = field(18, doc="Size of the discrete action set (18 = full ALE set; Atari 100k uses the "
+                                     "game's minimal set).", low=1)
+    tokens_per_frame: int = field(16, doc="Observation tokens per frame K (Table 3.6: 16 = a 4x4 grid).", low=1)
+    vocab_size: int = field(512, doc="Observation token vocabulary N = tokenizer codebook size (Table 3.6).",
+                            low=2)
+    context_steps: int = field(20, doc="Steps the transformer sees at once; max_len = steps x (K + 1) "
+                                       "(IRIS/DART: 20 x 17 = 340).", low=1)
+    embed_dim: int = field(256, doc="Transformer width (Table 3.7 'embedding dimension').", low=1)
+    num_layers: int = field(10, doc="Transformer layers (Table 3.7).", low=1)
+    num_heads: int = field(4, doc="Attention heads (Table 3.7); must divide embed_dim.", low=1)
+    mlp_ratio: int = field(4, doc="MLP hidden width as a multiple of embed_dim (GPT-2).", low=1)
+    embed_dropout: float = field(0.1, doc="Embedding dropout (Table 3.7).", low=0.0, high=0.99)
+    attention_dropout: float = field(0.1, doc="Attention-weight dropout (Table 3.7).", low=0.0, high=0.99)
+    residual_dropout: float = field(0.1, doc="Residual dropout (Table 3.7).", low=0.0, high=0.99)
+    dtype: Literal["float32", "bfloat16"] = field("float32", doc="Compute dtype of the transformer and heads "
+                                                               "(parameters stay float32).")
+    horizon: int = field(20, doc="Imagination steps H (Table 3.7); the caller passes it to imagine().", low=1)
+    batch_size: int = field(64, doc="Segments per world-model batch (Table 3.7; IRIS: 64 x 20 steps).", low=1)
+    learning_rate: float = field(1e-4, doc="AdamW step size (Table 3.7).", low=0.0)
+    weight_decay: float = field(0.01, doc="AdamW decoupled weight decay on Dense kernels (Table 3.7).", low=0.0)
+    decay_embeddings: bool = field(False, doc="Also decay the token/action embedding tables (minGPT and IRIS "
+                                              "do not).")
+    adam_b1: float = field(0.9, doc="Adam beta1 (IRIS: torch default).", low=0.0, high=1.0)
+    adam_b2: float = field(0.999, doc="Adam beta2 (IRIS: torch default).", low=0.0, high=1.0)
+    grad_clip: float = field(10.0, doc="Global gradient-norm clip (IRIS/DART: 10).", low=0.0)
+
+    def __post_init__(self):
+        validate(self)
+        if self.embed_dim % self.num_heads != 0:
+            raise ValueError(f"WorldModelConfig: embed_dim must be divisible by num_heads, got embed_dim="
+                             f"{self.embed_dim}, num_heads={self.num_heads}")
+
+    @property
+    def tokens_per_step(self) -> int:
+        """K + 1: the observation tokens and the action of one step."""
+        return self.tokens_per_frame + 1
+
+    @property
+    def max_len(self) -> int:
+        """Transformer positions, context_steps * (K + 1)."""
+        return self.context_steps * self.tokens_per_step
+
+    @property
+    def transformer(self) -> TransformerConfig:
+        """The :class:`TransformerConfig` of the decoder (``TransformerConfig.dart_world_model()`` at paper size)."""
+        return TransformerConfig(embed_dim=self.embed_dim, num_layers=self.num_layers, num_heads=self.num_heads,
+                                 mlp_ratio=self.mlp_ratio, dropout=self.residual_dropout,
+                                 attention_dropout=self.attention_dropout, embed_dropout=self.embed_dropout,
+                                 max_len=self.max_len, dtype=self.dtype)
+
+    @classmethod
+    def paper(cls, num_actions: int, **overrides) -> "WorldModelConfig":
+        """Thesis Table 3.7 (with K = 16, N = 512 from Table 3.6): 256-d, 10 layers, 4 heads, 20 x 17 positions."""
+        return cls(num_actions=num_actions, **overrides)
+
+    @classmethod
+    def tiny(cls, num_actions: int, **overrides) -> "WorldModelConfig":
+        """A CPU-test size: K = 4 tokens of N = 16, 6 steps of context, 32-d, 2 layers, 2 heads, no dropout,
+        lr 3e-3 (a larger step so that a few hundred updates learn a toy process)."""
+        values = dict(num_actions=num_actions, tokens_per_frame=4, vocab_size=16, context_steps=6, embed_dim=32,
+                      num_layers=2, num_heads=2, embed_dropout=0.0, attention_dropout=0.0, residual_dropout=0.0,
+                      horizon=4, batch_size=16, learning_rate=3e-3)
+        values.update(overrides)
+        return cls(**values)
+
+
+# --------------------------------------------------------------------------------------------------
+# Model
+# --------------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class WorldModelOutput:
+    """Predictions of a full forward pass over T steps, aligned with their targets.
+
+    token_logits: (B, T, K, N) float32; ``[:, t, k]`` are the logits of ``z_t^{k}`` (0-based) predicted from the
+      previous position (``[:, 0, 0]`` has no previous position and is all zeros; it carries no loss).
+    reward_logits: (B, T, 3) float32 over sign(r_t) + 1, read at the position of ``a_t``.
+    done_logits: (B, T, 2) float32 over {continue, done} for d_t, read at the position of ``a_t``.
+    """
+
+    token_logits: jax.Array
+    reward_logits: jax.Array
+    done_logits: jax.Array
+
+
+class _Head(nn.Module):
+    """IRIS prediction head: Dense(D) -> ReLU -> Dense(out); float32 logits."""
+
+    hidden: int
+    out: int
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, x):
+        init = nn.initializers.normal(_INIT_STD)
+        h = nn.Dense(self.hidden, dtype=self.dtype, param_dtype=jnp.float32, kernel_init=init, name="hidden")(x)
+        h = nn.relu(h)
+        y = nn.Dense(self.out, dtype=self.dtype, param_dtype=jnp.float32, kernel_init=init, name="out")(h)
+        return y.astype(jnp.float32)
+
+
+class WorldModelNet(nn.Module):
+    """Embeddings + :class:`CausalTransformer` + the three heads (see the module doc for the layout).
+
+    Methods (all through ``apply(variables, ..., method=...)``):
+      ``__call__(tokens (B,T,K) int, actions (B,T) int, deterministic=True) -> WorldModelOutput``.
+      ``decode(x (B,t,D), cache) -> (y, cache)``: the transformer's cached decode.
+      ``embed_tokens(tokens) / embed_actions(actions)``: the two embedding tables.
+      ``prefill(tokens (B,C,K), actions (B,C-1), cache)``: decodes every context position but the last
+        frame's last token.
+      ``step_action(last_token (B,), action (B,), cache) -> (next_token_logits (B,N), reward_logits,
+        done_logits, cache)``: decodes ``[z^K, a]``.
+      ``step_token(token (B,), cache) -> (next_token_logits (B,N), cache)``.
+    """
+
+    config: WorldModelConfig
+
+    def setup(self):
+        c = self.config
+        emb_init = nn.initializers.normal(_INIT_STD)
+        self.token_embed = nn.Embed(c.vocab_size, c.embed_dim, embedding_init=emb_init)
+        self.action_embed = nn.Embed(c.num_actions, c.embed_dim, embedding_init=emb_init)
+        self.transformer = CausalTransformer(c.transformer)
+        dtype = c.transformer.compute_dtype
+        self.obs_head = _Head(c.embed_dim, c.vocab_size, dtype)
+        self.reward_head = _Head(c.embed_dim, NUM_REWARD_CLASSES, dtype)
+        self.done_head = _Head(c.embed_dim, NUM_DONE_CLASSES, dtype)
+
+    def embed_tokens(self, tokens):
+        return self.token_embed(tokens)
+
+    def embed_actions(self, actions):
+        return self.action_embed(actions)
+
+    def _interleave(self, tokens, actions):
+        """(B,T,K), (B,T) -> (B, T*(K+1), D)."""
+        b, t, k = tokens.shape
+        x = jnp.concatenate([self.token_embed(tokens), self.action_embed(actions)[:, :, None]], axis=2)
+        return x.reshape(b, t * (k + 1), self.config.embed_dim)
+
+    def __call__(self, tokens, actions, deterministic: bool = True) -> WorldModelOutput:
+        c = self.config
+        b, t, k = tokens.shape
+        y = self.transformer(self._interleave(tokens, actions), deterministic=deterministic)
+        y = y.reshape(b, t, k + 1, c.embed_dim)
+        at_action = y[:, :, k]
+        # Next-token logits from every position but the last observation token of each frame.
+        from_obs = self.obs_head(y[:, :, : k - 1])                    # predicts z_t^{2..K}
+        from_action = self.obs_head(at_action)                        # predicts z_{t+1}^1
+        first = jnp.concatenate([jnp.zeros_like(from_action[:, :1]), from_action[:, :-1]], axis=1)
+        token_logits = jnp.concatenate([first[:, :, None], from_obs], axis=2)
+        return WorldModelOutput(token_logits=token_logits, reward_logits=self.reward_head(at_action),
+                                done_logits=self.done_head(at_action))
+
+    def decode(self, x, cache: KVCache):
+        return self.transformer.decode(x, cache, deterministic=True)
+
+    def prefill(self, tokens, actions, cache: KVCache):
+        b, n, k = tokens.shape
+        steps = jnp.concatenate([self.token_embed(tokens[:, :-1]), self.action_embed(actions)[:, :, None]], axis=2)
+        d = self.config.embed_dim
+        x = jnp.concatenate([steps.reshape(b, (n - 1) * (k + 1), d), self.token_embed(tokens[:, -1, : k - 1])],
+                            axis=1)
+        if x.shape[1] == 0:
+            return cache
+        _, cache = self.transformer.decode(x, cache, deterministic=True)
+        return cache
+
+    def step_action(self, last_token, action, cache: KVCache):
+        x = jnp.stack([self.token_embed(last_token), self.action_embed(action)], axis=1)
+        y, cache = self.transformer.decode(x, cache, deterministic=True)
+        h = y[:, 1]
+        return self.obs_head(h), self.reward_head(h), self.done_head(h), cache
+
+    def step_token(self, token, cache: KVCache):
+        y, cache = self.transformer.decode(self.token_embed(token)[:, None], cache, deterministic=True)
+        return self.obs_head(y[:, 0]), cache
+
+
+# --------------------------------------------------------------------------------------------------
+# Input checks
+# --------------------------------------------------------------------------------------------------
+
+
+def _concrete(x) -> Optional[np.ndarray]:
+    """``np.asarray(x)`` when x holds values (outside a trace), else None."""
+    try:
+        return np.asarray(x)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def _check_shape(where: str, name: str, x, shape: tuple, meaning: str) -> None:
+    got = tuple(jnp.shape(x))
+    if len(got) != len(shape) or any(s is not None and g != s for g, s in zip(got, shape)):
+        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{where}: {name} must have shape {want} {meaning}, got shape {got}")
+
+
+def _check_int(where: str, name: str, x, high: int, what: str) -> None:
+    dtype = jnp.result_type(x)
+    if not jnp.issubdtype(dtype, jnp.integer):
+        raise ValueError(f"{where}: {name} must be an integer array of {what}, got dtype {dtype}")
+    values = _concrete(x)
+    if values is not None and values.size and (values.min() < 0 or values.max() >= high):
+        raise ValueError(f"{where}: {name} must lie in [0, {high}) ({what}), got values in "
+                         f"[{values.min()}, {values.max()}]")
+
+
+def _check_sequence(where: str, cfg: WorldModelConfig, tokens, actions) -> tuple[int, int]:
+    k = cfg.tokens_per_frame
+    _check_shape(where, "tokens", tokens, (None, None, k), f"(batch, steps, K={k} tokens_per_frame)")
+    b, t, _ = tokens.shape
+    if not 1 <= t <= cfg.context_steps:
+        raise ValueError(f"{where}: tokens must have 1..{cfg.context_steps} steps (context_steps), got {t}")
+    _check_shape(where, "actions", actions, (b, t), "(batch, steps) like tokens")
+    _check_int(where, "tokens", tokens, cfg.vocab_size, "observation token ids, vocab_size")
+    _check_int(where, "actions", actions, cfg.num_actions, "action ids, num_actions")
+    return b, t
+
+
+def _check_config(where: str, cfg) -> None:
+    if not isinstance(cfg, WorldModelConfig):
+        raise TypeError(f"{where}: cfg must be a WorldModelConfig, got {type(cfg).__name__}")
+
+
+# --------------------------------------------------------------------------------------------------
+# Pure functions
+# --------------------------------------------------------------------------------------------------
+
+
+def init(key: jax.Array, cfg: WorldModelConfig) -> dict:
+    """Initial variables ``{'params': ...}`` of :class:`WorldModelNet` for ``cfg`` (jit-compiled)."""
+    _check_config("world_model.init", cfg)
+    return _init(key, cfg=cfg)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _init(key, *, cfg):
+    k = cfg.tokens_per_frame
+    return WorldModelNet(cfg).init(key, jnp.zeros((1, 1, k), jnp.int32), jnp.zeros((1, 1), jnp.int32))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "deterministic"))
+def _forward(params, tokens, actions, key, *, cfg, deterministic):
+    model = WorldModelNet(cfg)
+    if deterministic:
+        return model.apply(params, tokens, actions, deterministic=True)
+    return model.apply(params, tokens, actions, deterministic=False, rngs={"dropout": key})
+
+
+def forward(params, tokens, actions, *, cfg: WorldModelConfig, key: Optional[jax.Array] = None
+            ) -> WorldModelOutput:
+    """Full forward pass over ``tokens (B,T,K)`` and ``actions (B,T)``, T <= context_steps (jit-compiled).
+
+    ``key=None`` runs without dropout; a key enables dropout (training mode).
+    """
+    _check_config("world_model.forward", cfg)
+    _check_sequence("world_model.forward", cfg, tokens, actions)
+    deterministic = key is None
+    return _forward(params, tokens, actions, jax.random.key(0) if deterministic else key, cfg=cfg,
+                    deterministic=deterministic)
+
+
+def _masked_ce(logits, labels, weights):
+    """Mean cross-entropy and accuracy over the positions with weight 1 (0 when there are none)."""
+    ce = optax.softmax_cross_entropy_with_integer_labels(logits, labels)
+    hit = (jnp.argmax(logits, axis=-1) == labels).astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(weights), 1.0)
+    return jnp.sum(ce * weights) / n, jnp.sum(hit * weights) / n
+
+
+def loss(params, tokens, actions, rewards, dones, mask, key: Optional[jax.Array], *, cfg: WorldModelConfig
+         ) -> tuple[jax.Array, dict]:
+    """World-model loss of a batch of segments (thesis Sec. 3.3.2; IRIS).
+
+    Args:
+      tokens: (B, T, K) int observation tokens; actions: (B, T) int; rewards: (B, T) float (only the sign is
+        used); dones: (B, T) bool/int/float (> 0.5 = episode ended at this step); mask: (B, T) bool, False on
+        padding steps. Padding should follow the valid steps (causal attention then never lets padding
+        influence a valid prediction).
+      key: dropout key, or None for a deterministic loss.
+    Returns:
+      ``(total, metrics)``: total = token CE + reward CE + done CE. A token target counts where its own step is
+      valid (``z_1^1`` never counts); reward/done targets where the step is valid. ``metrics`` holds the
+      three losses and greedy accuracies (``token_loss, reward_loss, done_loss, token_accuracy,
+      reward_accuracy, done_accuracy``) and ``loss``.
+    """
+    where = "world_model.loss"
+    _check_config(where, cfg)
+    b, t = _check_sequence(where, cfg, tokens, actions)
+    for name, x in (("rewards", rewards), ("dones", dones), ("mask", mask)):
+        _check_shape(where, name, x, (b, t), "(batch, steps) like actions")
+    if jnp.result_type(mask) != jnp.bool_:
+        raise ValueError(f"{where}: mask must be a bool array (True = valid step), got dtype {jnp.result_type(mask)}")
+    deterministic = key is None
+    return _loss(params, tokens, actions, rewards, dones, mask, jax.random.key(0) if deterministic else key,
+                 cfg=cfg, deterministic=deterministic)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "deterministic"))
+def _loss(params, tokens, actions, rewards, dones, mask, key, *, cfg, deterministic):
+    b, t, k = tokens.shape
+    out = _forward(params, tokens, actions, key, cfg=cfg, deterministic=deterministic)
+    valid = mask.astype(jnp.float32)
+    token_w = jnp.broadcast_to(valid[:, :, None], (b, t, k)).at[:, 0, 0].set(0.0)
+    token_loss, token_acc = _masked_ce(out.token_logits, tokens, token_w)
+    reward_labels = (jnp.sign(rewards.astype(jnp.float32)) + 1.0).astype(jnp.int32)
+    reward_loss, reward_acc = _masked_ce(out.reward_logits, reward_labels, valid)
+    done_labels = (dones.astype(jnp.float32) > 0.5).astype(jnp.int32)
+    done_loss, done_acc = _masked_ce(out.done_logits, done_labels, valid)
+    total = token_loss + reward_loss + done_loss
+    metrics = dict(loss=total, token_loss=token_loss, reward_loss=reward_loss, done_loss=done_loss,
+                   token_accuracy=token_acc, reward_accuracy=reward_acc, done_accuracy=done_acc)
+    return total, metrics
+
+
+def decay_mask(params, decay_embeddings: bool = False):
+    """Pytree of bools, True on the leaves AdamW decays: Dense ``kernel`` leaves (and ``embedding`` tables
+    when ``decay_embeddings``); False on biases, LayerNorm scales/biases and the positional table."""
+    names = ("kernel", "embedding") if decay_embeddings else ("kernel",)
+
+    def leaf(path, _):
+        last = path[-1]
+        return getattr(last, "key", getattr(last, "name", None)) in names
+
+    return jax.tree_util.tree_map_with_path(leaf, params)
+
+
+def make_optimizer(cfg: WorldModelConfig) -> optax.GradientTransformation:
+    """Global-norm clip (``grad_clip``) then AdamW with decay on :func:`decay_mask` leaves (Table 3.7; IRIS)."""
+    _check_config("world_model.make_optimizer", cfg)
+    return optax.chain(
+        optax.clip_by_global_norm(cfg.grad_clip),
+        optax.adamw(cfg.learning_rate, b1=cfg.adam_b1, b2=cfg.adam_b2, weight_decay=cfg.weight_decay,
+                    mask=functools.partial(decay_mask, decay_embeddings=cfg.decay_embeddings)),
+    )
+
+
+@struct.dataclass
+class WorldModelBatch:
+    """A batch of segments for :func:`train_step`: tokens (B,T,K) int, actions (B,T) int, rewards (B,T) float,
+    dones (B,T), mask (B,T) bool (see :func:`loss`)."""
+
+    tokens: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    dones: jax.Array
+    mask: jax.Array
+
+
+@struct.dataclass
+class WorldModelTrainState:
+    """Parameters, optimizer state and update count; ``cfg`` and ``tx`` are static (part of the tree structure)."""
+
+    step: jax.Array
+    params: Any
+    opt_state: Any
+    cfg: WorldModelConfig = struct.field(pytree_node=False)
+    tx: optax.GradientTransformation = struct.field(pytree_node=False)
+
+
+def create_train_state(key: jax.Array, cfg: WorldModelConfig) -> WorldModelTrainState:
+    """Fresh parameters (:func:`init`) and the :func:`make_optimizer` state."""
+    params = init(key, cfg)
+    tx = make_optimizer(cfg)
+    return WorldModelTrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=jax.jit(tx.init)(params),
+                                cfg=cfg, tx=tx)
+
+
+_BATCH_KEYS = ("tokens", "actions", "rewards", "dones", "mask")
+
+
+def _as_batch(batch) -> WorldModelBatch:
+    if isinstance(batch, WorldModelBatch):
+        return batch
+    if isinstance(batch, Mapping):
+        missing = [k for k in _BATCH_KEYS if k not in batch]
+        if missing:
+            raise ValueError(f"world_model.train_step: batch is missing key(s) {missing}; expected keys "
+                             f"{list(_BATCH_KEYS)}, got {sorted(batch)}")
+        return WorldModelBatch(**{k: batch[k] for k in _BATCH_KEYS})
+    raise TypeError(f"world_model.train_step: batch must be a WorldModelBatch or a mapping with keys "
+                    f"{list(_BATCH_KEYS)}, got {type(batch).__name__}")
+
+
+# optax >= 0.2.5 has optax.tree.norm; older versions only optax.global_norm (deprecated since).
+_tree_norm = getattr(getattr(optax, "tree", None), "norm", None) or optax.global_norm
+
+
+@jax.jit
+def _train_step(state: WorldModelTrainState, batch: WorldModelBatch, key: jax.Array):
+    def objective(params):
+        return loss(params, batch.tokens, batch.actions, batch.rewards, batch.dones, batch.mask, key,
+                    cfg=state.cfg)
+
+    (_, metrics), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
+    updates, opt_state = state.tx.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    metrics = dict(metrics, grad_norm=_tree_norm(grads))
+    return state.replace(step=state.step + 1, params=params, opt_state=opt_state), metrics
+
+
+def train_step(state: WorldModelTrainState, batch, key: jax.Array):
+    """One AdamW update on :func:`loss` with dropout from ``key``; jit-compiled (one compile per batch shape).
+
+    ``batch`` is a :class:`WorldModelBatch` or a mapping with keys tokens/actions/rewards/dones/mask.
+    Returns ``(new_state, metrics)``; metrics are those of :func:`loss` plus ``grad_norm`` (before clipping).
+    """
+    return _train_step(state, _as_batch(batch), key)
+
+
+# --------------------------------------------------------------------------------------------------
+# Imagination
+# --------------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class Rollout:
+    """An imagined rollout of H steps from the last context frame.
+
+    tokens: (B, H+1, K) int32; ``tokens[:, 0]`` is the last real context frame, ``tokens[:, h+1]`` the frame
+      imagined after ``actions[:, h]``.
+    actions: (B, H) int32 chosen by the policy from ``tokens[:, h]``.
+    rewards: (B, H) float32, sampled sign in {-1, 0, 1} (``reward_mode='sample'``) or the expectation
+      ``p(+1) - p(-1)`` (``'mean'``).
+    dones: (B, H) bool sampled from the termination head; done_probs: (B, H) float32 its probability.
+    extras: the policy's per-step extras, every leaf stacked to (B, H, ...) (leaves without a batch axis to
+      (H, ...)).
+    policy_carry: the policy carry after the last step (to evaluate the policy/critic on ``tokens[:, H]``).
+    reward_logits: (B, H, 3) and done_logits: (B, H, 2) float32.
+    token_logits: (B, H, K, N) float32 logits of every imagined token (before temperature), or None unless
+      ``return_logits=True``.
+    """
+
+    tokens: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    dones: jax.Array
+    done_probs: jax.Array
+    extras: Any
+    policy_carry: Any
+    reward_logits: jax.Array
+    done_logits: jax.Array
+    token_logits: Optional[jax.Array] = None
+
+
+def _sample_tokens(key, logits, temperature):
+    """Categorical sample at ``temperature``; temperature <= 0 gives the argmax."""
+    t = jnp.asarray(temperature, jnp.float32)
+    sampled = jax.random.categorical(key, logits / jnp.maximum(t, 1e-6), axis=-1)
+    return jnp.where(t > 0, sampled, jnp.argmax(logits, axis=-1)).astype(jnp.int32)
+
+
+def _move_batch_axis(x):
+    return jnp.swapaxes(x, 0, 1) if jnp.ndim(x) >= 2 else x
+
+
+@functools.partial(jax.jit, static_argnames=("policy_fn", "horizon", "cfg", "reward_mode", "return_logits"))
+def _imagine(params, policy_carry, context_tokens, context_actions, key, temperature, *, policy_fn, horizon, cfg,
+             reward_mode, return_logits):
+    model = WorldModelNet(cfg)
+    b, _, k = context_tokens.shape
+    tcfg = cfg.transformer
+    cache = init_kv_cache(tcfg, b)
+    cache = model.apply(params, context_tokens, context_actions, cache, method=WorldModelNet.prefill)
+
+    def refresh(cache, frame):
+        # IRIS WorldModelEnv: restart the cache from the current frame alone when the next step would overflow.
+        fresh = init_kv_cache(tcfg, b, dtype=cache.keys.dtype)
+        if k == 1:
+            return fresh
+        x = model.apply(params, frame[:, : k - 1], method=WorldModelNet.embed_tokens)
+        _, fresh = model.apply(params, x, fresh, method=WorldModelNet.decode)
+        return fresh
+
+    def keep(cache, frame):
+        return cache
+
+    signs = jnp.asarray([-1.0, 0.0, 1.0], jnp.float32)
+
+    def step(carry, step_key):
+        cache, frame, pcarry = carry
+        k_policy, k_reward, k_done, k_tokens = jax.random.split(step_key, 4)
+        cache = jax.lax.cond(cache.length + k + 1 > tcfg.max_len, refresh, keep, cache, frame)
+        action, pcarry, extras = policy_fn(pcarry, frame, k_policy)
+        if tuple(jnp.shape(action)) != (b,):
+            raise ValueError(f"world_model.imagine: policy_fn must return actions of shape ({b},) (batch), got "
+                             f"shape {tuple(jnp.shape(action))}")
+        action = jnp.asarray(action).astype(jnp.int32)
+        logits0, reward_logits, done_logits, cache = model.apply(params, frame[:, k - 1], action, cache,
+                                                                 method=WorldModelNet.step_action)
+        token0 = _sample_tokens(jax.random.fold_in(k_tokens, 0), logits0, temperature)
+
+        def next_token(inner, index):
+            cache, token = inner
+            logits, cache = model.apply(params, token, cache, method=WorldModelNet.step_token)
+            new = _sample_tokens(jax.random.fold_in(k_tokens, index), logits, temperature)
+            return (cache, new), (new, logits)
+
+        (cache, _), (rest, rest_logits) = jax.lax.scan(next_token, (cache, token0), jnp.arange(1, k))
+        new_frame = jnp.concatenate([token0[:, None], jnp.swapaxes(rest, 0, 1)], axis=1)
+        reward_probs = jax.nn.softmax(reward_logits, axis=-1)
+        if reward_mode == "sample":
+            reward = signs[jax.random.categorical(k_reward, reward_logits, axis=-1)]
+        else:
+            reward = reward_probs @ signs
+        done_prob = jax.nn.softmax(done_logits, axis=-1)[:, 1]
+        done = jax.random.uniform(k_done, (b,)) < done_prob
+        out = dict(token=new_frame, action=action, reward=reward, done=done, done_prob=done_prob, extras=extras,
+                   reward_logits=reward_logits, done_logits=done_logits)
+        if return_logits:
+            out["token_logits"] = jnp.concatenate([logits0[:, None], jnp.swapaxes(rest_logits, 0, 1)], axis=1)
+        return (cache, new_frame, pcarry), out
+
+    first = context_tokens[:, -1].astype(jnp.int32)
+    (_, _, pcarry), outs = jax.lax.scan(step, (cache, first, policy_carry), jax.random.split(key, horizon))
+    tokens = jnp.concatenate([first[:, None], jnp.swapaxes(outs["token"], 0, 1)], axis=1)
+    return Rollout(tokens=tokens, actions=_move_batch_axis(outs["action"]), rewards=_move_batch_axis(outs["reward"]),
+                   dones=_move_batch_axis(outs["done"]), done_probs=_move_batch_axis(outs["done_prob"]),
+                   extras=jax.tree.map(_move_batch_axis, outs["extras"]), policy_carry=pcarry,
+                   reward_logits=_move_batch_axis(outs["reward_logits"]),
+                   done_logits=_move_batch_axis(outs["done_logits"]),
+                   token_logits=_move_batch_axis(outs["token_logits"]) if return_logits else None)
+
+
+def imagine(params, policy_fn: Callable, policy_carry, context_tokens, context_actions, horizon: int,
+            key: jax.Array, temperature: float = 1.0, *, cfg: WorldModelConfig,
+            reward_mode: Literal["sample", "mean"] = "sample", return_logits: bool = False) -> Rollout:
+    """Roll the world model out for ``horizon`` steps with a policy, all in one jitted ``lax.scan``.
+
+    Args:
+      params: variables from :func:`init`.
+      policy_fn: ``policy_fn(policy_carry, tokens (B,K) int32, key) -> (action (B,) int, policy_carry, extras)``;
+        a hashable callable (a module-level function or a fixed ``functools.partial``): it is a static
+        argument, so a new function object recompiles. It is called once per step on the current frame.
+      policy_carry: any pytree (e.g. the DART MEM token after a burn-in over the context), threaded through.
+      context_tokens: (B, C, K) int real frames z_1..z_C, 1 <= C <= context_steps - 1 (C = 1 when K = 1 is also
+        allowed). The rollout starts from z_C.
+      context_actions: (B, C-1) int, the real actions a_1..a_{C-1} taken between the context frames (the
+        action at z_C is the policy's first choice). Deviation from the brief's ``(B, C)``: an action taken at
+        z_C would contradict the policy's own first action, so it is not asked for.
+      horizon: H, the number of imagined steps (static).
+      key: randomness of the policy, the tokens, the rewards and the dones.
+      temperature: of the observation-token sampling; <= 0 picks the most likely token (greedy).
+      cfg: the model's config.
+      reward_mode: 'sample' draws sign(r) from the reward head (IRIS); 'mean' returns its expectation.
+      return_logits: also return every imagined token's logits (B, H, K, N).
+
+    Cache: prefill uses C(K+1) - 2 positions and each step K + 1, so with ``C + H <= context_steps`` the cache
+    never fills up; otherwise, before a step that would not fit, it is restarted from the current frame (IRIS).
+    """
+    where = "world_model.imagine"
+    _check_config(where, cfg)
+    k = cfg.tokens_per_frame
+    _check_shape(where, "context_tokens", context_tokens, (None, None, k),
+                 f"(batch, context frames C, K={k} tokens_per_frame)")
+    b, c, _ = context_tokens.shape
+    if b < 1 or c < 1:
+        raise ValueError(f"{where}: context_tokens needs at least one batch row and one frame, got shape "
+                         f"{tuple(context_tokens.shape)}")
+    max_c = cfg.context_steps - 1 if k > 1 else cfg.context_steps
+    if c > max_c:
+        raise ValueError(f"{where}: at most {max_c} context frames fit with a first imagined step into "
+                         f"context_steps={cfg.context_steps} (C(K+1) - 2 + K + 1 <= max_len), got C={c}")
+    _check_shape(where, "context_actions", context_actions, (b, c - 1),
+                 "(batch, C - 1): the actions between the context frames")
+    _check_int(where, "context_tokens", context_tokens, cfg.vocab_size, "observation token ids, vocab_size")
+    if c > 1:
+        _check_int(where, "context_actions", context_actions, cfg.num_actions, "action ids, num_actions")
+    context_actions = jnp.asarray(context_actions).astype(jnp.int32)
+    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+        raise ValueError(f"{where}: horizon must be a positive int, got {horizon!r}")
+    if reward_mode not in ("sample", "mean"):
+        raise ValueError(f"{where}: reward_mode must be 'sample' or 'mean', got {reward_mode!r}")
+    if not callable(policy_fn):
+        raise TypeError(f"{where}: policy_fn must be callable, got {type(policy_fn).__name__}")
+    return _imagine(params, policy_carry, jnp.asarray(context_tokens).astype(jnp.int32), context_actions, key,
+                    jnp.asarray(temperature, jnp.float32), policy_fn=policy_fn, horizon=horizon, cfg=cfg,
+                    reward_mode=reward_mode, return_logits=bool(return_logits))
+
+
+# --------------------------------------------------------------------------------------------------
+# Size and cost
+# --------------------------------------------------------------------------------------------------
+
+
+def param_count(params) -> int:
+    """Number of scalar parameters in a pytree."""
+    return int(sum(np.prod(np.shape(x)) for x in jax.tree.leaves(params)))
+
+
+def train_step_flops(cfg: WorldModelConfig, batch_size: Optional[int] = None, steps: Optional[int] = None) -> dict:
+    """Analytic FLOPs of one :func:`train_step` (forward + backward = 3 x forward; Kaplan et al. 2020).
+
+    Counts multiply-adds as 2 FLOPs: every Dense kernel (transformer blocks at all T(K+1) positions, the
+    observation head at the K positions per step it reads, the reward/done heads at the action position) and
+    attention's two matrix products over the full (masked) T(K+1) x T(K+1) score matrix, as computed.
+    Embedding lookups, softmax, LayerNorm, GELU and the optimizer are ignored.
+    Returns a dict with ``forward``, ``train`` (= 3 x forward), ``tokens`` per batch and their parts.
+    """
+    b = cfg.batch_size if batch_size is None else batch_size
+    t = cfg.context_steps if steps is None else steps
+    d, k, n, r = cfg.embed_dim, cfg.tokens_per_frame, cfg.vocab_size, cfg.mlp_ratio
+    positions = t * (k + 1)
+    block = 3 * d * d + d * d + 2 * r * d * d           # qkv, proj, mlp_in, mlp_out kernels
+    dense = 2 * cfg.num_layers * block * positions
+    attention = 2 * 2 * cfg.num_layers * positions * positions * d
+    head = lambda out: d * d + d * out
+    heads = 2 * (head(n) * k * t + (head(NUM_REWARD_CLASSES) + head(NUM_DONE_CLASSES)) * t)
+    forward_flops = b * (dense + attention + heads)
+    return dict(tokens=b * positions, dense=b * dense, attention=b * attention, heads=b * heads,
+                forward=forward_flops, train=3 * forward_flops)
