@@ -15,7 +15,7 @@ Three measurements, each of the real code path of ``jaxprior reward train`` (:mo
 The projection for the preset: dataset + priors (measured s/epoch × epochs) + settings × seeds ×
 (compile + total_env_steps / steady rate). It is a projection from measured rates, labelled as such.
 
-Usage: ``python -m benchmarks.reward_chapter [--preset paper] [--num-envs 4096] [--prior-epochs 3]``.
+Usage: ``python -m benchmarks.reward_chapter [--preset paper|cpu] [--num-envs 4096] [--prior-epochs 3]``.
 """
 
 from __future__ import annotations
@@ -53,7 +53,8 @@ def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int) -> dict:
 
 def run(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--preset", default="paper", help="experiments/reward.py preset whose wall-clock is projected")
+    p.add_argument("--preset", default="", help="experiments/reward.py preset whose wall-clock is projected "
+                   "(default: paper on a GPU, cpu otherwise)")
     p.add_argument("--num-envs", type=int, default=0, help="PPO worlds (0: the preset's)")
     p.add_argument("--ppo-updates", type=int, default=10, help="PPO iterations in the timed call")
     p.add_argument("--operators", type=int, default=40)
@@ -69,6 +70,8 @@ def run(argv=None) -> dict:
     from jaxprior.reward import kl_reward, operators
     from jaxprior.reward.dataset import split_experts
 
+    if not args.preset:
+        args.preset = "cpu" if jax.devices()[0].platform == "cpu" else "paper"
     cfg = get_preset("reward", args.preset)
     ppo_cfg = cfg.ppo if not args.num_envs else dataclasses.replace(cfg.ppo, num_envs=args.num_envs)
     figures: dict = {}

@@ -9,7 +9,11 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = {"ppo_vs_brax": "benchmarks.ppo_vs_brax", "excavator_throughput": "benchmarks.excavator_throughput"}
+BENCHMARKS = {
+    "ppo_vs_brax": "benchmarks.ppo_vs_brax",
+    "excavator_throughput": "benchmarks.excavator_throughput",
+    "reward_chapter": "benchmarks.reward_chapter",
+}
 
 
 def main(argv=None) -> int:
