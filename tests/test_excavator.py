@@ -391,3 +391,35 @@ def test_brax_wrapper_vmaps_64_worlds_under_jit(env):
     assert int(state.info["steps"][0]) == 3
     q = state.pipeline_state.data.qpos[:, benv.env._qadr]
     assert float(jnp.abs(q - jnp.asarray(benv.env.start_q)).max()) > 1e-4  # the worlds moved
+
+
+def test_explicit_servo_damping_is_stable_over_arm_poses():
+    """dt * max eig(M^-1 diag(kv)) < 1 over random poses (explicit Euler damping diverges above 2).
+
+    Uses the CPU MuJoCo model (no MJX compile); the joint-space mass matrix includes the armature."""
+    import mujoco
+
+    from jaxprior.envs.excavator import spec
+    from jaxprior.envs.excavator.env import ExcavatorEnv
+
+    env = ExcavatorEnv()
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    qadr, dadr = np.asarray(env._qadr), np.asarray(env._dadr)
+    names = ("swing", "boom", "stick", "bucket")
+    kv = np.diag([spec.SERVO_KV[j] for j in names])
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(200):
+        d.qpos[:] = m.qpos0
+        d.qpos[qadr] = [rng.uniform(-np.pi, np.pi)] + [rng.uniform(*spec.JOINT_RANGE[j]) for j in names[1:]]
+        mujoco.mj_forward(m, d)
+        cols = []
+        for c in dadr:
+            e, r = np.zeros(m.nv), np.zeros(m.nv)
+            e[c] = 1.0
+            mujoco.mj_mulM(m, d, r, e)
+            cols.append(r[dadr])
+        mj = np.stack(cols, 1)
+        worst = max(worst, float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(mj, kv))))) * m.opt.timestep)
+    assert 0.05 < worst < 1.0, worst

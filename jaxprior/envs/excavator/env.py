@@ -405,6 +405,7 @@ class ExcavatorEnv:
             tip,
             self._features(data, q0, tip),
         )
+        info["physics_failure"] = z
         return EnvState(inner=inner, obs=self._obs(q0, qd, tip), reward=z, terminated=z, info=info)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -508,11 +509,17 @@ class ExcavatorEnv:
         tip = kin.bucket_tip(q)
         info = self._info(inner, inc, rise_self, engine_out, tip, self._features(data, q, tip))
         dist = info["bucket_goal_distance"]
+        obs, reward = self._obs(q, qd, tip), self._reward(dist)
+        # Safety net: should the physics ever diverge (see spec.ARMATURE), the episode ends here with
+        # zeroed obs/reward/info and ``physics_failure = 1``, so no NaN reaches a learner or a dataset.
+        ok = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        info = {k: jnp.where(ok, v, jnp.zeros_like(v)) for k, v in info.items()}
+        info["physics_failure"] = (~ok).astype(jnp.float32)
         return EnvState(
             inner=inner,
-            obs=self._obs(q, qd, tip),
-            reward=self._reward(dist),
-            terminated=(dist < cfg.goal_tolerance).astype(jnp.float32),
+            obs=jnp.where(ok, obs, 0.0),
+            reward=jnp.where(ok, reward, 0.0),
+            terminated=jnp.where(ok, (dist < cfg.goal_tolerance).astype(jnp.float32), 1.0),
             info=info,
         )
 
@@ -525,7 +532,7 @@ def info_keys() -> tuple[str, ...]:
     keys.append("score")
     keys += list(eng.ENGINE_KEYS)
     keys += [*TRACK_KEYS, "bucket_angle_deg", "bucket_height_m"]
-    keys += ["bucket_goal_distance", "start_goal_distance", "task_reward", "success"]
+    keys += ["bucket_goal_distance", "start_goal_distance", "task_reward", "success", "physics_failure"]
     return tuple(keys)
 
 

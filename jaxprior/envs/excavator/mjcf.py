@@ -39,8 +39,9 @@ share one set of numbers.  Design points (see :mod:`.spec` for the sources of th
 * **Numerics**: ``dt = 1/240`` s (4 substeps per 60 Hz control step), semi-implicit Euler, Newton
   solver with one iteration (6 line-search steps) per substep - warm-started at 240 Hz this is the
   usual MJX trade-off, and it compiles ~1/3 faster than a solver loop - and pyramidal friction cones.
-  The servo gains keep ``w dt <= 0.17`` and ``kv dt / I <= 0.33`` for every joint, so the explicit
-  servo damping is stable without ``implicitfast``.  We avoid ``implicitfast`` (and Euler's implicit
+  The servo gains and the joint armature (:data:`spec.ARMATURE`) keep the largest eigenvalue of
+  ``dt M^-1 diag(kv)`` <= 0.62 and ``w dt <= 0.17`` over the arm's poses, so the explicit servo damping is
+  stable without ``implicitfast``.  We avoid ``implicitfast`` (and Euler's implicit
   joint damping, ``eulerdamp``; no joint has passive damping) on purpose: each adds a second,
   *independent* dense Cholesky factorisation per physics step, and on a 2-core CPU two concurrent
   batched LAPACK Cholesky calls under ``vmap`` can deadlock XLA's CPU thread pool (observed with
@@ -81,7 +82,7 @@ def _joint(name, axis, rng) -> str:
     tau = spec.TORQUE_LIMIT[name]
     return (
         f'<joint name="{name}" type="hinge" axis="{_f(*axis)}" {lim} actuatorgravcomp="true" '
-        f'actuatorfrclimited="true" actuatorfrcrange="{-tau:.6g} {tau:.6g}" damping="0" armature="0"/>'
+        f'actuatorfrclimited="true" actuatorfrcrange="{-tau:.6g} {tau:.6g}" damping="0" armature="{spec.ARMATURE[name]:.6g}"/>'
     )
 
 

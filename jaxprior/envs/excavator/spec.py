@@ -125,6 +125,17 @@ TORQUE_LIMIT = {"swing": 74e3, "boom": 430e3, "stick": 465e3, "bucket": 238e3}
 SERVO_KP = {"swing": 2.9e7, "boom": 2.7e7, "stick": 7.4e6, "bucket": 7.1e5}
 SERVO_KV = {"swing": 3.9e6, "boom": 3.6e6, "stick": 6.0e5, "bucket": 3.5e4}
 
+#: Joint armature (kg m^2): inertia that moves with a joint but is not in the link bodies - the stick and
+#: bucket cylinders, the bucket linkage (H-link and guide link) and their oil columns, lumped and
+#: reflected to the joint.  Rough magnitudes (a ~0.4 t bucket cylinder + linkage at ~1-1.5 m lever:
+#: ~10^3 kg m^2; the stick cylinder ~0.6 t at ~1.8 m: ~2x10^3), not sheet values.  They also keep the
+#: explicit servo damping stable: the diagonal estimate above (kv dt / I <= 0.33) ignores the coupling
+#: of the arm's mass matrix M, and the true bound, the largest eigenvalue of dt M^-1 diag(kv), reached
+#: 2.29 (> 2: unstable; a fast novice operator's session blew up to NaN) over 600 random arm poses
+#: without armature; with these values it is <= 0.62 and w dt <= 0.17 (``tests/test_excavator.py``
+#: checks the bound over random poses).
+ARMATURE = {"swing": 0.0, "boom": 0.0, "stick": 2000.0, "bucket": 1000.0}
+
 #: Bucket reference point used for the goal, the task reward and the bucket height: the teeth
 #: (the "bucket tip" site), at ``BUCKET_TIP_RADIUS`` along the bucket's line.
 BUCKET_TIP = (BUCKET_TIP_RADIUS, 0.0, 0.0)
