@@ -130,7 +130,8 @@ def _parser() -> argparse.ArgumentParser:
         description="Uniform-random policy on an Atari 100k game in test mode (no life-loss termination, "
         "108k-frame cap, frame-skip 4, no-op starts).",
     )
-    p.add_argument("--game", required=True, help="ALE game name, one of: " + ", ".join(ATARI_100K_GAMES))
+    p.add_argument("--game", required=True, help="ALE game name, one of: " + ", ".join(ATARI_100K_GAMES)
+                   + "; or Crafter (Hafner 2021: prints the Crafter score too)")
     p.add_argument("--episodes", type=int, required=True, help="number of episodes to play")
     p.add_argument("--seed", type=int, default=0, help="seed of the no-op starts and of the policy")
     p.add_argument("--max-frames", type=int, default=108_000, help="frame cap of an episode (protocol: 108000)")
@@ -146,6 +147,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1:
         print(f"jaxprior dart random-baseline: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
         return 2
+
+    if args.game.lower() == "crafter":
+        return _crafter(args)
 
     def report(i: int, rec: dict[str, Any]) -> None:
         cap = " (truncated at the frame cap)" if rec["truncated"] else ""
@@ -174,6 +178,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.json:
         print(json.dumps(summary))
+    return 0
+
+
+def _crafter(args) -> int:
+    """``--game Crafter``: uniform-random Crafter episodes, their returns and the Crafter score."""
+    from jaxprior.envs.crafter import random_baseline as crafter_random
+
+    def report(i: int, rec: dict[str, Any]) -> None:
+        print(f"Crafter episode {i + 1}/{args.episodes}: return {rec['return']:g}, {rec['length']} steps, "
+              f"{len(rec['achievements'])} achievements", flush=True)
+
+    summary = crafter_random(args.episodes, args.seed, on_episode=report)
+    print(f"Crafter: mean return {summary['mean_return']:.2f} ± {summary['std_return']:.2f} over {args.episodes} "
+          f"episodes, Crafter score {summary['score']:.2f} %")
+    if args.json:
+        print(json.dumps(summary, default=float))
     return 0
 
 

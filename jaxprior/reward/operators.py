@@ -108,7 +108,7 @@ PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
     "jerk_bandwidth_hz": (3.0, 0.5),
     "clearance_m": (-1.4, 0.9),  # teeth height above OBSTACLE_TOP while swinging (novice: ~0.5 m)
     "corner_cut_m": (2.0, 0.25),
-    "speed": (0.3, 0.55),
+    "speed": (0.7, 0.4),  # novices push the levers further; experts move smoothly at a moderate rate
     "hesitation_rate_hz": (0.5, 0.02),
     "hesitation_s": (1.5, 0.3),
 }
@@ -207,7 +207,10 @@ def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKI
 
     Calibration of the default law (``make_dataset(operators=40, seed=0)``, 2-core CPU, counted from
     the written index, never forced): Beta(2, 4) gave 4 experts of 40, Beta(2, 3.5) gave 4 and
-    Beta(2, 3) (the default, :data:`DEFAULT_SKILL_BETA`) gave 9, the closest to the thesis' 7.
+    Beta(2, 3) (the default, :data:`DEFAULT_SKILL_BETA`) gave 9, the closest to the thesis' 7.  After the
+    excavator gained joint armature (``spec.ARMATURE``) and the speed range was reversed (novices 0.7,
+    experts 0.4 of the max rate, so that skill shows in the dynamic features: Pearson correlation
+    of skill and session-average power -0.27, was 0.00), the same law gives 7 experts of 40.
     The expert count of one 40-operator draw is noisy (binomial, ~±2.5): operators of low skill
     sometimes get through cleanly and skilled ones sometimes clip a barrel.
     """
