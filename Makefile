@@ -22,11 +22,11 @@ $(STAMP): pyproject.toml constraints.txt
 setup: $(STAMP) ## create .venv and install jaxprior (editable) with its `jaxprior` command
 	@echo "ready: $(JP)"
 
-test: $(STAMP) ## run the CPU test suite (2 cores, well under 15 minutes)
-	$(PY) -m pytest -q
+test: $(STAMP) ## run the CPU test suite (2 pytest workers, one per core; well under 15 minutes)
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 test-fast: $(STAMP) ## the test suite without the learning tests marked slow
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 demo: $(STAMP) ## run everything that exists end to end at CPU size; report in runs/demo/
 	$(JP) demo --out runs/demo
@@ -40,8 +40,8 @@ train-reward: $(STAMP) ## thesis ch. 2: dataset -> priors -> 4 reward settings -
 train-dart: $(STAMP) ## thesis ch. 3 DART on Atari 100k, GAME=Pong (not implemented yet: issue #4)
 	$(JP) dart train --preset $(or $(PRESET),cpu) --game $(or $(GAME),Pong) $(ARGS)
 
-train-stride: $(STAMP) ## thesis ch. 4 STRIDE humanoid curriculum (not implemented yet: issue #5)
-	$(JP) stride train --preset $(or $(PRESET),cpu) $(ARGS)
+train-stride: $(STAMP) ## thesis ch. 4 STRIDE: curriculum + baselines + analyses in runs/stride/ (PRESET=cpu|paper, ORDER=1|2)
+	$(JP) stride train --preset $(or $(PRESET),cpu) --order $(or $(ORDER),1) --run-dir runs/stride $(ARGS)
 
 bench: $(STAMP) ## run benchmarks/ (JSON results in benchmarks/results/)
 	$(PY) -m benchmarks.run

@@ -1,9 +1,9 @@
 """``jaxprior <prior> <verb>``: the command line the Makefile and users call.
 
 Implemented now: ``ppo train`` (the core PPO on a Brax env, with presets, ``key=value`` overrides,
-``--resume``), ``ppo presets``, ``demo``, ``metrics atari`` (Atari 100k human-normalised metrics). The
-chapter commands (``reward``, ``dart``, ``stride``) exist so that scripts fail with one clear line until
-their chapter lands.
+``--resume``), ``ppo presets``, ``demo``, ``metrics atari`` (Atari 100k human-normalised metrics),
+``reward ...`` (chapter 2), ``stride ...`` (chapter 4) and ``dart random-baseline``; the other ``dart`` verbs
+fail with one clear line until chapter 3 lands.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import sys
 #: Chapters that are not built yet: command -> (what, issue).
 PENDING = {
     "dart": ("the DART token world model of thesis chapter 3 (Atari 100k, Crafter); only `dart random-baseline` exists so far", 4),
-    "stride": ("the STRIDE growing skill codebook of thesis chapter 4 (Brax humanoid)", 5),
 }
 
 
@@ -153,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     metrics = sub.add_parser("metrics", help="benchmark metrics: `jaxprior metrics atari SCORES.csv [--json] [--compare]`")
     metrics.add_argument("rest", nargs=argparse.REMAINDER)
 
+    stride = sub.add_parser("stride", help="thesis ch. 4 STRIDE: `stride train`, `stride surgery CKPT --out NEW`, `stride trace CKPT`")
+    stride.add_argument("rest", nargs=argparse.REMAINDER)
+
     for name, (what, issue) in PENDING.items():
         p = sub.add_parser(name, help=f"{what} (not implemented yet, issue #{issue})")
         p.add_argument("rest", nargs=argparse.REMAINDER)
@@ -167,6 +169,10 @@ def main(argv=None) -> int:
         from jaxprior.dart.random_baseline import main as random_baseline_main
 
         return random_baseline_main(args.rest[1:])
+    if args.command == "stride":
+        from jaxprior.stride.experiment import main as stride_main
+
+        return stride_main(args.rest)
     if args.command in PENDING:
         return pending(args.command)
     from jaxprior.config import ConfigError

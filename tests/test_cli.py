@@ -13,7 +13,7 @@ def _run(*args):
     return subprocess.run([sys.executable, "-m", "jaxprior.cli", *args], capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("command,issue", [("dart", 4), ("stride", 5)])
+@pytest.mark.parametrize("command,issue", [("dart", 4)])
 def test_pending_chapters_fail_with_one_line(command, issue):
     proc = _run(command, "train", "--preset", "cpu")
     assert proc.returncode == 1

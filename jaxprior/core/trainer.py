@@ -110,7 +110,7 @@ def run_ppo(
     chunk_index = done // c.updates_per_chunk
     try:
         while done < total:
-            n = min(c.updates_per_chunk, c.num_updates - done)
+            n = min(c.updates_per_chunk, total - done)
             new_state, metrics = ppo.chunk(state, n)
             metrics = jax.device_get(metrics)
             bad = first_nonfinite(metrics)

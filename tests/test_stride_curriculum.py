@@ -1,0 +1,88 @@
+"""STRIDE continual curriculum on the pure-JAX StyleToyEnv (jaxprior/stride/curriculum.py, thesis §4.4.2-4.6)."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxprior.core.ppo import PPOConfig
+from jaxprior.stride import curriculum as C
+from jaxprior.stride.amp import AMPConfig
+from jaxprior.stride.policy import StrideConfig, codebook_from_params
+
+CFG = C.CurriculumConfig(
+    behaviours=("Run", "Crouch-Walk"), methods=("stride",), env="toy", max_updates=4, success_window=2, min_updates=2,
+    style_threshold=0.3, task_threshold=0.05, eval_envs=4, eval_steps=12, trace_steps=12, toy_window=2,
+    ppo=PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=16,
+                  updates_per_chunk=4, policy_hidden=(16,), value_hidden=(16,)),
+    amp=AMPConfig(hidden=(16,), batch_size=32, disc_steps=1, buffer_size=128),
+    stride=StrideConfig(frame_size=3, goal_size=3, action_size=3, window_frames=2, gru_width=8, state_hidden=(8,),
+                        state_latent=8, task_hidden=(8,), task_latent=8, codeword_dim=8, codes_per_behaviour=4,
+                        max_behaviours=2, composer_hidden=(8,), decoder_hidden=(8,), critic_hidden=(8,)),
+)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cur")
+    return out, C.run_experiment(CFG, out, show_progress=False)
+
+
+def test_growth_frozen_slice_and_epochs(run):
+    out, s = run
+    res = s["results"]["stride"]
+    assert [r["active_slices"] for r in res] == [1, 2]
+    assert [r["active_codes"] for r in res] == [4, 8]
+    fc = res[1]["frozen_check"]
+    assert fc["ok"] and "slot_0" in fc["checked"] and "codebook/slice_0/codes" in fc["checked"]
+    for r in res:
+        assert 1 <= r["epochs_to_threshold"] <= CFG.max_updates and r["updates"] >= 1
+        assert r["reached"] == (r["epochs_to_threshold"] >= CFG.min_updates and r["updates"] < CFG.max_updates or r["reached"])
+    # Independent check from the checkpoints on disk: slot 0 and slice 0 identical after behaviour 2.
+    from jaxprior.stride import surgery
+
+    p1 = surgery.load_policy(out / "stride" / "01_run" / "policy")
+    p2 = surgery.load_policy(out / "stride" / "02_crouch_walk" / "policy")
+    for a, b in zip(jax.tree.leaves(p1.params["slots"]["slot_0"]), jax.tree.leaves(p2.params["slots"]["slot_0"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    cb1, cb2 = p1.codebook(), p2.codebook()
+    rows = np.asarray(cb1.slice_id) == 0
+    np.testing.assert_array_equal(np.asarray(cb1.codes)[rows], np.asarray(cb2.codes)[rows])
+    assert not any(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
+                   zip(jax.tree.leaves(p1.params["slots"]["slot_1"]["decoder"]), jax.tree.leaves(p2.params["slots"]["slot_1"]["decoder"])))
+    # STRIDE forgets nothing: behaviour 1 re-evaluated after behaviour 2 scores exactly as before.
+    f = [r for r in s["results"]["stride"][1]["forgetting"] if r["behaviour_index"] == 1][0]
+    assert f["style"] == res[0]["final_style"] and f["task"] == res[0]["final_task"]
+
+
+def test_reuse_matrix_and_outputs(run):
+    out, s = run
+    m = np.asarray(s["reuse"]["matrix"])
+    np.testing.assert_allclose(m.sum(axis=1), 1.0, atol=1e-9)
+    assert m[0, 1] == 0.0  # behaviour 1 cannot route through slice 2
+    for name in ("speedup.csv", "forgetting.csv", "reuse_matrix.png", "skill_trace.csv", "usage_slices.csv", "summary.json"):
+        assert (out / name).exists(), name
+    usage = np.loadtxt(out / "usage_slices.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert usage[0, 2] == 0.0 and usage[-1, 2] > 0.0  # slice 2 is used only once it exists
+
+
+def test_resume_skips_finished_and_refuses_without_flag(run):
+    out, s = run
+    with pytest.raises(FileExistsError, match="resume"):
+        C.run_curriculum(CFG, out, "stride", show_progress=False)
+    again = C.run_curriculum(CFG, out, "stride", resume=True, show_progress=False)
+    assert [r["epochs_to_threshold"] for r in again["behaviours"]] == [r["epochs_to_threshold"] for r in s["results"]["stride"]]
+    assert json.loads((out / "stride" / "02_crouch_walk" / "result.json").read_text())["frozen_check"]["ok"]
+
+
+def test_success_step_rule():
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, min_updates=3, style_threshold=0.6)
+    rows = [{"step": i + 1, "amp/style_reward": v, "amp/task_reward": 1.0} for i, v in enumerate([0.9, 0.9, 0.0, 0.7, 0.7])]
+    assert C.success_step(rows, cfg) == 5  # step 2 (mean 0.9) is before min_updates; 3, 4 below threshold
+    assert C.success_step(rows, dataclasses.replace(cfg, min_updates=0)) == 2
+    assert C.success_step(rows[:4], cfg) is None
+    low_task = [{**r, "amp/task_reward": 0.0} for r in rows]
+    assert C.success_step(low_task, cfg) is None
