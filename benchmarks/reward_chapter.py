@@ -87,15 +87,16 @@ def run(argv=None) -> dict:
         figures["dataset"] = operators.dataset_summary(dataset)
         print(f"dataset: {figures['dataset_s']:.1f} s {figures['dataset']}", flush=True)
         split = split_experts(dataset, cfg.n_train_experts, seed=args.seed)
-        times = []
-        for epochs in (1, args.prior_epochs):
+        times = []  # 1 epoch (compiles), 1 epoch again (warm), E epochs (warm)
+        for epochs in (1, 1, args.prior_epochs):
             t = time.perf_counter()
             prior, _ = kl_reward.fit_expert_prior(dataset, split, key=jax.random.PRNGKey(args.seed), epochs=epochs,
                                                   batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride)
             times.append(time.perf_counter() - t)
-        per_epoch = (times[1] - times[0]) / (args.prior_epochs - 1)
-        figures["prior"] = {"one_epoch_run_s": times[0], f"{args.prior_epochs}_epoch_run_s": times[1],
-                            "s_per_epoch": per_epoch, "projected_s": times[0] + per_epoch * (cfg.prior_epochs - 1)}
+        per_epoch = (times[2] - times[1]) / (args.prior_epochs - 1)
+        figures["prior"] = {"one_epoch_cold_s": times[0], "one_epoch_warm_s": times[1],
+                            f"{args.prior_epochs}_epoch_warm_s": times[2], "s_per_epoch": per_epoch,
+                            "projected_s": times[0] + per_epoch * (cfg.prior_epochs - 1)}
         print(f"priors: {figures['prior']}", flush=True)
     figures["ppo"] = {}
     for setting in ("none", "dynamic_safety"):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 
 #: chapter -> module in this package holding a ``PRESETS`` dict of name -> zero-argument factory.
-CHAPTERS = {"ppo": "experiments.ppo", "reward": "experiments.reward", "stride": "experiments.stride"}
+CHAPTERS = {"ppo": "experiments.ppo", "reward": "experiments.reward", "stride": "experiments.stride", "dart": "experiments.dart"}
 
 
 def presets(chapter: str) -> dict:

@@ -2,8 +2,8 @@
 
 Implemented now: ``ppo train`` (the core PPO on a Brax env, with presets, ``key=value`` overrides,
 ``--resume``), ``ppo presets``, ``demo``, ``metrics atari`` (Atari 100k human-normalised metrics),
-``reward ...`` (chapter 2), ``stride ...`` (chapter 4) and ``dart random-baseline``; the other ``dart`` verbs
-fail with one clear line until chapter 3 lands.
+``reward ...`` (chapter 2), ``dart ...`` (chapter 3) and ``stride ...`` (chapter 4). ``PENDING`` lists
+chapters whose commands only print the issue that tracks them (none at the moment).
 """
 
 from __future__ import annotations
@@ -14,9 +14,7 @@ import pathlib
 import sys
 
 #: Chapters that are not built yet: command -> (what, issue).
-PENDING = {
-    "dart": ("the DART token world model of thesis chapter 3 (Atari 100k, Crafter); only `dart random-baseline` exists so far", 4),
-}
+PENDING: dict = {}
 
 
 def pending(command: str) -> int:
@@ -152,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     metrics = sub.add_parser("metrics", help="benchmark metrics: `jaxprior metrics atari SCORES.csv [--json] [--compare]`")
     metrics.add_argument("rest", nargs=argparse.REMAINDER)
 
+    dart = sub.add_parser("dart", help="thesis ch. 3 DART: `dart train --game G`, `dart attention CKPT --out PNG`, `dart random-baseline --game G`")
+    dart.add_argument("rest", nargs=argparse.REMAINDER)
+
     stride = sub.add_parser("stride", help="thesis ch. 4 STRIDE: `stride train`, `stride surgery CKPT --out NEW`, `stride trace CKPT`")
     stride.add_argument("rest", nargs=argparse.REMAINDER)
 
@@ -169,6 +170,10 @@ def main(argv=None) -> int:
         from jaxprior.dart.random_baseline import main as random_baseline_main
 
         return random_baseline_main(args.rest[1:])
+    if args.command == "dart":
+        from jaxprior.dart.experiment import main as dart_main
+
+        return dart_main(args.rest)
     if args.command == "stride":
         from jaxprior.stride.experiment import main as stride_main
 

@@ -13,13 +13,11 @@ def _run(*args):
     return subprocess.run([sys.executable, "-m", "jaxprior.cli", *args], capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("command,issue", [("dart", 4)])
-def test_pending_chapters_fail_with_one_line(command, issue):
-    proc = _run(command, "train", "--preset", "cpu")
-    assert proc.returncode == 1
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1 and "not implemented yet" in lines[0] and f"issue #{issue}" in lines[0], proc.stderr
-    assert proc.stdout == ""
+def test_chapter_commands_reject_a_bad_preset_in_one_line():
+    for command in ("dart", "stride"):
+        proc = _run(command, "train", "--preset", "huge")
+        assert proc.returncode != 0
+        assert "huge" in proc.stderr and "cpu" in proc.stderr, proc.stderr
 
 
 def test_unknown_key_and_bad_value_are_rejected(capsys):

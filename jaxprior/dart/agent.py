@@ -1,0 +1,396 @@
+"""The DART agent: configuration, the three compiled training steps, collection and evaluation (thesis ch. 3).
+
+DART (thesis §3.3, Fig. 3.1) learns in three parts that train in turn every epoch, on the IRIS schedule
+(Micheli et al. 2023; DESIGN.md "Atari 100k protocol"):
+
+1. **collect** real experience with the current policy (tokenize the frame with the VQ-VAE, one policy step with
+   the MEM token carried along, ε-greedy) into the replay (:mod:`jaxprior.dart.replay`);
+2. **tokenizer**: VQ-VAE steps on random replayed frames (§3.3.1, :mod:`jaxprior.dart.tokenizer`);
+3. **world model**: GPT steps on replayed segments of ``context_steps`` steps, tokenized by the current tokenizer
+   (§3.3.2, :mod:`jaxprior.dart.world_model`);
+4. **actor-critic**: burn the policy memory in over ``burn_in`` real frames, imagine ``horizon`` steps with the
+   world model from the next real frame, one update of Eq. 3.2-3.3's policy (§3.3.3, :mod:`jaxprior.dart.policy`).
+
+Each of the three training steps is ONE jitted function (sampling from the replay, tokenizing, the update);
+collection and evaluation are each one compiled ``lax.scan`` over host-side emulators.
+
+Choices and deviations, each named:
+
+* **One source of truth for K, N and the action count.** :meth:`DartConfig.resolved` copies the tokenizer's
+  ``tokens_per_frame`` (K) and ``codebook_size`` (N) into the world-model and policy configs, the tokenizer's
+  ``embed_dim`` into ``policy.codebook_dim``, and the game's minimal action count into both; values given for
+  these derived keys are overwritten (they cannot disagree).
+* **Collection does not call** :meth:`AtariEnv.collect`: its ``policy_fn(params, obs, key)`` has no carry, and
+  DART's policy carries the MEM token from step to step (Eq. 3.2). :meth:`DartAgent.collect` is the same
+  compiled ``lax.scan`` over :meth:`AtariEnv.step` with the carry ``(env state, MEM, key)`` added; MEM restarts
+  from zeros after every episode end (terminated or truncated), as in the burn-in masking of the replay.
+* **Imagination context** (IRIS ``ActorCritic.imagine``): the world model is restarted from the last real frame
+  alone (C = 1), and the policy's memory comes from a burn-in over the ``burn_in`` real frames before it.
+* **Tokens are recomputed** by the current tokenizer at every world-model / actor-critic step (IRIS does the
+  same; the replay stores frames, never stale tokens). No gradient flows into the tokenizer from them.
+* **ε** lives in ``PolicyConfig.epsilon`` (Table 3.8); it applies to real collection only, and ``epsilon=0`` is
+  Table 3.2's "no ε exploration". Collection runs for the first ``collect_epochs`` epochs (IRIS: 500 x 200 =
+  100k steps).
+* **Evaluation** (test mode, DESIGN.md): no life-loss termination, temperature ``policy.temperature_test`` (0.5),
+  ε = 0, ``eval_episodes`` episodes each on its own emulator (the first episode of every env counts, so short
+  episodes are not over-represented); the frame cap ``eval_max_frames`` is 108k in the paper preset and lower
+  in the CPU preset (documented there).
+* **Compile options.** ``xla_fast_compile=True`` compiles every agent function at XLA's CPU backend optimisation
+  level 0 (about half the compile time, slower steps); the tests use it, the presets do not. Results are
+  deterministic either way, but not bit-identical between the two settings.
+* **Replay updates** copy the replay buffer once per epoch (no buffer donation, so a caller may keep an old
+  :class:`TrainState`); at the paper size (100k frames, 1.2 GB) that is one device copy per epoch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxprior import config as cfglib
+from jaxprior.config import field
+from jaxprior.dart import replay as rb
+from jaxprior.dart import world_model as wm
+from jaxprior.dart.policy import DartPolicy, ImaginedRollout, PolicyConfig
+from jaxprior.dart.tokenizer import Tokenizer, TokenizerConfig
+from jaxprior.envs.atari import ATARI_100K_GAMES, AtariConfig, AtariEnv, AtariState
+
+__all__ = ["DartConfig", "DartAgent", "TrainState", "CollectCarry", "PLACEHOLDER_ACTIONS"]
+
+#: num_actions written into the nested configs before the game is known (the full ALE set); replaced by
+#: :meth:`DartConfig.resolved`.
+PLACEHOLDER_ACTIONS = 18
+
+
+@dataclasses.dataclass(frozen=True)
+class DartConfig:
+    """A DART run (thesis ch. 3; defaults: the IRIS/DART schedule of DESIGN.md with Tables 3.6-3.8).
+
+    Batch sizes, horizon and burn-in live in the component configs: ``tokenizer.batch_size`` (frames),
+    ``world_model.batch_size`` x ``world_model.context_steps`` (segments), ``policy.batch_size``,
+    ``policy.horizon`` and ``policy.burn_in``; the Table 3.2 ablations are ``policy.positional_encoding``,
+    ``policy.epsilon``, ``policy.memory`` and ``policy.obs_mask_ratio``.
+    """
+
+    game: str = field("Pong", doc="Atari 100k game (ALE name).", choices=ATARI_100K_GAMES)
+    num_envs: int = field(1, doc="Emulators collecting in parallel (IRIS: 1).", low=1)
+    tokenizer: TokenizerConfig = field(factory=TokenizerConfig.paper, doc="VQ-VAE tokenizer (Table 3.6).")
+    world_model: wm.WorldModelConfig = field(
+        factory=lambda: wm.WorldModelConfig.paper(PLACEHOLDER_ACTIONS),
+        doc="World model (Table 3.7); num_actions/tokens_per_frame/vocab_size are derived (resolved()).")
+    policy: PolicyConfig = field(
+        factory=lambda: PolicyConfig.paper(PLACEHOLDER_ACTIONS),
+        doc="Policy and actor-critic (Table 3.8); num_actions/vocab_size/tokens_per_obs/codebook_dim are derived.")
+    epochs: int = field(600, doc="Training epochs (IRIS: 600).", low=1)
+    collect_steps: int = field(200, doc="Agent steps collected per env and epoch (IRIS: 200).", low=1)
+    collect_epochs: int = field(500, doc="Epochs that collect (IRIS: 500, i.e. 100k steps with 200/epoch).", low=0)
+    replay_capacity: int = field(0, doc="Steps kept per env; 0 = everything collected (collect_epochs x "
+                                        "collect_steps).", low=0)
+    tokenizer_start: int = field(5, doc="The tokenizer trains in epochs > this (IRIS: 5).", low=0)
+    world_model_start: int = field(25, doc="The world model trains in epochs > this (IRIS: 25).", low=0)
+    actor_critic_start: int = field(50, doc="The actor-critic trains in epochs > this (IRIS: 50).", low=0)
+    tokenizer_steps: int = field(200, doc="Tokenizer updates per epoch (IRIS: 200).", low=0)
+    world_model_steps: int = field(200, doc="World-model updates per epoch (IRIS: 200).", low=0)
+    actor_critic_steps: int = field(200, doc="Actor-critic updates per epoch (IRIS: 200).", low=0)
+    imagine_temperature: float = field(1.0, doc="Sampling temperature of the world model's observation tokens.",
+                                       low=0.0)
+    train_max_frames: int = field(108_000, doc="Frame cap of a training game (IRIS trains with 20,000).", low=1)
+    noop_max: int = field(30, doc="No-op starts 1..noop_max after a game reset (train and test).", low=0)
+    eval_episodes: int = field(100, doc="Test episodes of the final evaluation (protocol: 100).", low=1)
+    eval_max_frames: int = field(108_000, doc="Frame cap of a test episode (protocol: 108,000).", low=1)
+    eval_chunk: int = field(500, doc="Agent steps per compiled evaluation scan (host checks between chunks).",
+                            low=1)
+    eval_every: int = field(0, doc="Also evaluate every this many epochs (0: only at the end).", low=0)
+    checkpoint_every: int = field(10, doc="Save a checkpoint every this many epochs (and after the last).", low=1)
+    max_to_keep: int = field(2, doc="Checkpoints kept on disk.", low=1)
+    tensorboard: bool = field(True, doc="Also write TensorBoard events under run_dir/tb.")
+    xla_fast_compile: bool = field(False, doc="On CPU, compile the agent's functions at XLA backend optimisation "
+                                              "level 0: ~2x faster compiles, slower steps (tests, smoke runs).")
+    seed: int = field(0, doc="Seed of parameters, sampling, collection and evaluation.", low=0)
+
+    def __post_init__(self):
+        cfglib.validate(self)
+        if self.tokenizer.image_size != 64 or self.tokenizer.channels != 3:
+            raise cfglib.ConfigError(
+                f"DartConfig: the tokenizer must read the 64x64 RGB Atari frames, got image_size="
+                f"{self.tokenizer.image_size}, channels={self.tokenizer.channels}")
+
+    def resolved(self, num_actions: int) -> "DartConfig":
+        """This config with K, N, d and the action count copied into the world-model and policy configs."""
+        t = self.tokenizer
+        w = dataclasses.replace(self.world_model, num_actions=num_actions, tokens_per_frame=t.tokens_per_frame,
+                                vocab_size=t.codebook_size)
+        p = dataclasses.replace(self.policy, num_actions=num_actions, vocab_size=t.codebook_size,
+                                tokens_per_obs=t.tokens_per_frame, codebook_dim=t.embed_dim)
+        out = dataclasses.replace(self, world_model=w, policy=p)
+        if out.world_model.context_steps < 2:
+            raise cfglib.ConfigError(f"DartConfig: world_model.context_steps must be >= 2 (a context frame and an "
+                                     f"imagined step), got {out.world_model.context_steps}")
+        return out
+
+    @property
+    def capacity(self) -> int:
+        return self.replay_capacity or max(self.collect_epochs * self.collect_steps, self.collect_steps)
+
+    def atari(self, *, test: bool = False, num_envs: int | None = None, seed: int | None = None) -> AtariConfig:
+        """The Atari 100k env config of this run (training, or test mode)."""
+        c = AtariConfig(game=self.game, num_envs=num_envs or self.num_envs, noop_max=self.noop_max,
+                        max_frames=self.train_max_frames, seed=self.seed if seed is None else seed)
+        return c.test_mode(self.eval_max_frames) if test else c
+
+
+@struct.dataclass
+class TrainState:
+    """The whole state of a DART run between two epochs (what a checkpoint holds, with the host snapshot)."""
+
+    tokenizer: Any
+    world_model: Any
+    policy: Any
+    replay: rb.ReplayState
+    env: AtariState
+    mem: jax.Array
+    key: jax.Array
+    epoch: jax.Array
+    env_steps: jax.Array
+
+
+@struct.dataclass
+class CollectCarry:
+    env: AtariState
+    mem: jax.Array
+    key: jax.Array
+
+
+class DartAgent:
+    """The compiled functions of one resolved :class:`DartConfig` and its emulators.
+
+    Build once per config: every method compiles on first use and is reused (also across runs in one process,
+    e.g. an interrupted and a resumed run; the emulator batch is then reset or restored in place).
+    """
+
+    def __init__(self, config: DartConfig):
+        if not isinstance(config, DartConfig):
+            raise TypeError(f"DartAgent: expected a DartConfig, got {type(config).__name__}")
+        self.env = AtariEnv(config.atari())
+        cfg = config.resolved(self.env.action_size)
+        self.config = cfg
+        self.num_actions = self.env.action_size
+        self.tokenizer = Tokenizer(cfg.tokenizer)
+        self.policy = DartPolicy(cfg.policy)
+        self._eval_env = None
+        fast = cfg.xla_fast_compile and jax.default_backend() == "cpu"
+        options = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True} if fast else None
+        self.jit = functools.partial(jax.jit, compiler_options=options)
+        self.tokenizer_step = self.jit(self._tokenizer_step)
+        self.world_model_step = self.jit(self._world_model_step)
+        self.actor_critic_step = self.jit(self._actor_critic_step)
+        self.collect = self.jit(self._collect)
+        self._eval_chunk = self.jit(self._eval_scan)
+        self._env_reset = self.jit(self.env.reset)
+        self._build_jit = self.jit(self._build)
+        self._add = self.jit(self._add_impl)
+        self._eval_reset = None
+        self._attention_fn = None  # jitted attention map, built by experiment.attention on first use
+
+    @property
+    def eval_env(self) -> AtariEnv:
+        """The test-mode emulators (``eval_episodes`` of them), built on first use."""
+        if self._eval_env is None:
+            cfg = self.config
+            self._eval_env = AtariEnv(cfg.atari(test=True, num_envs=cfg.eval_episodes, seed=cfg.seed + 1))
+            self._eval_reset = self.jit(self._eval_env.reset)
+        return self._eval_env
+
+    # ------------------------------------------------------------------ state
+
+    def _build(self, key):
+        cfg = self.config
+        k_tok, k_wm, k_pol = jax.random.split(key, 3)
+        tok = self.tokenizer.init_train(k_tok)
+        codebook = tok.codebook.codes if cfg.policy.token_embedding == "codebook" else None
+        return (tok, wm.create_train_state(k_wm, cfg.world_model), self.policy.init_train_state(k_pol, codebook),
+                rb.init(cfg.num_envs, cfg.capacity))
+
+    def init(self, key: jax.Array) -> TrainState:
+        """Fresh parameters, an empty replay and freshly reset emulators (seeded from ``key``)."""
+        k_params, k_env, key = jax.random.split(key, 3)
+        tok, wms, pol, rep = self._build_jit(k_params)  # one compile instead of op-by-op initialisation
+        return TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=self._env_reset(k_env),
+                          mem=self.policy.initial_memory(self.config.num_envs), key=key,
+                          epoch=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+
+    def abstract_state(self) -> TrainState:
+        """Shapes/dtypes of :meth:`init`'s state without resetting the emulators (a restore target)."""
+        tok, wms, pol, rep = jax.eval_shape(self._build, jax.random.PRNGKey(0))
+        env = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), self.env._result)
+        return TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=AtariState(**env),
+                          mem=jax.ShapeDtypeStruct((self.config.num_envs, self.config.policy.embed_dim), jnp.float32),
+                          key=jax.ShapeDtypeStruct((2,), jnp.uint32), epoch=jax.ShapeDtypeStruct((), jnp.int32),
+                          env_steps=jax.ShapeDtypeStruct((), jnp.int32))
+
+    # ------------------------------------------------------------------ acting
+
+    def _tokens(self, tok_state, frames):
+        """Tokens (..., K) of uint8 frames (..., 64, 64, 3) under the current tokenizer (no gradient)."""
+        x = frames.astype(jnp.float32) / 255.0
+        return jax.lax.stop_gradient(self.tokenizer._encode_impl(tok_state.params, tok_state.codebook, x))
+
+    def _act(self, tok_state, pol_params, mem, obs, key, temperature, epsilon):
+        tokens = self._tokens(tok_state, obs)
+        fn = self.policy.policy_fn(pol_params, temperature, train=False, epsilon=epsilon)
+        action, new_mem, _ = fn(mem, tokens, key)
+        return action, new_mem
+
+    def _collect(self, tok_state, pol_params, carry: CollectCarry):
+        cfg = self.config
+        zero = self.policy.initial_memory(cfg.num_envs)
+
+        def body(c: CollectCarry, _):
+            key, k_act = jax.random.split(c.key)
+            action, mem = self._act(tok_state, pol_params, c.mem, c.env.obs, k_act, cfg.policy.temperature_train,
+                                    cfg.policy.epsilon)
+            nxt = self.env.step(c.env, action)
+            end = nxt.terminated | nxt.truncated
+            mem = jnp.where(end[:, None], zero, mem)
+            rec = dict(obs=c.env.obs, action=action, reward=nxt.reward, terminated=nxt.terminated,
+                       truncated=nxt.truncated, episode_return=nxt.info["episode_return"])
+            return CollectCarry(env=nxt, mem=mem, key=key), rec
+
+        return jax.lax.scan(body, carry, None, length=cfg.collect_steps)
+
+    def collect_epoch(self, state: TrainState) -> tuple[TrainState, dict]:
+        """Collect ``collect_steps`` steps per env with the current policy into the replay; returns metrics."""
+        key, k_col = jax.random.split(state.key)
+        carry, traj = self.collect(state.tokenizer, state.policy.params, CollectCarry(state.env, state.mem, k_col))
+        replay = self._add(state.replay, traj)
+        ends = np.asarray(traj["terminated"] | traj["truncated"])
+        returns = np.asarray(traj["episode_return"])[ends]
+        metrics = {"collect/episodes": float(ends.sum()), "collect/reward_sum": float(np.asarray(traj["reward"]).sum())}
+        if returns.size:  # mean return of the training episodes (life-loss ends) finished in this epoch
+            metrics["collect/return"] = float(returns.mean())
+        n = self.config.collect_steps * self.config.num_envs
+        return state.replace(replay=replay, env=carry.env, mem=carry.mem, key=key,
+                             env_steps=state.env_steps + n), metrics
+
+    def _add_impl(self, replay, traj):
+        return rb.add(replay, traj["obs"], traj["action"], traj["reward"], traj["terminated"], traj["truncated"])
+
+    # ------------------------------------------------------------------ the three training steps
+
+    def _tokenizer_step(self, tok_state, replay, key):
+        k_s, k_t = jax.random.split(key)
+        frames = rb.sample_frames(replay, k_s, self.config.tokenizer.batch_size)
+        return self.tokenizer._train_step_impl(tok_state, frames.astype(jnp.float32) / 255.0, k_t)
+
+    def _world_model_step(self, wm_state, tok_state, replay, key):
+        cfg = self.config.world_model
+        k_s, k_t = jax.random.split(key)
+        seg = rb.sample_segments(replay, k_s, cfg.batch_size, cfg.context_steps)
+        batch = wm.WorldModelBatch(tokens=self._tokens(tok_state, seg.frames), actions=seg.actions,
+                                   rewards=seg.rewards, dones=seg.terminated, mask=seg.mask)
+        return wm.train_step(wm_state, batch, k_t)
+
+    def imagine(self, pol_params, wm_params, tok_state, replay, key):
+        """Burn-in over ``burn_in`` real frames, then ``horizon`` imagined steps: an :class:`ImaginedRollout`."""
+        cfg = self.config
+        pc = cfg.policy
+        k_s, k_i = jax.random.split(key)
+        ctx = rb.sample_context(replay, k_s, pc.batch_size, pc.burn_in + 1)
+        tokens = self._tokens(tok_state, ctx.frames)
+        mem = self.policy._burn_in(pol_params, tokens[:, :-1], mask=ctx.mask[:, :-1])
+        fn = self.policy.policy_fn(pol_params, pc.temperature_train)
+        roll = wm.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32), pc.horizon,
+                          k_i, cfg.imagine_temperature, cfg=cfg.world_model)
+        return ImaginedRollout(tokens=roll.tokens, actions=roll.actions, rewards=roll.rewards, dones=roll.dones,
+                               mem=mem)
+
+    def _actor_critic_step(self, pol_state, wm_params, tok_state, replay, key):
+        k_i, k_t = jax.random.split(key)
+        rollout = self.imagine(pol_state.params, wm_params, tok_state, replay, k_i)
+        return self.policy._train_step(pol_state, rollout, k_t)
+
+    def train_epoch(self, state: TrainState) -> tuple[TrainState, dict]:
+        """One IRIS epoch after collection: each component trains when ``epoch > its start``."""
+        cfg = self.config
+        epoch = int(state.epoch) + 1  # epochs count from 1
+        metrics: dict[str, float] = {}
+        key = state.key
+        tok, wms, pol = state.tokenizer, state.world_model, state.policy
+        phases = (("tokenizer", cfg.tokenizer_start, cfg.tokenizer_steps),
+                  ("world_model", cfg.world_model_start, cfg.world_model_steps),
+                  ("actor_critic", cfg.actor_critic_start, cfg.actor_critic_steps))
+        for name, start, steps in phases:
+            if epoch <= start or steps == 0:
+                continue
+            history = []
+            for _ in range(steps):
+                key, k = jax.random.split(key)
+                if name == "tokenizer":
+                    tok, m = self.tokenizer_step(tok, state.replay, k)
+                elif name == "world_model":
+                    wms, m = self.world_model_step(wms, tok, state.replay, k)
+                else:
+                    pol, m = self.actor_critic_step(pol, wms.params, tok, state.replay, k)
+                history.append(m)
+            history = jax.device_get(history)
+            first = history[0]
+            for k2 in first:
+                metrics[f"{name}/{k2}"] = float(np.mean([np.float64(m[k2]) for m in history]))
+            loss_key = {"tokenizer": "total", "world_model": "loss", "actor_critic": "loss"}[name]
+            metrics[f"{name}/first_{loss_key}"] = float(first[loss_key])
+        if cfg.policy.token_embedding == "codebook" and epoch > cfg.tokenizer_start:
+            pol = pol.replace(params=self.policy.set_codebook(pol.params, tok.codebook.codes))
+        return state.replace(tokenizer=tok, world_model=wms, policy=pol, key=key,
+                             epoch=jnp.asarray(epoch, jnp.int32)), metrics
+
+    # ------------------------------------------------------------------ evaluation
+
+    def _eval_scan(self, tok_state, pol_params, carry: CollectCarry, done: jax.Array, score: jax.Array):
+        cfg = self.config
+        n = cfg.eval_episodes
+        zero = self.policy.initial_memory(n)
+
+        def body(inner, _):
+            c, done, score = inner
+            key, k_act = jax.random.split(c.key)
+            action, mem = self._act(tok_state, pol_params, c.mem, c.env.obs, k_act, cfg.policy.temperature_test, 0.0)
+            nxt = self.eval_env.step(c.env, action)
+            end = nxt.terminated | nxt.truncated
+            first_end = end & ~done
+            score = jnp.where(first_end, nxt.info["episode_return"], score)
+            mem = jnp.where(end[:, None], zero, mem)
+            return (CollectCarry(env=nxt, mem=mem, key=key), done | end, score), None
+
+        (carry, done, score), _ = jax.lax.scan(body, (carry, done, score), None, length=cfg.eval_chunk)
+        return carry, done, score
+
+    def evaluate(self, state: TrainState, key: jax.Array) -> np.ndarray:
+        """Test-mode returns of ``eval_episodes`` episodes (the first episode of each test emulator)."""
+        n = self.config.eval_episodes
+        k_env, k_act = jax.random.split(key)
+        _ = self.eval_env  # builds the test emulators and their reset on first use
+        carry = CollectCarry(env=self._eval_reset(k_env), mem=self.policy.initial_memory(n), key=k_act)
+        done = jnp.zeros((n,), bool)
+        score = jnp.zeros((n,), jnp.float32)
+        while not bool(jnp.all(done)):
+            carry, done, score = self._eval_chunk(state.tokenizer, state.policy.params, carry, done, score)
+        return np.asarray(score, np.float64)
+
+    # ------------------------------------------------------------------ host snapshot
+
+    def host_snapshot(self) -> np.ndarray:
+        """The training emulators' complete host state as a uint8 array (pickled :meth:`AtariBatch.snapshot`)."""
+        import pickle
+
+        return np.frombuffer(pickle.dumps(self.env.batch.snapshot()), np.uint8).copy()
+
+    def restore_host(self, blob: np.ndarray) -> None:
+        import pickle
+
+        self.env.batch.restore(pickle.loads(np.asarray(blob, np.uint8).tobytes()))

@@ -1,0 +1,334 @@
+"""DART end to end: training with checkpoints and exact resume, evaluation, report, attention map (thesis ch. 3).
+
+``train(cfg, run_dir)`` runs the IRIS/DART epoch loop of :class:`jaxprior.dart.agent.DartAgent` (collect, then
+tokenizer / world model / actor-critic updates from their start epochs on) and writes into ``run_dir``:
+
+* ``metrics.jsonl`` / ``metrics.csv`` / ``tb/``: one row per epoch (:class:`jaxprior.core.logging.MetricsLogger`):
+  mean losses of each component over the epoch's updates (``tokenizer/total``, ``world_model/loss``,
+  ``actor_critic/loss`` and their parts), the loss of the epoch's first update (``.../first_...``), collection
+  statistics, and wall times under ``time/`` (the only keys that differ between two identical runs);
+* ``checkpoints/<epoch>/``: the WHOLE state via :class:`jaxprior.core.checkpoint.Checkpointer` — the three train
+  states, the replay, the emulator state of the JAX side, the PRNG key, the counters, and the host emulators'
+  :meth:`~jaxprior.envs.atari.AtariBatch.snapshot` as one uint8 leaf (a pickled dict, so it gets the
+  checkpoint's CRC like every array; its length is in the metadata to build the restore target). A resumed run
+  therefore continues bit-identically (same emulator frames, same keys, same compiled functions);
+* ``eval.csv`` (columns ``game,seed,score``; the score is the mean test-mode return, the format of
+  :func:`jaxprior.eval.metrics.load_scores_csv`), ``eval_episodes.csv`` (every episode), ``config.json``,
+  ``losses.png`` and ``report.md``.
+
+``attention(checkpoint_dir, out_png)`` draws Fig. 3.3: the policy's attention averaged over layers, heads and ~20
+consecutive replayed states, over [CLS, z^1..z^K, MEM], with the MEM token's share (the weight CLS gives MEM).
+
+CLI (wired by the lead into ``jaxprior dart``): :func:`main` with ``train --game G --preset cpu|paper --run-dir DIR
+[--resume] [--set key=value ...]`` and ``attention CHECKPOINT_DIR --out PNG [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import pathlib
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxprior import config as cfglib
+from jaxprior.core.checkpoint import DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, check_config
+from jaxprior.core.logging import MetricsLogger, format_metrics, plot_metrics, progress, read_metrics
+from jaxprior.dart import replay as rb
+from jaxprior.dart.agent import DartAgent, DartConfig
+
+__all__ = ["train", "attention", "load_checkpoint", "main", "RESUME_IGNORE"]
+
+#: Config keys that may change when resuming (besides DEFAULT_CONFIG_IGNORE): the run length and cadences.
+RESUME_IGNORE = tuple(DEFAULT_CONFIG_IGNORE) + ("epochs", "eval_every", "tensorboard", "xla_fast_compile")
+
+#: Keys in which a reused agent's config may differ from train()'s cfg (used by the loop only, not compiled in).
+AGENT_IGNORE = ("epochs", "eval_every", "tensorboard", "checkpoint_every", "max_to_keep")
+
+_LOSS_KEYS = ("tokenizer/total", "world_model/loss", "actor_critic/loss", "collect/return")
+
+
+def _checkpoint_dir(path: str | pathlib.Path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    return path / "checkpoints" if (path / "checkpoints").is_dir() else path
+
+
+def _target(agent: DartAgent, host_len: int) -> dict:
+    return {"train": agent.abstract_state(), "host": jax.ShapeDtypeStruct((host_len,), jnp.uint8)}
+
+
+def load_checkpoint(checkpoint_dir: str | pathlib.Path, agent: DartAgent | None = None, *,
+                    config: DartConfig | None = None):
+    """Restore the newest checkpoint under ``checkpoint_dir`` (a run dir or its ``checkpoints/``).
+
+    Returns ``(agent, state, metadata)``; the agent's host emulators are restored in place. Without ``agent`` one
+    is built from the checkpoint's config (or ``config``, which must match it)."""
+    with Checkpointer(_checkpoint_dir(checkpoint_dir), create=False) as ckpt:
+        meta = ckpt.restore_metadata()
+        if agent is None:
+            saved = cfglib.from_dict(DartConfig, meta["config"]) if config is None else config
+            agent = DartAgent(saved)
+        check_config(meta, cfglib.to_dict(agent.config), ignore=RESUME_IGNORE)
+        restored, meta = ckpt.restore(_target(agent, int(meta["host_len"])))
+    agent.restore_host(np.asarray(restored["host"]))
+    return agent, restored["train"], meta
+
+
+def _save(ckpt: Checkpointer, agent: DartAgent, state, epoch: int) -> None:
+    host = agent.host_snapshot()
+    ckpt.save(epoch, {"train": state, "host": host},
+              metadata={"config": cfglib.to_dict(agent.config), "host_len": int(host.size), "epoch": epoch})
+
+
+def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False, agent: DartAgent | None = None,
+          show_progress: bool = True) -> dict[str, Any]:
+    """Run (or with ``resume`` continue) a DART training run; returns a summary dict (see the module docstring).
+
+    ``agent`` may be a :class:`DartAgent` built from a config that differs from ``cfg`` at most in the
+    :data:`AGENT_IGNORE` keys (the run length, cadences); its compiled functions are reused (e.g. in tests).
+    """
+    if agent is None:
+        agent = DartAgent(cfg)
+    cfg = cfg.resolved(agent.num_actions)
+    try:
+        check_config({"config": cfglib.to_dict(agent.config)}, cfglib.to_dict(cfg), ignore=AGENT_IGNORE)
+    except CheckpointError as e:
+        raise ValueError(f"dart.train: the agent was built from another config than cfg: {e}") from None
+    run_dir = pathlib.Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.max_to_keep)
+    try:
+        latest = ckpt.latest_step()
+        if latest is not None and not resume:
+            raise CheckpointError(f"dart.train: {run_dir} already holds checkpoints (latest epoch {latest}); pass "
+                                  "--resume to continue it or choose a new --run-dir")
+        if latest is not None:
+            _, state, _ = load_checkpoint(run_dir, agent)
+            start = int(state.epoch)
+        else:
+            state = agent.init(jax.random.PRNGKey(cfg.seed))
+            start = 0
+        cfglib.save_json(cfg, run_dir / "config.json")
+        logger = MetricsLogger(run_dir, tensorboard=cfg.tensorboard, resume_step=start if latest is not None else None)
+        bar = progress(cfg.epochs, desc=f"DART {cfg.game}", unit="epoch", initial=start,
+                       disable=None if show_progress else True)
+        eval_key = jax.random.PRNGKey(cfg.seed + 1_000_003)
+        try:
+            for epoch in range(start + 1, cfg.epochs + 1):
+                row: dict[str, float] = {}
+                t0 = time.perf_counter()
+                if epoch <= cfg.collect_epochs:
+                    state, m = agent.collect_epoch(state)
+                    row.update(m)
+                t1 = time.perf_counter()
+                state, m = agent.train_epoch(state)
+                row.update(m)
+                row["env_steps"] = float(state.env_steps)
+                t2 = time.perf_counter()
+                row["time/collect_s"], row["time/train_s"] = t1 - t0, t2 - t1
+                if cfg.eval_every and epoch % cfg.eval_every == 0 and epoch != cfg.epochs:
+                    scores = agent.evaluate(state, jax.random.fold_in(eval_key, epoch))
+                    row["eval/return"] = float(scores.mean())
+                logger.log(epoch, row)
+                if epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs:
+                    _save(ckpt, agent, state, epoch)
+                bar.update(1)
+                bar.set_postfix_str(format_metrics(row, [k for k in _LOSS_KEYS if k in row]))
+        finally:
+            bar.close()
+            logger.close()
+    finally:
+        ckpt.close()
+    t_train = time.perf_counter()
+    scores = agent.evaluate(state, jax.random.fold_in(eval_key, cfg.epochs))
+    t_eval = time.perf_counter()
+    _write_eval(run_dir, cfg, scores)
+    timings = {"train_s": t_train - t_start, "eval_s": t_eval - t_train, "total_s": t_eval - t_start}
+    summary = {"game": cfg.game, "seed": cfg.seed, "epochs": cfg.epochs, "resumed_from": start,
+               "env_steps": int(state.env_steps), "eval_mean": float(scores.mean()),
+               "eval_returns": scores.tolist(), "timings": timings}
+    _write_report(run_dir, cfg, summary)
+    summary["state"] = state
+    return summary
+
+
+def _write_eval(run_dir: pathlib.Path, cfg: DartConfig, scores: np.ndarray) -> None:
+    with open(run_dir / "eval.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["game", "seed", "score"])
+        w.writerow([cfg.game, cfg.seed, repr(float(scores.mean()))])
+    with open(run_dir / "eval_episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["game", "seed", "episode", "return"])
+        for i, s in enumerate(scores):
+            w.writerow([cfg.game, cfg.seed, i, repr(float(s))])
+
+
+def _write_report(run_dir: pathlib.Path, cfg: DartConfig, summary: dict) -> None:
+    rows = read_metrics(run_dir / "metrics.jsonl")
+    keys = [k for k in _LOSS_KEYS if any(k in r and math.isfinite(r[k]) for r in rows)]
+    lines = [f"# DART on {cfg.game} (seed {cfg.seed})", ""]
+    if keys:
+        plot_metrics(rows, keys, run_dir / "losses.png", title=f"DART {cfg.game}: per-epoch means (x axis: epoch)", x="step")
+        lines += ["![losses](losses.png)", ""]
+    lines += ["| metric | first epoch | last epoch |", "|---|---|---|"]
+    for k in keys:
+        vals = [r[k] for r in rows if k in r and math.isfinite(r[k])]
+        lines.append(f"| {k} | {vals[0]:.4g} | {vals[-1]:.4g} |")
+    t = summary["timings"]
+    lines += ["", f"Evaluation (test mode, temperature {cfg.policy.temperature_test}, {cfg.eval_episodes} episodes, "
+                  f"frame cap {cfg.eval_max_frames}): mean return {summary['eval_mean']:.2f}; per episode "
+                  f"{', '.join(f'{s:g}' for s in summary['eval_returns'])}.",
+              f"Env steps: {summary['env_steps']}; epochs {cfg.epochs}; wall time train {t['train_s']:.0f} s, "
+              f"eval {t['eval_s']:.0f} s on {jax.devices()[0].platform}.", ""]
+    (run_dir / "report.md").write_text("\n".join(lines))
+
+
+# --------------------------------------------------------------------------------------------------
+# Attention map (Fig. 3.3)
+# --------------------------------------------------------------------------------------------------
+
+
+def attention(checkpoint_dir: str | pathlib.Path, out_png: str | pathlib.Path, *, states: int = 20,
+              agent: DartAgent | None = None) -> dict[str, Any]:
+    """Layer-, head- and state-averaged attention of the policy over ``states`` consecutive replayed steps.
+
+    The states are the newest ``states`` steps of the first env's replay, run through the policy in order (its
+    MEM carried and reset at episode starts, as in collection). Writes the heat map PNG and returns
+    ``{"map": (K+2, K+2) list, "labels": [...], "states": n, "mem_share": float}``.
+    """
+    agent, state, meta = load_checkpoint(checkpoint_dir, agent)
+    steps = rb.stored_steps(state.replay, 0, states)
+    n = int(steps["frames"].shape[0])
+    if n == 0:
+        raise ValueError(f"dart.attention: the replay of {checkpoint_dir} is empty; train for at least one epoch")
+    avg, share = _attention_jit(agent)(state.policy.params, state.tokenizer, steps["frames"], steps["ends"])
+    avg = np.asarray(avg)
+    k = agent.config.policy.tokens_per_obs
+    labels = ["CLS"] + [f"z{i + 1}" for i in range(k)] + ["MEM"]
+    _plot_attention(avg, labels, float(share), n, out_png, meta.get("epoch"))
+    return {"map": avg.tolist(), "labels": labels, "states": n, "epoch": meta.get("epoch"), "mem_share": float(share)}
+
+
+def _attention_jit(agent: DartAgent):
+    """Jitted (params, tokenizer state, frames (n, 64, 64, 3), ends (n,)) -> attention_map over the n states,
+    each with its MEM_{t-1}."""
+    fn = agent._attention_fn
+    if fn is None:
+        policy = agent.policy
+
+        def run(params, tok_state, frames, ends):
+            tokens = agent._tokens(tok_state, frames)  # (n, K)
+            # MEM entering step t: MEM_{t-1}, zeros at the start and after an episode end (as in collection)
+            _, _, mems, _ = policy._unroll(params, policy.initial_memory(1), tokens[None], None, False,
+                                           mask=~ends[None])
+            prev = jnp.concatenate([policy.initial_memory(1), mems[0, :-1]], axis=0)
+            prev = jnp.where(jnp.concatenate([jnp.zeros((1,), bool), ends[:-1]])[:, None], 0.0, prev)
+            return policy.attention_map(params, prev, tokens)
+
+        fn = agent._attention_fn = agent.jit(run)
+    return fn
+
+
+def _plot_attention(avg: np.ndarray, labels: list[str], share: float, n: int, out_png, epoch) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 5.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    im = ax.imshow(avg, cmap="viridis", vmin=0.0)
+    ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=7)
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.set_xlabel("key (attended to)")
+    ax.set_ylabel("query")
+    ax.set_title(f"DART policy attention, mean of layers/heads/{n} states (epoch {epoch})\n"
+                 f"MEM share (CLS -> MEM) = {share:.3f}", fontsize=9)
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    out = pathlib.Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, format="png")
+
+
+# --------------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------------
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="jaxprior dart", description="DART (thesis ch. 3) on Atari 100k.")
+    sub = p.add_subparsers(dest="verb", required=True)
+    t = sub.add_parser("train", help="train DART on one game (collect, tokenizer, world model, actor-critic)")
+    t.add_argument("--game", default=None, help="Atari 100k game (ALE name); default: the preset's")
+    t.add_argument("--preset", default="cpu", choices=("cpu", "paper"), help="experiments/dart.py preset")
+    t.add_argument("--run-dir", required=True, help="output directory (metrics, checkpoints, eval.csv, report.md)")
+    t.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
+    t.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="key=value",
+                   help="config overrides, e.g. policy.memory=masked policy.epsilon=0")
+    t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    t.add_argument("--help-config", action="store_true", help="print every config key with its doc and exit")
+    t.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
+    a = sub.add_parser("attention", help="Fig. 3.3 attention heat map of a checkpoint's policy")
+    a.add_argument("checkpoint_dir", help="run directory or its checkpoints/ directory")
+    a.add_argument("--out", required=True, help="PNG path of the heat map")
+    a.add_argument("--states", type=int, default=20, help="replayed states to average over")
+    a.add_argument("--json", action="store_true", help="print the map as JSON (mem_share last)")
+    return p
+
+
+def build_config(preset: str, game: str | None, overrides: Sequence[str]) -> DartConfig:
+    """The preset's config with ``game`` and the ``key=value`` overrides applied (ConfigError on a bad key)."""
+    from experiments.dart import PRESETS
+
+    if preset not in PRESETS:
+        raise cfglib.ConfigError(f"dart: unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
+    cfg = PRESETS[preset]()
+    items = ([f"game={game}"] if game else []) + list(overrides)
+    return cfglib.override(cfg, items)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``jaxprior dart train ...`` / ``jaxprior dart attention ...``; returns the exit status."""
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.verb == "train":
+        try:
+            cfg = build_config(args.preset, args.game, args.overrides)
+        except cfglib.ConfigError as e:
+            print(f"jaxprior dart train: {e}", file=sys.stderr)
+            return 2
+        if args.help_config:
+            print(cfglib.describe(cfg))
+            return 0
+        try:
+            summary = train(cfg, args.run_dir, resume=args.resume, show_progress=not args.no_progress)
+        except (CheckpointError, cfglib.ConfigError) as e:
+            print(f"jaxprior dart train: {e}", file=sys.stderr)
+            return 2
+        summary.pop("state")
+        print(f"DART {cfg.game}: eval mean return {summary['eval_mean']:.2f} after {summary['env_steps']} env steps "
+              f"({summary['timings']['total_s']:.0f} s); report in {pathlib.Path(args.run_dir) / 'report.md'}")
+        if args.json:
+            print(json.dumps(summary))
+        return 0
+    try:
+        out = attention(args.checkpoint_dir, args.out, states=args.states)
+    except (CheckpointError, ValueError) as e:
+        print(f"jaxprior dart attention: {e}", file=sys.stderr)
+        return 2
+    print(f"attention map of {out['states']} states written to {args.out}; MEM share {out['mem_share']:.4f}")
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,184 @@
+"""DART trainer (jaxprior.dart.replay / agent / experiment): replay segments, the full epoch loop with every phase,
+exact resume, eval.csv, the attention map and config errors. One tiny agent is compiled once per module."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from experiments.dart import PRESETS
+from jaxprior.config import ConfigError, override
+from jaxprior.core.logging import read_metrics
+from jaxprior.dart import experiment
+from jaxprior.dart import replay as rb
+from jaxprior.dart.agent import DartAgent
+from jaxprior.eval.metrics import load_scores_csv
+
+EPOCHS = 2
+TEST_SETTINGS = [
+    f"epochs={EPOCHS}", "collect_steps=64", "num_envs=2", "tokenizer_start=0", "world_model_start=0",
+    "actor_critic_start=1", "tokenizer_steps=3", "world_model_steps=4", "actor_critic_steps=2",
+    "eval_episodes=2", "eval_max_frames=160", "eval_chunk=40", "checkpoint_every=1", "tensorboard=false", "xla_fast_compile=true",
+    # a smaller tokenizer than 'tiny' keeps the compile short; shapes (64x64 -> K = 16) are unchanged
+    "tokenizer.base_channels=4", "tokenizer.norm_groups=2", "tokenizer.attn_resolutions=()",
+    "tokenizer.perceptual_weight=0", "world_model.batch_size=4", "policy.batch_size=4",
+    "world_model.num_layers=1", "policy.num_layers=1",
+]
+
+
+def test_replay_add_and_sample_never_mix_episodes():
+    n, cap = 2, 12
+    rep = rb.init(n, cap, (2, 2, 3))
+    t = 8
+    # frame value encodes (stream, absolute time) so samples can be traced back
+    def batch(t0):
+        times = np.arange(t0, t0 + t)
+        frames = np.zeros((t, n, 2, 2, 3), np.uint8)
+        frames[..., 0] = (times[:, None] % 256)[..., None, None]
+        frames[..., 1] = np.arange(n)[None, :, None, None]
+        ends = np.zeros((t, n), bool)
+        ends[2, 0] = ends[5, 1] = True  # stream 0 ends at t0+2, stream 1 at t0+5
+        return frames, np.ones((t, n), np.int32), np.ones((t, n), np.float32), ends, np.zeros((t, n), bool)
+
+    add = jax.jit(rb.add)
+    rep = add(rep, *batch(0))
+    rep = add(rep, *batch(8))  # 16 steps > capacity 12: the 4 oldest are overwritten
+    assert int(rep.count) == 16 and int(rb.size(rep)) == cap
+    assert rep.frames.shape == (n, cap, 2, 2, 3) and rep.actions.shape == (n, cap)
+    np.testing.assert_array_equal(np.asarray(rep.next_episode), [2, 2])
+    # episode of stream 0: times 0-2 -> 0, 3-10 -> 1, 11-15 -> 2
+    slot = 11 % cap
+    assert int(rep.episode[0, slot]) == 2 and int(rep.time[0, slot]) == 11
+
+    key = jax.random.PRNGKey(0)
+    seg = jax.jit(rb.sample_segments, static_argnums=(2, 3))(rep, key, 64, 5)
+    ctx = jax.jit(rb.sample_context, static_argnums=(2, 3))(rep, key, 64, 5)
+    frames_fn = jax.jit(rb.sample_frames, static_argnums=2)
+    assert frames_fn(rep, key, 7).shape == (7, 2, 2, 3)
+    assert seg.frames.shape == (64, 5, 2, 2, 3) and seg.mask.shape == (64, 5)
+    ep_of = np.asarray(rep.episode)
+    tm = np.asarray(rep.time)
+    for s, first in ((seg, True), (ctx, False)):
+        f = np.asarray(s.frames)
+        m = np.asarray(s.mask)
+        times, streams = f[..., 0, 0, 0].astype(int), f[..., 0, 0, 1].astype(int)
+        ref = 0 if first else -1
+        assert m[:, ref].all()  # the reference step is always valid
+        for b in range(f.shape[0]):
+            st = streams[b, ref]
+            ref_ep = ep_of[st, times[b, ref] % cap]
+            for j in np.flatnonzero(m[b]):
+                assert streams[b, j] == st  # one stream per segment
+                assert ep_of[st, times[b, j] % cap] == ref_ep  # valid steps all in the reference episode
+                assert tm[st, times[b, j] % cap] == times[b, j]  # and still present
+            # valid steps are consecutive in time
+            vt = times[b][m[b]]
+            assert np.all(np.diff(vt) == 1)
+        # masked steps happen (episode boundaries / buffer edges exist in the data)
+        assert not m.all()
+    # world-model padding follows the valid steps; contexts are masked only before their valid part
+    sm = np.asarray(seg.mask)
+    assert np.all(np.diff(sm.astype(int), axis=1) <= 0)
+    cm = np.asarray(ctx.mask)
+    assert np.all(np.diff(cm.astype(int), axis=1) >= 0)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return override(PRESETS["cpu"](), TEST_SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def agent(cfg):
+    return DartAgent(cfg)
+
+
+@pytest.fixture(scope="module")
+def runs(cfg, agent, tmp_path_factory):
+    full_dir = tmp_path_factory.mktemp("full")
+    full = experiment.train(cfg, full_dir, agent=agent, show_progress=False)
+    part_dir = tmp_path_factory.mktemp("part")
+    short = override(cfg, [f"epochs={EPOCHS - 1}"])
+    experiment.train(short, part_dir, agent=agent, show_progress=False)
+    resumed = experiment.train(cfg, part_dir, resume=True, agent=agent, show_progress=False)
+    return full_dir, full, part_dir, resumed
+
+
+def test_full_loop_runs_every_phase_and_writes_outputs(runs, cfg):
+    full_dir, full, _, _ = runs
+    rows = read_metrics(full_dir / "metrics.jsonl")
+    assert [r["step"] for r in rows] == list(range(1, EPOCHS + 1))
+    for key in ("tokenizer/total", "world_model/loss", "world_model/token_loss", "actor_critic/loss",
+                "actor_critic/entropy"):
+        vals = [r[key] for r in rows if key in r]
+        assert vals and all(np.isfinite(vals)), key
+    assert "actor_critic/loss" not in rows[0] and "actor_critic/loss" in rows[1]  # starts after epoch 1
+    assert full["env_steps"] == EPOCHS * 64 * 2 and rows[-1]["env_steps"] == EPOCHS * 64 * 2
+    table = load_scores_csv(full_dir / "eval.csv")
+    assert table.games == ("Pong",) and table.seeds["Pong"] == (str(cfg.seed),)
+    score = float(table.scores["Pong"][0])
+    assert score == pytest.approx(np.mean(full["eval_returns"]))
+    assert len(full["eval_returns"]) == 2 and all(-21 <= s <= 21 for s in full["eval_returns"])
+    assert (full_dir / "report.md").read_text().count("world_model/loss") == 1
+    assert (full_dir / "losses.png").stat().st_size > 1000
+
+
+def test_resume_is_exact(runs):
+    _, full, part_dir, resumed = runs
+    assert resumed["resumed_from"] == EPOCHS - 1
+    a, b = full["state"], resumed["state"]
+    for name in ("tokenizer", "world_model", "policy", "replay", "key", "mem", "env_steps"):
+        la, lb = jax.tree.leaves(getattr(a, name)), jax.tree.leaves(getattr(b, name))
+        assert len(la) == len(lb)
+        for x, y in zip(la, lb):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
+    assert full["eval_returns"] == resumed["eval_returns"]
+    rows_full = read_metrics(runs[0] / "metrics.jsonl")
+    rows_res = read_metrics(part_dir / "metrics.jsonl")
+    assert len(rows_full) == len(rows_res) == EPOCHS
+    for ra, rb_ in zip(rows_full, rows_res):
+        ka = {k: v for k, v in ra.items() if not k.startswith("time/")}
+        kb = {k: v for k, v in rb_.items() if not k.startswith("time/")}
+        assert ka.keys() == kb.keys()
+        for k in ka:
+            assert ka[k] == pytest.approx(kb[k], rel=1e-6, abs=1e-6, nan_ok=True), k
+
+
+def test_world_model_loss_falls_on_replayed_data(runs, agent):
+    state = runs[1]["state"]
+    wms, key = state.world_model, jax.random.PRNGKey(3)
+    losses = []
+    for _ in range(30):
+        key, k = jax.random.split(key)
+        wms, m = agent.world_model_step(wms, state.tokenizer, state.replay, k)
+        losses.append(float(m["loss"]))
+    assert np.all(np.isfinite(losses))
+    assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
+
+
+def test_attention_map_and_cli_json(runs, agent, tmp_path, capsys):
+    full_dir = runs[0]
+    out = experiment.attention(full_dir, tmp_path / "att.png", states=20, agent=agent)
+    k = agent.config.policy.tokens_per_obs
+    m = np.asarray(out["map"])
+    assert m.shape == (k + 2, k + 2) and out["states"] == 20
+    np.testing.assert_allclose(m.sum(axis=1), 1.0, atol=1e-5)  # rows are attention distributions
+    assert 0.0 <= out["mem_share"] <= 1.0 and out["mem_share"] == pytest.approx(m[0, -1])
+    assert (tmp_path / "att.png").stat().st_size > 1000
+
+
+def test_bad_set_key_gives_a_clear_error(tmp_path, capsys):
+    rc = experiment.main(["train", "--preset", "cpu", "--run-dir", str(tmp_path), "--set", "policy.memmory=masked"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "policy.memmory" in err and "memory" in err
+    rc = experiment.main(["train", "--preset", "cpu", "--run-dir", str(tmp_path), "--set", "policy.memory=off"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "masked" in err
+    # the Table 3.2 ablations are reachable from --set
+    c = experiment.build_config("cpu", "Breakout", ["policy.positional_encoding=false", "policy.epsilon=0",
+                                                    "policy.memory=masked", "policy.obs_mask_ratio=0.5"])
+    assert c.game == "Breakout" and not c.policy.positional_encoding and c.policy.memory == "masked"
+    with pytest.raises(ConfigError):
+        experiment.build_config("cpu", None, ["epochs=-1"])
+    assert json.dumps(experiment.RESUME_IGNORE)
