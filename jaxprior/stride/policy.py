@@ -498,8 +498,11 @@ class StridePolicy:
     def _init_core(self, key: jax.Array) -> dict:
         c = self.config
         k_slots, k_book = jax.random.split(key)
-        # one slot is traced and vmapped over the keys, so compile time does not grow with max_behaviours
-        stacked = jax.vmap(self._init_slot)(jax.random.split(k_slots, c.max_behaviours))
+        # One slot is traced once and mapped over the keys, so compile time does not grow with max_behaviours.
+        # lax.map (a sequential loop), not vmap: vmap batches the orthogonal init's QR factorisations, and two
+        # batched LAPACK calls that XLA's CPU runtime runs concurrently deadlocked its 2-thread pool (gdb:
+        # jax::ParallelBatchMap waiting in sgeqrf), hanging `make train-stride`.
+        stacked = jax.lax.map(self._init_slot, jax.random.split(k_slots, c.max_behaviours))
         slots = {f"slot_{j}": jax.tree.map(lambda x, j=j: x[j], stacked) for j in range(c.max_behaviours)}
         cb = vq.init(
             k_book, c.capacity, c.codeword_dim, metric="cosine", decay=c.ema_decay, eps=c.ema_eps,
