@@ -13,6 +13,7 @@ BENCHMARKS = {
     "ppo_vs_brax": "benchmarks.ppo_vs_brax",
     "excavator_throughput": "benchmarks.excavator_throughput",
     "reward_chapter": "benchmarks.reward_chapter",
+    "dart_components": "benchmarks.dart_components",
 }
 
 
