@@ -41,7 +41,7 @@ train-dart: $(STAMP) ## thesis ch. 3 DART on Atari 100k: tokenizer, world model,
 	$(JP) dart train --preset $(or $(PRESET),cpu) --game $(or $(GAME),Pong) --run-dir runs/dart-$(or $(GAME),Pong) $(ARGS)
 
 train-stride: $(STAMP) ## thesis ch. 4 STRIDE: curriculum + baselines + analyses in runs/stride/ (PRESET=cpu|paper, ORDER=1|2)
-	$(JP) stride train --preset $(or $(PRESET),cpu) --order $(or $(ORDER),1) --run-dir runs/stride $(ARGS)
+	$(JP) stride train --preset $(or $(PRESET),cpu) $(if $(ORDER),--order $(ORDER)) --run-dir runs/stride $(ARGS)
 
 bench: $(STAMP) ## run benchmarks/ (JSON results in benchmarks/results/)
 	$(PY) -m benchmarks.run

@@ -2,7 +2,8 @@
 
 * ``cpu``: two short behaviours (Run, then Walk) of the Order-1 curriculum on the Brax MJX humanoid, all
   three methods, in minutes on 2 CPU cores: 16 worlds, 64-step episodes, tiny networks, a cap of 20 PPO
-  iterations per behaviour. It checks the machinery (growth, frozen slice, analyses), not the figures.
+  iterations per behaviour. It checks the machinery (growth, frozen slice, forgetting, analyses), not the
+  figures: at this budget a behaviour that misses the thresholds is reported at the cap, censored.
 * ``paper``: the eight behaviours of §4.5.1 with Table 4.1 (H = 8, N_env = 512, B = 256, E = 5, lr 1e-4,
   α_D = 1e-5, γ = λ = 0.95, 2500 epochs, d_c = 128, r_min = -1) and Alg. 4.1 sizes (StrideConfig.paper),
   for a GPU. ``--order 2`` (experiment.main) switches to curriculum.ORDER_2.
@@ -22,7 +23,9 @@ def cpu() -> CurriculumConfig:
         max_updates=20,
         min_updates=5,
         success_window=3,
-        style_threshold=0.6,
+        # above log 2 = 0.69, the style reward an untrained (D = 0.5) discriminator pays, so reaching it
+        # means the policy fools a discriminator that has learned something
+        style_threshold=0.75,
         task_threshold=0.3,
         eval_envs=8,
         eval_steps=64,
