@@ -423,3 +423,18 @@ def test_explicit_servo_damping_is_stable_over_arm_poses():
         mj = np.stack(cols, 1)
         worst = max(worst, float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(mj, kv))))) * m.opt.timestep)
     assert 0.05 < worst < 1.0, worst
+
+
+def test_diverged_physics_ends_the_episode_cleanly(env):
+    """A non-finite simulator state ends the episode: zero obs/reward, last finite info, physics_failure=1."""
+    step = jax.jit(env.step)
+    s0 = env.reset(jax.random.PRNGKey(0))
+    s1 = step(s0, jnp.asarray([0.2, 0.5, -0.3, 0.1]))
+    assert float(s1.info["physics_failure"]) == 0.0 and float(s1.terminated) == 0.0
+    data = s1.inner.data
+    bad = s1.replace(inner=s1.inner.replace(data=data.replace(qvel=data.qvel.at[0].set(jnp.nan))))
+    s2 = step(bad, jnp.zeros((4,)))
+    assert float(s2.info["physics_failure"]) == 1.0 and float(s2.terminated) == 1.0
+    assert float(s2.reward) == 0.0 and not np.any(np.asarray(s2.obs))
+    for k in ("bucket_goal_distance", "score", "engine_avg_power_pct"):
+        assert np.isfinite(float(s2.info[k])) and float(s2.info[k]) == float(s1.info[k]), k

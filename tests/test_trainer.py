@@ -26,8 +26,8 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
     cfg_dict = {"ppo": {"num_envs": 8}, "seed": 0}
     full = run_ppo(ppo, run_dir=tmp_path / "full", seed=0, config_dict=cfg_dict, show_progress=False)
     part = run_ppo(ppo, run_dir=tmp_path / "cut", seed=0, config_dict=cfg_dict, show_progress=False,
-                   stop_after_updates=6)
-    assert part["updates"] == 6 and "eval" not in part
+                   stop_after_updates=7)  # not a multiple of updates_per_chunk: the run must stop mid-chunk
+    assert part["updates"] == 7 and "eval" not in part
     # a fresh PPO object, as in a new process
     resumed = run_ppo(make_train(CFG, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=cfg_dict,
                       resume=True, show_progress=False)

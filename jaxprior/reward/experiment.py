@@ -78,20 +78,16 @@ class RewardExperimentConfig:
             raise ValueError(f"RewardExperimentConfig.settings: unknown {bad}; expected a subset of {sorted(SETTINGS)}")
 
 
-_EVAL_FNS: dict = {}
-
-
 def evaluate_policy(ppo, state, key, num_envs: int) -> dict:
     """Deterministic episode per world; Table 2.1 averages and infraction totals at each world's first episode end.
 
-    The jitted evaluation is cached per ``(ppo, num_envs)``, so evaluating several seeds or settings that
-    share one PPO object compiles it once.
+    The jitted evaluation is cached on the PPO object per ``num_envs`` (and freed with it), so evaluating
+    several seeds or settings that share one PPO object compiles it once.
     """
-    fn = _EVAL_FNS.get((id(ppo), num_envs))
-    if fn is None or fn[0] is not ppo:
-        fn = (ppo, _make_eval(ppo, num_envs))
-        _EVAL_FNS[(id(ppo), num_envs)] = fn
-    final = jax.device_get(fn[1](state.params, state.obs_stats, key))
+    cache = ppo.__dict__.setdefault("_reward_eval_fns", {})
+    if num_envs not in cache:
+        cache[num_envs] = _make_eval(ppo, num_envs)
+    final = jax.device_get(cache[num_envs](state.params, state.obs_stats, key))
     result = {k: float(np.mean(final[k])) for k in TABLE_ROWS.values()}
     result["total_infractions"] = float(np.mean(sum(final[f"total_{c}"] for c in COUNTERS)))
     result["final_goal_distance"] = float(np.mean(final["bucket_goal_distance"]))

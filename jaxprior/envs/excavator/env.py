@@ -510,10 +510,12 @@ class ExcavatorEnv:
         info = self._info(inner, inc, rise_self, engine_out, tip, self._features(data, q, tip))
         dist = info["bucket_goal_distance"]
         obs, reward = self._obs(q, qd, tip), self._reward(dist)
-        # Safety net: should the physics ever diverge (see spec.ARMATURE), the episode ends here with
-        # zeroed obs/reward/info and ``physics_failure = 1``, so no NaN reaches a learner or a dataset.
+        # Safety net: should the physics ever diverge (see spec.ARMATURE), the episode ends here with zero
+        # obs and reward, the previous step's info (so distances, averages and scores keep their last
+        # finite values instead of NaN or a misleading 0) and ``physics_failure = 1``.
         ok = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
-        info = {k: jnp.where(ok, v, jnp.zeros_like(v)) for k, v in info.items()}
+        prev = state.info or {}
+        info = {k: jnp.where(ok, v, prev[k] if k in prev else jnp.zeros_like(v)) for k, v in info.items()}
         info["physics_failure"] = (~ok).astype(jnp.float32)
         return EnvState(
             inner=inner,
