@@ -4,6 +4,7 @@ CPU-sized: one compiled population run (6 operators, sessions capped at 400 step
 tests through a module fixture; make_dataset reuses the same compiled shapes.
 """
 
+import json
 import numpy as np
 import jax
 import pytest
@@ -146,3 +147,22 @@ def test_drive_from_commands_writes_session_and_rejects_bad_lines(tmp_path):
         op.parse_commands(["50 0 0 0"])
     with pytest.raises(ValueError, match="at least 48"):
         op.parse_commands(["10 0 0 0 0"])
+
+
+def test_make_dataset_drops_a_diverged_session(tmp_path, monkeypatch, capsys):
+    """A session flagged by the env's physics_failure guard is not written and is reported."""
+    real = op.run_sessions
+
+    def flagged(*args, **kwargs):
+        runs = dict(real(*args, **kwargs))
+        pf = np.zeros_like(np.asarray(runs["physics_failure"]))
+        pf[1, 3] = 1.0
+        runs["physics_failure"] = pf
+        return runs
+
+    monkeypatch.setattr(op, "run_sessions", flagged)
+    data = op.make_dataset(tmp_path / "s", operators=N_OPS, seed=11, max_steps=MAX_STEPS, progress=False)
+    assert "operator_001" not in data.ids and len(data.ids) == N_OPS - 1
+    assert not (tmp_path / "s" / "operator_001.csv").exists()
+    assert json.loads((tmp_path / "s" / "operators.json").read_text())["dropped_physics_failure"] == ["operator_001"]
+    assert "operator_001" in capsys.readouterr().err

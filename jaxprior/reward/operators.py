@@ -66,6 +66,7 @@ import argparse
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any, Mapping, Optional, Sequence
 
@@ -322,11 +323,13 @@ def _operator_step(env, p: OperatorParams, cart, joints, carry: _Carry, t, key, 
     valid = ~carry.done
     length = carry.length + valid.astype(jnp.int32)
     cap = jnp.minimum(p.patience_steps, max_steps)
-    finished = ((state.terminated > 0) & (length >= ds.MIN_STEPS)) | (length >= cap)
+    # a diverged simulation (the env's physics_failure guard) ends the session; make_dataset drops it
+    failed = state.info["physics_failure"] > 0 if "physics_failure" in state.info else jnp.zeros((), bool)
+    finished = ((state.terminated > 0) & (length >= ds.MIN_STEPS)) | (length >= cap) | failed
     new = _Carry(state, qbuf, phase, noise, pause, carry.done | finished, length)
     rec = dict(state.info)
     rec["action"] = action
-    rec["q"] = env.joint_angles(state)
+    rec["q"] = jnp.where(failed, q_now, env.joint_angles(state))
     rec["phase"] = phase.astype(jnp.float32)
     rec["valid"] = valid
     return new, rec
@@ -469,6 +472,9 @@ def make_dataset(
     ``out_dir/index.csv`` (:func:`dataset.write_index`) and ``out_dir/operators.json`` (each
     operator's parameters, for analysis; not a CSV so the loader ignores it), then reloads the
     directory with :func:`dataset.load_dataset`, which re-checks every file against the index.
+    A session whose simulation diverged (the env's ``physics_failure`` guard; 1 of 200 operators of seed 1
+    before the guard existed) is not written: it is listed under ``dropped_physics_failure`` in
+    ``operators.json`` and reported on stderr.
     """
     from jaxprior.core.logging import progress as progress_bar
 
@@ -488,14 +494,22 @@ def make_dataset(
         bar.close()
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
+    dropped = []
     for i in range(operators):
         sid = f"operator_{i:03d}"
+        if "physics_failure" in runs and np.any(runs["physics_failure"][i, : int(runs["length"][i])] > 0):
+            dropped.append(sid)  # the simulation diverged: no trustworthy session to write
+            continue
         cols = session_columns(runs, i)
         ds.write_session(out_dir, sid, cols)
         rows.append(ds.summarize(sid, cols))
     ds.write_index(out_dir, rows)
     with open(out_dir / "operators.json", "w", encoding="utf-8") as f:
-        json.dump({"seed": seed, "max_steps": int(max_steps), "params": params.as_dict()}, f, indent=1)
+        json.dump({"seed": seed, "max_steps": int(max_steps), "params": params.as_dict(),
+                   "dropped_physics_failure": dropped}, f, indent=1)
+    if dropped:
+        print(f"make_dataset: dropped {len(dropped)} of {operators} sessions whose simulation diverged "
+              f"(physics_failure): {', '.join(dropped)}", file=sys.stderr)
     return ds.load_dataset(out_dir)
 
 
