@@ -86,6 +86,7 @@ __all__ = [
     "AtariBatch",
     "AtariEnv",
     "AtariState",
+    "HostBatchEnv",
     "Trajectory",
     "rom_path",
     "resize_bilinear",
@@ -180,7 +181,7 @@ def _key_words(key: jax.Array) -> jax.Array:
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
     if key.dtype != jnp.uint32:
-        raise TypeError(f"AtariEnv: expected a PRNG key (typed, or raw uint32 words), got dtype {key.dtype}")
+        raise TypeError(f"expected a PRNG key (typed, or raw uint32 words), got dtype {key.dtype}")
     return key.reshape(-1)
 
 
@@ -491,7 +492,123 @@ class Trajectory:
 _TRAJ_INFO = ("lives", "game_over", "episode_return", "episode_length")
 
 
-class AtariEnv:
+class HostBatchEnv:
+    """The JAX side of a host batch of environments (Atari here, Crafter in :mod:`jaxprior.envs.crafter`).
+
+    A subclass sets ``batch`` (the host batch: ``reset(seed)``, ``step(actions)``, ``current_info()``,
+    ``tick``, ``num_envs``), ``num_envs``, ``_result`` (the fixed result shapes of one callback) and the class
+    attributes below; it gets ``reset``/``step`` through one ordered ``io_callback`` each and the compiled
+    ``collect`` scan.
+    """
+
+    _state_cls: type = None  # the flax dataclass built from one callback result
+    _traj_info: tuple = ()  # info keys recorded in a collected Trajectory
+    _hosts: str = "environments"  # what lives on the host, for error messages
+
+    # ---------------------------------------------------------------- host callbacks
+
+    def _host_reset(self, words: np.ndarray) -> dict:
+        b = self.batch
+        obs = b.reset(seed=_words_to_seed(words))
+        n = b.num_envs
+        info = b.current_info()
+        info["final_obs"] = obs
+        return {
+            "obs": obs,
+            "reward": np.zeros((n,), np.float32),
+            "terminated": np.zeros((n,), np.bool_),
+            "truncated": np.zeros((n,), np.bool_),
+            "info": info,
+            "tick": np.int32(b.tick),
+        }
+
+    def _host_step(self, tick: np.ndarray, actions: np.ndarray) -> dict:
+        b = self.batch
+        if int(tick) != b.tick:
+            raise RuntimeError(
+                f"{type(self).__name__}.step: stale state (tick {int(tick)}, the host batch is at tick {b.tick}). "
+                f"The {self._hosts} live on the host and advance on every call: pass the state returned by the "
+                "latest reset/step; a state cannot be stepped twice, replayed or vmapped"
+            )
+        obs, reward, terminated, truncated, info = b.step(actions)
+        return {
+            "obs": obs,
+            "reward": reward,
+            "terminated": terminated,
+            "truncated": truncated,
+            "info": info,
+            "tick": np.int32(b.tick),
+        }
+
+    # ---------------------------------------------------------------- JAX API
+
+    def reset(self, key: jax.Array):
+        """Start new episodes everywhere, seeded from ``key``; traceable (one ordered host callback)."""
+        out = io_callback(self._host_reset, self._result, _key_words(key), ordered=True)
+        return self._state_cls(**out)
+
+    def step(self, state, actions: jax.Array):
+        """Step the batch with ``actions`` ``(N,)`` int (indices into the action set); traceable."""
+        name = type(self).__name__
+        actions = jnp.asarray(actions)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"{name}.step: actions must have shape ({self.num_envs},), got {actions.shape}")
+        if not jnp.issubdtype(actions.dtype, jnp.integer):
+            raise TypeError(f"{name}.step: actions must be integers, got dtype {actions.dtype}")
+        out = io_callback(self._host_step, self._result, state.tick, actions.astype(jnp.int32), ordered=True)
+        return self._state_cls(**out)
+
+    def _make_collect(self, policy_fn: Callable, steps: int) -> Callable:
+        def run(params, key, state):
+            def body(carry, _):
+                st, k = carry
+                k, k_act = jax.random.split(k)
+                action = jnp.asarray(policy_fn(params, st.obs, k_act)).astype(jnp.int32)
+                nxt = self.step(st, action)
+                rec = Trajectory(
+                    obs=st.obs,
+                    action=action,
+                    reward=nxt.reward,
+                    terminated=nxt.terminated,
+                    truncated=nxt.truncated,
+                    info={name: nxt.info[name] for name in self._traj_info},
+                )
+                return (nxt, k), rec
+
+            (final, _), traj = jax.lax.scan(body, (state, key), None, length=steps)
+            return final, traj
+
+        return jax.jit(run)
+
+    def collect(
+        self,
+        policy_fn: Callable[[Any, jax.Array, jax.Array], jax.Array],
+        params: Any,
+        key: jax.Array,
+        steps: int,
+        state=None,
+    ) -> tuple[Any, Trajectory]:
+        """Run ``steps`` batched steps as one compiled ``lax.scan``; returns ``(final_state, trajectory)``.
+
+        ``policy_fn(params, obs, key) -> actions`` maps ``(N, S, S, 3)`` uint8 observations to ``(N,)``
+        integer actions and must be traceable. With ``state=None`` the batch is first reset:
+        ``k_reset, key = jax.random.split(key)`` and ``state = reset(k_reset)``; pass the returned
+        ``final_state`` back to continue the same episodes (e.g. IRIS' 200 steps per epoch). Each step
+        splits ``key, k_act = jax.random.split(key)`` and calls ``policy_fn(params, obs, k_act)``.
+        The compiled scan is cached per ``(policy_fn, steps)``.
+        """
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+            raise ValueError(f"{type(self).__name__}.collect: steps must be a positive int, got {steps!r}")
+        if state is None:
+            k_reset, key = jax.random.split(key)
+            state = self.reset(k_reset)
+        fn = self._collect_fns.get((policy_fn, steps))
+        if fn is None:
+            fn = self._collect_fns[(policy_fn, steps)] = self._make_collect(policy_fn, steps)
+        return fn(params, key, state)
+
+
+class AtariEnv(HostBatchEnv):
     """JAX interface to an :class:`AtariBatch`: ``reset(key)`` / ``step(state, actions)`` usable in ``jit``.
 
     Every call is one ``io_callback(ordered=True)`` for the whole batch, with fixed result shapes; the
@@ -503,6 +620,10 @@ class AtariEnv:
     """
 
     discrete = True
+
+    _state_cls = AtariState
+    _traj_info = _TRAJ_INFO
+    _hosts = "emulators"
 
     def __init__(self, config: AtariConfig | None = None, *, batch: AtariBatch | None = None):
         if batch is None:
@@ -527,104 +648,3 @@ class AtariEnv:
             "tick": jax.ShapeDtypeStruct((), np.int32),
         }
         self._collect_fns: dict[tuple[Callable, int], Callable] = {}
-
-    # ---------------------------------------------------------------- host callbacks
-
-    def _host_reset(self, words: np.ndarray) -> dict:
-        b = self.batch
-        obs = b.reset(seed=_words_to_seed(words))
-        n = b.num_envs
-        info = b.current_info()
-        info["final_obs"] = obs
-        return {
-            "obs": obs,
-            "reward": np.zeros((n,), np.float32),
-            "terminated": np.zeros((n,), np.bool_),
-            "truncated": np.zeros((n,), np.bool_),
-            "info": info,
-            "tick": np.int32(b.tick),
-        }
-
-    def _host_step(self, tick: np.ndarray, actions: np.ndarray) -> dict:
-        b = self.batch
-        if int(tick) != b.tick:
-            raise RuntimeError(
-                f"AtariEnv.step: stale state (tick {int(tick)}, the host batch is at tick {b.tick}). The "
-                "emulators live on the host and advance on every call: pass the state returned by the "
-                "latest reset/step; a state cannot be stepped twice, replayed or vmapped"
-            )
-        obs, reward, terminated, truncated, info = b.step(actions)
-        return {
-            "obs": obs,
-            "reward": reward,
-            "terminated": terminated,
-            "truncated": truncated,
-            "info": info,
-            "tick": np.int32(b.tick),
-        }
-
-    # ---------------------------------------------------------------- JAX API
-
-    def reset(self, key: jax.Array) -> AtariState:
-        """Reset every game, seeded from ``key``; traceable (one ordered host callback)."""
-        out = io_callback(self._host_reset, self._result, _key_words(key), ordered=True)
-        return AtariState(**out)
-
-    def step(self, state: AtariState, actions: jax.Array) -> AtariState:
-        """Step the batch with ``actions`` ``(N,)`` int (indices into the action set); traceable."""
-        actions = jnp.asarray(actions)
-        if actions.shape != (self.num_envs,):
-            raise ValueError(f"AtariEnv.step: actions must have shape ({self.num_envs},), got {actions.shape}")
-        if not jnp.issubdtype(actions.dtype, jnp.integer):
-            raise TypeError(f"AtariEnv.step: actions must be integers, got dtype {actions.dtype}")
-        out = io_callback(self._host_step, self._result, state.tick, actions.astype(jnp.int32), ordered=True)
-        return AtariState(**out)
-
-    def _make_collect(self, policy_fn: Callable, steps: int) -> Callable:
-        def run(params, key, state):
-            def body(carry, _):
-                st, k = carry
-                k, k_act = jax.random.split(k)
-                action = jnp.asarray(policy_fn(params, st.obs, k_act)).astype(jnp.int32)
-                nxt = self.step(st, action)
-                rec = Trajectory(
-                    obs=st.obs,
-                    action=action,
-                    reward=nxt.reward,
-                    terminated=nxt.terminated,
-                    truncated=nxt.truncated,
-                    info={name: nxt.info[name] for name in _TRAJ_INFO},
-                )
-                return (nxt, k), rec
-
-            (final, _), traj = jax.lax.scan(body, (state, key), None, length=steps)
-            return final, traj
-
-        return jax.jit(run)
-
-    def collect(
-        self,
-        policy_fn: Callable[[Any, jax.Array, jax.Array], jax.Array],
-        params: Any,
-        key: jax.Array,
-        steps: int,
-        state: AtariState | None = None,
-    ) -> tuple[AtariState, Trajectory]:
-        """Run ``steps`` batched steps as one compiled ``lax.scan``; returns ``(final_state, trajectory)``.
-
-        ``policy_fn(params, obs, key) -> actions`` maps ``(N, S, S, 3)`` uint8 observations to ``(N,)``
-        integer actions and must be traceable. With ``state=None`` the batch is first reset:
-        ``k_reset, key = jax.random.split(key)`` and ``state = reset(k_reset)``; pass the returned
-        ``final_state`` back to continue the same episodes (e.g. IRIS' 200 steps per epoch). Each step
-        splits ``key, k_act = jax.random.split(key)`` and calls ``policy_fn(params, obs, k_act)``.
-        The compiled scan is cached per ``(policy_fn, steps)``.
-        """
-        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
-            raise ValueError(f"AtariEnv.collect: steps must be a positive int, got {steps!r}")
-        if state is None:
-            k_reset, key = jax.random.split(key)
-            state = self.reset(k_reset)
-        fn = self._collect_fns.get((policy_fn, steps))
-        if fn is None:
-            fn = self._collect_fns[(policy_fn, steps)] = self._make_collect(policy_fn, steps)
-        return fn(params, key, state)

@@ -68,10 +68,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from jax.experimental import io_callback
 
 from jaxprior.config import ConfigError, field, to_dict, validate
-from jaxprior.envs.atari import Trajectory
+from jaxprior.envs.atari import HostBatchEnv, Trajectory, _key_words, _words_to_seed
 
 __all__ = [
     "ACHIEVEMENTS",
@@ -151,21 +150,6 @@ class CrafterConfig:
 def env_seed(seed: int, index: int) -> int:
     """The 31-bit ``crafter.Env`` seed of env ``index`` in a batch seeded with ``seed``."""
     return int(np.random.SeedSequence(int(seed), spawn_key=(int(index),)).generate_state(1)[0] >> 1)
-
-
-def _key_words(key: jax.Array) -> jax.Array:
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    if key.dtype != jnp.uint32:
-        raise TypeError(f"CrafterEnv: expected a PRNG key (typed, or raw uint32 words), got dtype {key.dtype}")
-    return key.reshape(-1)
-
-
-def _words_to_seed(words: np.ndarray) -> int:
-    seed = 0
-    for w in np.asarray(words, np.uint32).reshape(-1):
-        seed = (seed << 32) | int(w)
-    return seed
 
 
 def key_to_seed(key: jax.Array) -> int:
@@ -373,7 +357,7 @@ class CrafterState:
     tick: jax.Array
 
 
-class CrafterEnv:
+class CrafterEnv(HostBatchEnv):
     """JAX interface to a :class:`CrafterBatch`: ``reset(key)`` / ``step(state, actions)`` usable in ``jit``.
 
     Same API as :class:`~jaxprior.envs.atari.AtariEnv`: every call is one ``io_callback(ordered=True)``
@@ -384,6 +368,10 @@ class CrafterEnv:
     """
 
     discrete = True
+
+    _state_cls = CrafterState
+    _traj_info = _TRAJ_INFO
+    _hosts = "worlds"
 
     def __init__(self, config: CrafterConfig | None = None, *, batch: CrafterBatch | None = None):
         if batch is None:
@@ -407,100 +395,6 @@ class CrafterEnv:
             "tick": jax.ShapeDtypeStruct((), np.int32),
         }
         self._collect_fns: dict[tuple[Callable, int], Callable] = {}
-
-    def _host_reset(self, words: np.ndarray) -> dict:
-        b = self.batch
-        obs = b.reset(seed=_words_to_seed(words))
-        n = b.num_envs
-        info = b.current_info()
-        info["final_obs"] = obs
-        return {
-            "obs": obs,
-            "reward": np.zeros((n,), np.float32),
-            "terminated": np.zeros((n,), np.bool_),
-            "truncated": np.zeros((n,), np.bool_),
-            "info": info,
-            "tick": np.int32(b.tick),
-        }
-
-    def _host_step(self, tick: np.ndarray, actions: np.ndarray) -> dict:
-        b = self.batch
-        if int(tick) != b.tick:
-            raise RuntimeError(
-                f"CrafterEnv.step: stale state (tick {int(tick)}, the host batch is at tick {b.tick}). The "
-                "worlds live on the host and advance on every call: pass the state returned by the latest "
-                "reset/step; a state cannot be stepped twice, replayed or vmapped"
-            )
-        obs, reward, terminated, truncated, info = b.step(actions)
-        return {
-            "obs": obs,
-            "reward": reward,
-            "terminated": terminated,
-            "truncated": truncated,
-            "info": info,
-            "tick": np.int32(b.tick),
-        }
-
-    def reset(self, key: jax.Array) -> CrafterState:
-        """Start new episodes everywhere, seeded from ``key``; traceable (one ordered host callback)."""
-        out = io_callback(self._host_reset, self._result, _key_words(key), ordered=True)
-        return CrafterState(**out)
-
-    def step(self, state: CrafterState, actions: jax.Array) -> CrafterState:
-        """Step the batch with ``actions`` ``(N,)`` int (ids into :data:`ACTIONS`); traceable."""
-        actions = jnp.asarray(actions)
-        if actions.shape != (self.num_envs,):
-            raise ValueError(f"CrafterEnv.step: actions must have shape ({self.num_envs},), got {actions.shape}")
-        if not jnp.issubdtype(actions.dtype, jnp.integer):
-            raise TypeError(f"CrafterEnv.step: actions must be integers, got dtype {actions.dtype}")
-        out = io_callback(self._host_step, self._result, state.tick, actions.astype(jnp.int32), ordered=True)
-        return CrafterState(**out)
-
-    def _make_collect(self, policy_fn: Callable, steps: int) -> Callable:
-        def run(params, key, state):
-            def body(carry, _):
-                st, k = carry
-                k, k_act = jax.random.split(k)
-                action = jnp.asarray(policy_fn(params, st.obs, k_act)).astype(jnp.int32)
-                nxt = self.step(st, action)
-                rec = Trajectory(
-                    obs=st.obs,
-                    action=action,
-                    reward=nxt.reward,
-                    terminated=nxt.terminated,
-                    truncated=nxt.truncated,
-                    info={name: nxt.info[name] for name in _TRAJ_INFO},
-                )
-                return (nxt, k), rec
-
-            (final, _), traj = jax.lax.scan(body, (state, key), None, length=steps)
-            return final, traj
-
-        return jax.jit(run)
-
-    def collect(
-        self,
-        policy_fn: Callable[[Any, jax.Array, jax.Array], jax.Array],
-        params: Any,
-        key: jax.Array,
-        steps: int,
-        state: CrafterState | None = None,
-    ) -> tuple[CrafterState, Trajectory]:
-        """Run ``steps`` batched steps as one compiled ``lax.scan``; returns ``(final_state, trajectory)``.
-
-        Same contract as :meth:`AtariEnv.collect`: ``policy_fn(params, obs, key) -> (N,)`` int actions,
-        traceable; with ``state=None`` the batch is first reset from ``k_reset, key = split(key)``; each
-        step splits ``key, k_act = split(key)``. The compiled scan is cached per ``(policy_fn, steps)``.
-        """
-        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
-            raise ValueError(f"CrafterEnv.collect: steps must be a positive int, got {steps!r}")
-        if state is None:
-            k_reset, key = jax.random.split(key)
-            state = self.reset(k_reset)
-        fn = self._collect_fns.get((policy_fn, steps))
-        if fn is None:
-            fn = self._collect_fns[(policy_fn, steps)] = self._make_collect(policy_fn, steps)
-        return fn(params, key, state)
 
 
 # --------------------------------------------------------------------------------------------------
