@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 export PYTHONUNBUFFERED := 1
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test test-fast demo train-ppo train-reward train-dart train-stride bench clean
+.PHONY: help setup test test-fast demo train-ppo train-reward train-dart train-stride train-stride-adapt bench clean
 
 help: ## show this help
 	@echo "jaxprior — make targets (each one sets up .venv first if needed):"
@@ -42,6 +42,9 @@ train-dart: $(STAMP) ## thesis ch. 3 DART on Atari 100k: tokenizer, world model,
 
 train-stride: $(STAMP) ## thesis ch. 4 STRIDE: curriculum + baselines + analyses in runs/stride/ (PRESET=cpu|paper, ORDER=1|2)
 	$(JP) stride train --preset $(or $(PRESET),cpu) $(if $(ORDER),--order $(ORDER)) --run-dir runs/stride $(ARGS)
+
+train-stride-adapt: $(STAMP) ## thesis Table 4.2: Aim + Run base adapted to Aim + Crouch / Aim + Walk in runs/stride_adapt/ (PRESET=cpu|paper)
+	$(JP) stride adapt --preset $(or $(PRESET),cpu) --run-dir runs/stride_adapt $(ARGS)
 
 bench: $(STAMP) ## run benchmarks/ (JSON results in benchmarks/results/)
 	$(PY) -m benchmarks.run

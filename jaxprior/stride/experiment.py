@@ -4,6 +4,9 @@ after ``stride`` and returns an exit status.
 * ``train --preset cpu|paper --run-dir DIR [--order 1|2] [--resume] [--set key=value ...]``: the curriculum of
   :func:`jaxprior.stride.curriculum.run_experiment` (every method of the preset, then Fig. 4.5 speed-up,
   forgetting table, Fig. 4.6 reuse matrix, skill trace, codeword usage) into DIR.
+* ``adapt --preset cpu|paper --run-dir DIR [--base B] [--targets T ...] [--resume] [--set key=value ...]``: the
+  base-policy adaptation of Table 4.2 / Fig. 4.4 (:mod:`jaxprior.stride.adaptation`): Aim + Run, then
+  Aim + Crouch and Aim + Walk from it, for every method of the preset; ``table42.csv`` and curves in DIR.
 * ``surgery CHECKPOINT --out NEW [--disable CODE]... [--rename CODE NAME]... [--swap A B]...``: codeword
   surgery (:mod:`jaxprior.stride.surgery`) on a ``policy/`` checkpoint, written to NEW.
 * ``trace CHECKPOINT --behaviour B --out FILE.csv|FILE.png``: roll the checkpoint's policy for behaviour B
@@ -56,6 +59,36 @@ def _train(argv) -> int:
             return 2
     for r in s["speedup"]:
         print("  " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
+    return 0
+
+
+def _adapt(argv) -> int:
+    import experiments.stride as presets
+    from jaxprior import config as cfglib
+    from jaxprior.stride import adaptation as A
+
+    p = argparse.ArgumentParser(prog="jaxprior stride adapt", description="Table 4.2: adapt an Aim + Run base policy")
+    p.add_argument("--preset", default="cpu", choices=sorted(presets.PRESETS))
+    p.add_argument("--run-dir", default="runs/stride_adapt")
+    p.add_argument("--base", default=A.BASE)
+    p.add_argument("--targets", nargs="+", default=list(A.TARGETS))
+    p.add_argument("--resume", action="store_true", help="continue a run in --run-dir")
+    p.add_argument("--set", action="append", default=[], metavar="key=value", help="config override (repeatable)")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    try:
+        cfg = cfglib.override(presets.PRESETS[a.preset](), a.set)
+        cfg = A.adaptation_config(cfg, a.base, a.targets)
+    except (cfglib.ConfigError, ValueError) as err:
+        print(f"jaxprior stride adapt: {err}", file=sys.stderr)
+        return 2
+    s = A.run_adaptation(cfg, a.run_dir, base=a.base, targets=a.targets, resume=a.resume, show_progress=not a.no_progress)
+    print(f"stride adapt: task {s['task']}, {len(s['methods'])} methods in {s['wall_s']:.0f} s; outputs in {a.run_dir}")
+    print(A.format_table(s["rows"]))
+    bad = [t for t, f in s["frozen_check"].items() if not (f and f["ok"])]
+    if bad:
+        print(f"  FROZEN CHECK FAILED for {bad}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -145,7 +178,7 @@ def _trace(argv) -> int:
     return 0
 
 
-VERBS = {"train": _train, "surgery": _surgery, "trace": _trace}
+VERBS = {"train": _train, "adapt": _adapt, "surgery": _surgery, "trace": _trace}
 
 
 def main(argv=None) -> int:
