@@ -5,6 +5,9 @@
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
   PPO with a 2-layer ELU MLP, lr 3e-4, 280-step episodes; 5 seeds; GPU-sized world count and budget.
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; our PPO shares one Adam, so 3e-4.)
+  Staggered episode starts (``ppo.stagger_starts``) keep 4096 worlds from resetting together, which made
+  the cpu preset's Fig. 2.12 curves saw-tooth; ``--set ppo.stagger_starts=true`` turns it on for ``cpu``
+  (off there so its committed figures in docs/results/ch2_cpu.md stay reproducible).
 """
 
 from jaxprior.core.ppo import PPOConfig
@@ -35,7 +38,8 @@ def paper() -> RewardExperimentConfig:
         eval_envs=256,
         ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=20_000_000, episode_length=280,
                       num_minibatches=32, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
-                      policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=10),
+                      policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=10,
+                      stagger_starts=True),
     )
 
 

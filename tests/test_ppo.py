@@ -151,3 +151,28 @@ def test_trainable_mask_freezes_leaves_bit_identically_and_post_update_runs():
     assert any(moved)
     assert float(s1.params["count"]) == 5.0
     np.testing.assert_array_equal(np.asarray(m["net/count"]), [1, 2, 3, 4, 5])
+
+
+def test_stagger_starts_spreads_time_limit_resets():
+    from jaxprior.envs.base import vec_step
+
+    def first_reset_steps(stagger):
+        cfg = PPOConfig(num_envs=64, rollout_length=4, num_minibatches=4, episode_length=20, stagger_starts=stagger)
+        ppo = make_train(cfg, PointEnv())
+        state = jax.jit(ppo.init)(jax.random.PRNGKey(0))
+        w, first = state.worlds, np.full(64, -1)
+        step = jax.jit(lambda w: vec_step(ppo.env, w, jnp.zeros((64, 2)), episode_length=20))
+        for t in range(20):
+            w, so = step(w)
+            done = np.asarray(so.done) > 0
+            first[(first < 0) & done] = t
+        return np.asarray(state.worlds.steps), first, state
+
+    s0, f0, a = first_reset_steps(False)
+    s1, f1, b = first_reset_steps(True)
+    assert (s0 == 0).all() and (f0 == 19).all()  # every world resets at the same step
+    assert s1.min() >= 0 and s1.max() < 20 and len(np.unique(s1)) > 10
+    np.testing.assert_array_equal(f1, 19 - s1)  # the first episode is shortened by its random start
+    # the switch changes nothing else: same params and env states
+    for x, y in zip(jax.tree.leaves((a.params, a.worlds.env)), jax.tree.leaves((b.params, b.worlds.env))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -48,6 +48,10 @@ class PPOConfig:
         200_000, doc="Env steps of the whole run; iterations = total_env_steps // (num_envs * rollout_length).", low=1
     )
     episode_length: int = field(1000, doc="Time limit in env steps; hitting it truncates (bootstrapped) the episode.", low=1)
+    stagger_starts: bool = field(
+        False, doc="Start each world's first episode at a random step count in [0, episode_length), so that time-limit "
+        "resets spread over the run instead of all worlds resetting together (a saw-tooth in the training curves); "
+        "only the first episode of each world is shortened (as legged_gym's random initial episode counters).")
     num_minibatches: int = field(8, doc="Minibatches per epoch; num_envs * rollout_length must divide by it.", low=1)
     update_epochs: int = field(4, doc="Passes over each rollout batch.", low=1)
     learning_rate: float = field(3e-4, doc="Adam step size.", low=0.0)
@@ -186,6 +190,9 @@ class PPO:
         k_net, k_env, k_hooks, k_carry, k_run = jax.random.split(key, 5)
         params = self.network.init(k_net, self.env.observation_size)
         worlds = vec_reset(self.env, k_env, c.num_envs)
+        if c.stagger_starts:  # a key of its own, so the other streams do not change with the switch
+            start = jax.random.randint(jax.random.fold_in(k_env, 1), (c.num_envs,), 0, c.episode_length, jnp.int32)
+            worlds = worlds.replace(steps=start)
         hk = jax.random.split(k_hooks, max(1, len(self.hooks)))
         hc = jax.random.split(k_carry, max(1, len(self.hooks)))
         return TrainState(
