@@ -12,6 +12,9 @@ Times the real functions of :class:`jaxprior.dart.agent.DartAgent` at the sizes 
   share of the device's peak (``--peak-tflops``; default: the H100 SXM dense TF32 peak, 494.7 TFLOP/s,
   which is what JAX's default float32 matmul precision runs on; on other devices pass the figure). The timed
   world-model step also encodes its 64 x 20 frames with the tokenizer, so the share understates the GPT alone.
+* per step kind, XLA's own cost analysis of the compiled step (``Compiled.cost_analysis()``: FLOPs and bytes
+  accessed) and from it the achieved TFLOP/s, GB/s and arithmetic intensity (FLOP/byte): whether a step is
+  compute- or memory-bound, i.e. where the time goes inside each part.
 
 Projection of one run (one game, one seed) from the measured step times and the schedule:
 ``collect_epochs * collect_s + sum_c (epochs - start_c) * steps_c * step_s_c`` (evaluation excluded), with
@@ -45,6 +48,23 @@ def _time(fn, state, steps: int):
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t)
     return first, statistics.median(times), state, jax.device_get(m)
+
+
+def _compile(jitted, *args):
+    """AOT-compile ``jitted`` for ``args``: (compiled, compile seconds, XLA cost analysis of one call: FLOPs and
+    bytes accessed, {} if the backend reports none). The timed calls then reuse this executable."""
+    t = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    try:
+        cost = compiled.cost_analysis()
+    except Exception as err:  # best effort: not every backend/version implements it
+        return compiled, compile_s, {"error": f"{type(err).__name__}: {err}"}
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else {}
+    cost = dict(cost or {})
+    return compiled, compile_s, {"flops": float(cost.get("flops", float("nan"))),
+                                 "bytes_accessed": float(cost.get("bytes accessed", float("nan")))}
 
 
 def run(argv=None) -> dict:
@@ -84,22 +104,30 @@ def run(argv=None) -> dict:
     keys = iter(jax.random.split(jax.random.PRNGKey(1), 3 * (args.steps + 1)))
     replay = state.replay
 
-    def tok_fn(s):
-        return agent.tokenizer_step(s, replay, next(keys))
-
-    def wm_fn(s):
-        return agent.world_model_step(s, state.tokenizer, replay, next(keys))
-
-    def ac_fn(s):
-        return agent.actor_critic_step(s, state.world_model.params, state.tokenizer, replay, next(keys))
-
+    k0 = jax.random.PRNGKey(2)
+    specs = (
+        ("tokenizer", agent.tokenizer_step, state.tokenizer, lambda s: (s, replay)),
+        ("world_model", agent.world_model_step, state.world_model, lambda s: (s, state.tokenizer, replay)),
+        ("actor_critic", agent.actor_critic_step, state.policy,
+         lambda s: (s, state.world_model.params, state.tokenizer, replay)),
+    )
     parts = {}
-    for name, fn, init in (("tokenizer", tok_fn, state.tokenizer), ("world_model", wm_fn, state.world_model),
-                           ("actor_critic", ac_fn, state.policy)):
+    for name, jitted, init, args_of in specs:
+        compiled, compile_s, xc = _compile(jitted, *args_of(init), k0)
+
+        def fn(s, compiled=compiled, args_of=args_of):
+            return compiled(*args_of(s), next(keys))
+
         first, step_s, _, m = _time(fn, init, args.steps)
-        parts[name] = {"compile_and_first_s": first, "step_s": step_s, "steps_per_s": 1.0 / step_s,
+        parts[name] = {"compile_s": compile_s, "first_call_s": first, "step_s": step_s, "steps_per_s": 1.0 / step_s,
                        "finite": bool(all(np.isfinite(np.asarray(v)).all() for v in jax.tree.leaves(m)))}
-        print(f"{name}: {1.0 / step_s:.2f} steps/s (first call {first:.1f} s)", flush=True)
+        if "flops" in xc:
+            xc["achieved_tflops"] = xc["flops"] / step_s / 1e12
+            xc["achieved_gbytes_per_s"] = xc["bytes_accessed"] / step_s / 1e9
+            xc["flop_per_byte"] = xc["flops"] / xc["bytes_accessed"] if xc["bytes_accessed"] > 0 else float("nan")
+            xc["share_of_peak"] = xc["achieved_tflops"] / args.peak_tflops
+        parts[name]["xla_cost"] = xc
+        print(f"{name}: {1.0 / step_s:.2f} steps/s (compile {compile_s:.1f} s); XLA cost {xc}", flush=True)
     figures["steps"] = parts
     flops = wm.train_step_flops(cfg.world_model)
     total_flops = float(flops.get("train", flops.get("total", 0.0))) if isinstance(flops, dict) else float(flops)
