@@ -14,6 +14,7 @@ BENCHMARKS = {
     "excavator_throughput": "benchmarks.excavator_throughput",
     "reward_chapter": "benchmarks.reward_chapter",
     "dart_components": "benchmarks.dart_components",
+    "stride_humanoid": "benchmarks.stride_humanoid",
 }
 
 
