@@ -1,9 +1,35 @@
 """Presets for thesis chapter 4 (``jaxprior stride train --preset NAME``, ``make train-stride``).
 
 * ``cpu``: two short behaviours (Run, then Walk) of the Order-1 curriculum on the Brax MJX humanoid, all
-  three methods, in minutes on 2 CPU cores: 16 worlds, 64-step episodes, tiny networks, a cap of 20 PPO
-  iterations per behaviour. It checks the machinery (growth, frozen slice, forgetting, analyses), not the
-  figures: at this budget a behaviour that misses the thresholds is reported at the cap, censored.
+  three methods, in about ten minutes on 2 CPU cores: 16 worlds, 64-step episodes, tiny networks, a cap
+  of 150 PPO iterations per behaviour. What it measures is *balance*, not style: a behaviour succeeds
+  once the trailing 5-iteration mean of PPO's ``episode_length`` (each world's last finished episode)
+  is at least 0.9 × 64 steps, from iteration 10 on (``survival_threshold`` in
+  :func:`jaxprior.stride.curriculum.success_step`). Style and task rewards are recorded and reported,
+  but not required, because at this budget neither moves (calibration below). A behaviour that misses
+  the criterion is reported at the cap, censored.
+
+  Calibration (one run of this preset with the thresholds off and a cap of 150, seed 0, 2-core CPU):
+
+  - *Style reward* (``amp/style_reward``, BCE ``softplus(l)``) over iterations 1-5 averages 5.1 (Run,
+    STRIDE and MLP) and 1.3 (Walk, STRIDE): these are rewards of an untrained discriminator whose
+    logits on agent windows are huge (|l| ≈ 15-40: agent features lie far outside the reference
+    statistics that normalise D's input, whose std is floored at 1e-2), so ``softplus`` of a random
+    sign pays far above log 2. That is why the old criterion (style ≥ 0.75 over 3 iterations from
+    iteration 5) passed at once. By iteration 20 D's accuracy is 0.81-1.00 and from then on the
+    trailing-5 style reward of all six runs stays ≤ 0.034 up to iteration 150 (D accuracy → 1.0): no
+    policy fools a trained D at this scale, so any style threshold that means "looks like the
+    reference" (the untrained policy's equilibrium value would be log 2 ≈ 0.69) is reached by none.
+  - *Task reward* (heading, ``exp(-0.25 (v* - d*·v)²)``, v* ~ U[0.5, 2] m/s): standing still pays
+    E[exp(-0.25 v*²)] = 0.669 per step, so the old threshold 0.3 needs no progress. Per-run means over
+    150 iterations are 0.649-0.661, i.e. stand-still level; trailing-5 means peak at 0.72-0.76 only as
+    noise. A threshold with real goal-directed progress (0.70, ≈ 0.1 m/s along d*) is not met
+    reproducibly either.
+  - *Episode length* does move: from ≈ 22 steps (iterations 1-5: the humanoid falls) to ≈ 64 (it
+    stays up). Trailing-5 mean ≥ 0.9 × 64 first at iteration 54 (STRIDE, Run), 45 (MLP, Run), 25
+    (STRIDE, Walk after Run), 53 (MLP from scratch, Walk) and 10 = the first allowed (fine-tuned MLP,
+    Walk: it keeps the Run policy's balance): differences the criterion can measure. One seed; the
+    gaps between these numbers have not been checked against seed-to-seed spread.
 * ``paper``: the eight behaviours of §4.5.1 with Table 4.1 (H = 8, N_env = 512, B = 256, E = 5, lr 1e-4,
   α_D = 1e-5, γ = λ = 0.95, 2500 epochs, d_c = 128, r_min = -1) and Alg. 4.1 sizes (StrideConfig.paper),
   for a GPU. ``--order 2`` (experiment.main) switches to curriculum.ORDER_2.
@@ -20,13 +46,13 @@ def cpu() -> CurriculumConfig:
     return CurriculumConfig(
         behaviours=("Run", "Walk"),
         env="humanoid",
-        max_updates=20,
-        min_updates=5,
-        success_window=3,
-        # above log 2 = 0.69, the style reward an untrained (D = 0.5) discriminator pays, so reaching it
-        # means the policy fools a discriminator that has learned something
-        style_threshold=0.75,
-        task_threshold=0.3,
+        max_updates=150,
+        min_updates=10,
+        success_window=5,
+        # balance criterion (module docstring): style and task are reported, not required, at this scale
+        survival_threshold=0.9,
+        style_threshold=0.0,
+        task_threshold=0.0,
         eval_envs=8,
         eval_steps=64,
         trace_steps=64,

@@ -9,7 +9,7 @@ import pytest
 from jaxprior.core.ppo import PPOConfig
 from jaxprior.stride import curriculum as C
 from jaxprior.stride.amp import AMPConfig
-from jaxprior.stride.policy import StrideConfig, codebook_from_params
+from jaxprior.stride.policy import StrideConfig
 
 CFG = C.CurriculumConfig(
     behaviours=("Run", "Crouch-Walk"), methods=("stride",), env="toy", max_updates=4, success_window=2, min_updates=2,
@@ -63,6 +63,14 @@ def test_reuse_matrix_and_outputs(run):
     assert m[0, 1] == 0.0  # behaviour 1 cannot route through slice 2
     for name in ("speedup.csv", "forgetting.csv", "reuse_matrix.png", "skill_trace.csv", "usage_slices.csv", "summary.json"):
         assert (out / name).exists(), name
+    import csv
+
+    curves = list(csv.DictReader((out / "curves.csv").open()))
+    res = s["results"]["stride"]
+    for r in res:  # one row per PPO iteration of each behaviour, steps 1..updates
+        steps = [int(c["step"]) for c in curves if c["behaviour"] == r["behaviour"]]
+        assert steps == list(range(1, r["updates"] + 1)), (r["behaviour"], steps)
+    assert (out / "curves.png").exists()
     usage = np.loadtxt(out / "usage_slices.csv", delimiter=",", skiprows=1, ndmin=2)
     assert usage[0, 2] == 0.0 and usage[-1, 2] > 0.0  # slice 2 is used only once it exists
 
@@ -86,3 +94,19 @@ def test_success_step_rule():
     assert C.success_step(rows[:4], cfg) is None
     low_task = [{**r, "amp/task_reward": 0.0} for r in rows]
     assert C.success_step(low_task, cfg) is None
+
+
+def test_success_step_survival_rule():
+    import dataclasses
+
+    # episode_length cap 16 (CFG.ppo): survival 0.75 needs a trailing mean length >= 12.
+    cfg = dataclasses.replace(CFG, min_updates=0, success_window=2, style_threshold=0.0, task_threshold=0.0,
+                              survival_threshold=0.75)
+    lengths = [4.0, 10.0, 13.0, 12.0, 16.0]
+    rows = [{"step": i + 1, "amp/style_reward": 0.0, "amp/task_reward": 0.0, "episode_length": v}
+            for i, v in enumerate(lengths)]
+    assert C.success_step(rows, cfg) == 4  # means 7, 11.5, 12.5 -> first >= 12 ends at step 4
+    assert C.success_step(rows, dataclasses.replace(cfg, survival_threshold=0.0)) == 2  # off: first full window
+    assert C.success_step(rows, dataclasses.replace(cfg, survival_threshold=1.0)) is None  # best mean is 14
+    no_len = [{k: v for k, v in r.items() if k != "episode_length"} for r in rows]
+    assert C.success_step(no_len, cfg) is None  # a missing metric never passes

@@ -27,7 +27,10 @@ The thesis reports "epochs to the success threshold" (Fig. 4.4-4.5) without givi
 behaviour succeeds at the first PPO iteration at which the mean over the last ``success_window``
 iterations of the rollout's per-step style reward (``amp/style_reward``, the AMP reward of the hook) is at
 least ``style_threshold`` *and* that of the per-step task reward (``amp/task_reward``, the env reward) is at
-least ``task_threshold``. One "epoch" is one PPO iteration of ``H × N_env`` transitions, as Table 4.1 reads
+least ``task_threshold`` *and*, when ``survival_threshold > 0``, that of ``episode_length`` (each world's
+last finished episode, PPO's metric) is at least ``survival_threshold × ppo.episode_length`` (ours: the
+only one of the three that small CPU budgets move measurably, see ``experiments/stride.py``).
+One "epoch" is one PPO iteration of ``H × N_env`` transitions, as Table 4.1 reads
 ("each PPO epoch processes H × N_env = 4096 transitions"); the cap is ``max_updates`` (Table 4.1: 2500).
 A behaviour that does not reach the threshold by the cap is recorded with ``reached = False`` and
 ``epochs_to_threshold = max_updates`` (a censored value; the speed-up table marks it).
@@ -58,13 +61,12 @@ Deviations and choices (none is fixed by the thesis)
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import pathlib
 import re
 import time
-from typing import Any, Literal, Optional, Sequence
+from typing import Literal, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -96,6 +98,8 @@ __all__ = [
     "run_experiment",
     "frozen_check",
     "success_step",
+    "training_curves",
+    "CURVE_KEYS",
     "POLICY_KIND",
 ]
 
@@ -129,9 +133,17 @@ class CurriculumConfig:
     task_threshold: float = field(
         0.5, doc="Success: mean per-step task (env) reward over success_window >= this (ours; heading reward in [0, 1])."
     )
+    survival_threshold: float = field(
+        0.0,
+        doc="Success also needs the trailing mean episode_length >= this fraction of ppo.episode_length (0: off; ours).",
+        low=0.0, high=1.0,
+    )
     success_window: int = field(5, doc="PPO iterations averaged for the success test.", low=1)
     min_updates: int = field(
-        10, doc="No success before this iteration: an untrained BCE discriminator already pays log 2 ≈ 0.69 (ours).", low=0
+        10,
+        doc="No success before this iteration: an untrained BCE discriminator pays >= log 2 ≈ 0.69 on average "
+        "(far more on inputs outside the reference statistics; ours).",
+        low=0,
     )
     max_updates: int = field(2500, doc="Cap in PPO iterations ('epochs') per behaviour (Table 4.1: 2500).", low=1)
     eval_envs: int = field(16, doc="Worlds of each re-evaluation.", low=1)
@@ -255,15 +267,21 @@ def toy_reference(behaviour: str, amp_frames: int = 2, num_windows: int = 256, s
 
 def success_step(rows: Sequence[dict], cfg: CurriculumConfig) -> Optional[int]:
     """First PPO iteration (``row['step']``) at which the trailing ``success_window`` means of
-    ``amp/style_reward`` and ``amp/task_reward`` both reach their thresholds; ``None`` if none does."""
+    ``amp/style_reward`` and ``amp/task_reward`` both reach their thresholds (and, with
+    ``survival_threshold > 0``, that of ``episode_length`` reaches ``survival_threshold ×
+    ppo.episode_length``); ``None`` if none does. A missing metric counts as NaN (never succeeds)."""
     w = cfg.success_window
     style = np.asarray([r.get("amp/style_reward", np.nan) for r in rows], np.float64)
     task = np.asarray([r.get("amp/task_reward", np.nan) for r in rows], np.float64)
+    length = np.asarray([r.get("episode_length", np.nan) for r in rows], np.float64)
+    min_length = cfg.survival_threshold * cfg.ppo.episode_length
     for t in range(w - 1, len(rows)):
         if int(rows[t]["step"]) < cfg.min_updates:
             continue
-        s, k = np.mean(style[t - w + 1 : t + 1]), np.mean(task[t - w + 1 : t + 1])
-        if s >= cfg.style_threshold and k >= cfg.task_threshold:
+        win = slice(t - w + 1, t + 1)
+        s, k = np.mean(style[win]), np.mean(task[win])
+        alive = cfg.survival_threshold <= 0 or np.mean(length[win]) >= min_length
+        if s >= cfg.style_threshold and k >= cfg.task_threshold and alive:
             return int(rows[t]["step"])
     return None
 
@@ -675,13 +693,62 @@ def speedup_table(results: dict, names: Sequence[str]) -> list[dict]:
     return rows
 
 
+CURVE_KEYS: tuple[str, ...] = ("amp/style_reward", "amp/task_reward", "episode_length")
+
+
+def training_curves(cfg: CurriculumConfig, out_dir) -> list[dict]:
+    """The success-test inputs per PPO iteration of every method and behaviour found under ``out_dir``
+    (``<method>/<NN>_<behaviour>/metrics.jsonl``), written as ``curves.csv`` (long format: method,
+    behaviour, step and :data:`CURVE_KEYS`) and ``curves.png`` (one column per key, one panel row per
+    behaviour, with the thresholds of ``cfg`` drawn). Returns the rows."""
+    out = pathlib.Path(out_dir)
+    names = [M.canonical_behaviour(b) for b in cfg.behaviours]
+    rows, series = [], {}
+    for m in cfg.methods:
+        for i, n in enumerate(names):
+            path = out / m / f"{i + 1:02d}_{_slug(n)}" / "metrics.jsonl"
+            if not path.exists():
+                continue
+            for r in read_metrics(path):
+                rows.append({"method": m, "behaviour": n, "step": int(r["step"]),
+                             **{k: r.get(k, float("nan")) for k in CURVE_KEYS}})
+                series.setdefault((m, n), []).append(rows[-1])
+    if not rows:
+        raise FileNotFoundError(f"training_curves: no <method>/<NN>_<behaviour>/metrics.jsonl under {out}")
+    _write_csv(out / "curves.csv", rows)
+    lines = {"amp/style_reward": cfg.style_threshold, "amp/task_reward": cfg.task_threshold,
+             "episode_length": cfg.survival_threshold * cfg.ppo.episode_length}
+    fig = _figure(3.6 * len(CURVE_KEYS), 2.6 * len(names))
+    for bi, n in enumerate(names):
+        for ki, k in enumerate(CURVE_KEYS):
+            ax = fig.add_subplot(len(names), len(CURVE_KEYS), bi * len(CURVE_KEYS) + ki + 1)
+            for m in cfg.methods:
+                pts = series.get((m, n))
+                if pts:
+                    ax.plot([r["step"] for r in pts], [r[k] for r in pts], lw=1, label=m)
+            if lines[k] > 0:
+                ax.axhline(lines[k], ls="--", c="k", lw=0.8)
+            ax.axvline(cfg.min_updates, ls=":", c="gray", lw=0.8)
+            if k == "amp/style_reward":
+                ax.set_yscale("symlog", linthresh=0.01)
+                ax.set_ylim(bottom=0.0)
+            ax.set_title(f"{n}: {k}", fontsize=8)
+            ax.set_xlabel("PPO iteration", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if bi == 0 and ki == 0:
+                ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=110)
+    return rows
+
+
 def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True) -> dict:
     """Every method of ``cfg.methods`` on the curriculum, then the comparison and the analyses in ``out_dir``:
 
     ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
     slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
     coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
-    ``usage_slices.csv/png``; ``summary.json``.
+    ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``.
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -706,7 +773,7 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
     ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2)
     ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("speed-up (epochs ratio)")
-    ax.set_title("Fig. 4.5: baseline epochs ÷ STRIDE epochs")
+    ax.set_title("Fig. 4.5: baseline epochs ÷ STRIDE epochs", fontsize=9)
     if others:
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -763,6 +830,7 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
             usage = analysis.usage_over_training(u["steps"], np.asarray(u["usage"]), slice_ids=np.asarray(cb.slice_id))
             analysis.write_usage_csv(out / "usage_slices.csv", usage, by="slice", names=names[: usage["slice_fraction"].shape[1]])
             analysis.plot_usage(usage, out / "usage_slices.png", by="slice", names=names[: usage["slice_fraction"].shape[1]])
+    training_curves(cfg, out)
     summary["results"] = {m: results[m]["behaviours"] for m in results}
     summary["wall_s"] = time.perf_counter() - t0
     _write_json(out / "summary.json", summary)
