@@ -378,6 +378,9 @@ class _Setup:
 
                 clip = M.generate(behaviour, c.clip_seconds, H.CONTROL_FPS)
                 self._refs[behaviour] = amp_obs.reference_sampler([clip], n=c.task_env.amp_frames)
+            # One static name for every behaviour: the sampler's names are pytree aux data, so distinct
+            # names would make jit retrace the shared baseline PPO and evaluators per behaviour (same shapes).
+            self._refs[behaviour] = self._refs[behaviour].replace(names=("reference",))
         return self._refs[behaviour]
 
     def hook(self, behaviour: str) -> AMPHook:
