@@ -240,6 +240,33 @@ def test_replay_ring_fills_and_wraps(trained):
     assert int(state.steps) == 15 * 8
 
 
+def test_running_normalizer_pools_agent_and_reference(sampler):
+    cfg = AMPConfig(hidden=(16,), batch_size=32, disc_steps=1, buffer_size=64, normalizer="running")
+    hook = AMPHook(sampler, cfg)
+    ref = np.asarray(sampler.windows, np.float64)
+    fresh = jnp.asarray(ref[:32] + 50.0)  # far from the reference on every feature
+    state = jax.jit(hook.init)(jax.random.PRNGKey(0))
+    # before any update: the reference statistics (the fixed normaliser's)
+    np.testing.assert_allclose(state.mean, ref.mean(0), atol=1e-4)
+    np.testing.assert_allclose(state.std, np.maximum(ref.std(0), cfg.norm_min_std), rtol=1e-3, atol=1e-5)
+    step = StepData(obs=None, action=None, next_obs=None, reward=None, terminated=None, done=None,
+                    info={"amp_obs": fresh})
+    key = jax.random.PRNGKey(3)
+    new, _ = jax.jit(hook.update)(state, step, key)
+    drawn = np.asarray(sampler.sample(jax.random.split(key, 3)[2], 32), np.float64)
+    pooled = np.concatenate([ref, np.asarray(fresh, np.float64), drawn])
+    assert float(new.norm_stats.count) == pooled.shape[0]
+    np.testing.assert_allclose(new.mean, pooled.mean(0), rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(new.std, np.maximum(pooled.std(0), cfg.norm_min_std), rtol=1e-3, atol=1e-3)
+    assert float(jnp.min(new.std - state.std)) > 1.0  # the scale now covers where the agent is
+    # the fixed normaliser never moves
+    fixed = AMPHook(sampler, dataclasses.replace(cfg, normalizer="reference"))
+    s0 = jax.jit(fixed.init)(jax.random.PRNGKey(0))
+    s1, _ = jax.jit(fixed.update)(s0, step, key)
+    np.testing.assert_array_equal(s0.mean, s1.mean)
+    np.testing.assert_array_equal(s0.std, s1.std)
+
+
 class StyleEnv:
     """2-D toy whose AMP window is [previous action, action]; task reward 1 - |x|."""
 

@@ -39,9 +39,16 @@ Choices and deviations (named; none of them is fixed by the thesis):
 * **Gradient penalty on the logit** with respect to the *normalised* input, on reference samples only
   (AMP's "zero-centred" penalty, Mescheder et al. 2018's R1); for BCE this is the penalty on the
   pre-sigmoid score, as in AMP where the score itself is penalised.
-* **Input normalisation** by fixed statistics of the reference windows (mean, std floored at
-  ``norm_min_std``), computed once in :meth:`AMPHook.init`; AMP's code uses running statistics. Fixed
-  ones keep ``D``'s input map still while it trains.
+* **Input normalisation** (``normalizer``): ``"reference"`` (default) uses fixed statistics of the
+  reference windows (mean, std floored at ``norm_min_std``), computed once in :meth:`AMPHook.init`; they
+  keep ``D``'s input map still while it trains. Their weakness: a feature that barely moves in the
+  reference (std at the floor) puts agent windows tens of standard deviations out, so even an untrained
+  ``D`` has logits of |l| ≈ 15-40 there and a trained one separates agent from reference on that feature
+  alone (seen on the humanoid cpu preset, docs/results/ch4_cpu.md). ``"running"`` is what AMP's code
+  does: running mean/variance (Chan et al. 1979, :func:`jaxprior.core.rl.running_stats_update`) over the
+  reference windows and every rollout's agent windows together with as many fresh reference windows,
+  so the scale of each feature covers where the agent actually is; it is updated after each
+  iteration's discriminator steps.
 * ``disc_steps`` per iteration: Table 4.1 gives B = 256 and E = 5 over H × N_env = 4096 transitions,
   i.e. 5 × 16 = 80 minibatch steps per iteration; the ``paper`` preset runs 80 discriminator steps of
   B = 256 at the discriminator learning rate α_D = 1e-5 (Table 4.1).  Widths (1024, 512), ReLU,
@@ -62,6 +69,7 @@ from flax import struct
 
 from jaxprior import config as cfglib
 from jaxprior.config import field
+from jaxprior.core import rl
 from jaxprior.core.networks import ACTIVATIONS
 from jaxprior.core.ppo import Hook, StepData
 from jaxprior.stride.amp_obs import ReferenceSampler
@@ -84,7 +92,10 @@ class AMPConfig:
     task_weight: float = field(0.5, doc="w_task in w_task·r_task + w_style·r_style (AMP: 0.5).", low=0.0)
     style_weight: float = field(0.5, doc="w_style in w_task·r_task + w_style·r_style (AMP: 0.5).", low=0.0)
     min_prob: float = field(1e-4, doc="BCE reward clip: -log(max(1 - D, min_prob)).", low=1e-12, high=0.5)
-    norm_min_std: float = field(1e-2, doc="Floor of the reference std used to normalise D's inputs.", low=1e-8)
+    norm_min_std: float = field(1e-2, doc="Floor of the std used to normalise D's inputs.", low=1e-8)
+    normalizer: Literal["reference", "running"] = field(
+        "reference", doc="D's input statistics: fixed ones of the reference windows, or running ones over "
+        "reference and agent windows (AMP's code); see the module docstring.")
     obs_key: str = field("amp_obs", doc="Key of the discriminator window in the env's per-step info.")
 
     def __post_init__(self):
@@ -132,8 +143,10 @@ class AMPState:
     """The hook's global state (travels in :class:`jaxprior.core.ppo.TrainState` and checkpoints).
 
     ``buffer (buffer_size, d)`` ring of agent windows, ``buffer_fill`` how many rows are valid,
-    ``buffer_pos`` next row to write; ``mean``/``std`` the fixed input normaliser; ``reference`` the
-    reference sampler (constant).
+    ``buffer_pos`` next row to write; ``mean``/``std`` the input normaliser in use (fixed for
+    ``normalizer="reference"``); ``norm_stats`` the running statistics behind it (``"running"``; for
+    ``"reference"`` those of the reference windows, never updated); ``reference`` the reference sampler
+    (constant).
     """
 
     params: Any
@@ -143,6 +156,7 @@ class AMPState:
     buffer_pos: jax.Array
     mean: jax.Array
     std: jax.Array
+    norm_stats: rl.RunningStats
     reference: ReferenceSampler
     steps: jax.Array  # int32: discriminator updates done
 
@@ -240,8 +254,9 @@ class AMPHook(Hook):
                 f"{self.observation_size} ({self.reference.n} frames); use the same amp_frames for both"
             )
         windows = self.reference.windows
-        mean = jnp.mean(windows, axis=0)
-        std = jnp.maximum(jnp.std(windows, axis=0), c.norm_min_std)
+        stats = rl.running_stats_update(rl.running_stats_init((self.observation_size,)), windows)
+        mean = stats.mean
+        std = jnp.maximum(jnp.sqrt(stats.var), c.norm_min_std)
         params = self.net.init(key, jnp.zeros((1, self.observation_size), jnp.float32))
         return AMPState(
             params=params,
@@ -251,6 +266,7 @@ class AMPHook(Hook):
             buffer_pos=jnp.zeros((), jnp.int32),
             mean=mean,
             std=std,
+            norm_stats=stats,
             reference=self.reference,
             steps=jnp.zeros((), jnp.int32),
         )
@@ -279,7 +295,7 @@ class AMPHook(Hook):
         fresh = fresh.reshape((-1, self.observation_size))
         n_fresh = fresh.shape[0]
         n_replay = int(round(c.replay_fraction * c.batch_size))
-        k_steps, k_insert = jax.random.split(key)
+        k_steps, k_insert, k_norm = jax.random.split(key, 3)
 
         def sgd(carry, k):
             params, opt_state = carry
@@ -315,6 +331,11 @@ class AMPHook(Hook):
             buffer_pos=(state.buffer_pos + n_insert) % c.buffer_size,
             steps=state.steps + c.disc_steps,
         )
+        if c.normalizer == "running":  # pooled agent + reference statistics, for the next iteration
+            pooled = jnp.concatenate([fresh, state.reference.sample(k_norm, n_fresh)], axis=0)
+            stats = rl.running_stats_update(state.norm_stats, pooled)
+            new_state = new_state.replace(norm_stats=stats, mean=stats.mean,
+                                          std=jnp.maximum(jnp.sqrt(stats.var), c.norm_min_std))
         metrics = jax.tree.map(jnp.mean, metrics)
         metrics["buffer_fill"] = new_state.buffer_fill.astype(jnp.float32)
         return new_state, metrics
