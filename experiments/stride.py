@@ -9,7 +9,8 @@
   but not required, because at this budget neither moves (calibration below). A behaviour that misses
   the criterion is reported at the cap, censored.
 
-  Calibration (one run of this preset with the thresholds off and a cap of 150, seed 0, 2-core CPU):
+  Calibration (one run of this preset with the thresholds off and a cap of 150, seed 0, 2-core CPU,
+  with D's inputs normalised by the fixed reference statistics, ``amp.normalizer = "reference"``):
 
   - *Style reward* (``amp/style_reward``, BCE ``softplus(l)``) over iterations 1-5 averages 5.1 (Run,
     STRIDE and MLP) and 1.3 (Walk, STRIDE): these are rewards of an untrained discriminator whose
@@ -30,6 +31,12 @@
     (STRIDE, Walk after Run), 53 (MLP from scratch, Walk) and 10 = the first allowed (fine-tuned MLP,
     Walk: it keeps the Run policy's balance): differences the criterion can measure. One seed; the
     gaps between these numbers have not been checked against seed-to-seed spread.
+
+  Since then both presets normalise D's input with running statistics of agent and reference windows
+  (``amp.normalizer = "running"``, AMP's practice; see :mod:`jaxprior.stride.amp`). With it the style
+  reward starts near log 2 (≈ 0.7 at iteration 2-5) instead of 5.1 and ends at 0.1-0.5 rather than
+  ≤ 0.034 (docs/results/ch4_cpu.md): D no longer separates agent from reference on barely-moving
+  features alone, but the style reward still falls as D trains, so the balance criterion stays.
 * ``paper``: the eight behaviours of §4.5.1 with Table 4.1 (H = 8, N_env = 512, B = 256, E = 5, lr 1e-4,
   α_D = 1e-5, γ = λ = 0.95, 2500 epochs, d_c = 128, r_min = -1) and Alg. 4.1 sizes (StrideConfig.paper),
   for a GPU. ``--order 2`` (experiment.main) switches to curriculum.ORDER_2.
@@ -59,7 +66,7 @@ def cpu() -> CurriculumConfig:
         ppo=PPOConfig(num_envs=16, rollout_length=16, num_minibatches=4, update_epochs=2, learning_rate=3e-4,
                       gamma=0.95, gae_lambda=0.95, episode_length=64, updates_per_chunk=5, distribution="clipped_gaussian",
                       policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu"),
-        amp=AMPConfig(hidden=(64, 64), batch_size=128, disc_steps=4, buffer_size=4096),
+        amp=AMPConfig(hidden=(64, 64), batch_size=128, disc_steps=4, buffer_size=4096, normalizer="running"),
         stride=StrideConfig(frame_size=FRAME_SIZE, goal_size=3, action_size=17, window_frames=2, gru_width=32,
                             state_hidden=(32,), state_latent=16, task_hidden=(32,), task_latent=16, codeword_dim=16,
                             codes_per_behaviour=16, max_behaviours=2, composer_hidden=(32,), decoder_hidden=(64,),

@@ -106,7 +106,7 @@ class AMPConfig:
     @classmethod
     def paper(cls, **overrides: Any) -> "AMPConfig":
         """Table 4.1 (α_D = 1e-5, B = 256, 5 epochs × 16 minibatches = 80 steps) and AMP's network,
-        penalty, weights and buffer (Peng et al. 2021)."""
+        penalty, weights, buffer and running input normalisation (Peng et al. 2021)."""
         values = dict(
             hidden=(1024, 512),
             activation="relu",
@@ -119,6 +119,7 @@ class AMPConfig:
             replay_fraction=0.5,
             task_weight=0.5,
             style_weight=0.5,
+            normalizer="running",
         )
         values.update(overrides)
         return cls(**values)
