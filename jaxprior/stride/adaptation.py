@@ -18,8 +18,8 @@ trains only the target. So the base is trained once per method and both targets 
 parameters. Speed-up per target = baseline epochs ÷ STRIDE epochs, censored when either run hit the cap.
 
 Layout under ``out_dir``: ``base/<method>/01_<base>/``, ``to_<target>/<method>/{01_<base>,02_<target>}/``,
-``table42.csv``, ``table42.json``, ``adaptation_curves.png`` (Fig. 4.4: style and task reward per PPO
-iteration of each target, per method).
+``table42.csv``, ``table42.json``, ``adaptation_curves.png`` (Fig. 4.4: style reward, task reward and
+episode length per PPO iteration of each target, per method, with the success thresholds).
 """
 
 from __future__ import annotations
@@ -83,6 +83,7 @@ def _curve(run_dir: pathlib.Path) -> dict:
         "step": [int(r["step"]) for r in rows],
         "style": [float(r.get("amp/style_reward", np.nan)) for r in rows],
         "task": [float(r.get("amp/task_reward", np.nan)) for r in rows],
+        "episode_length": [float(r.get("episode_length", np.nan)) for r in rows],
     }
 
 
@@ -109,16 +110,26 @@ def adaptation_table(base_results: dict, target_results: dict, base: str, target
     return rows
 
 
-def _plot_curves(curves: dict, path: pathlib.Path, targets: Sequence[str]) -> None:
-    fig = C._figure(4.2 * len(targets), 5.6)
+def _plot_curves(curves: dict, path: pathlib.Path, targets: Sequence[str], cfg: Optional[C.CurriculumConfig] = None) -> None:
+    """Fig. 4.4: per target, style reward, task reward and episode length per PPO iteration of every
+    method, with the success thresholds in use (dashed) when ``cfg`` is given."""
+    keys = ("style", "task", "episode_length")
+    lines = {}
+    if cfg is not None:
+        lines = {"style": cfg.style_threshold, "task": cfg.task_threshold,
+                 "episode_length": cfg.survival_threshold * cfg.ppo.episode_length}
+    fig = C._figure(4.2 * len(targets), 2.8 * len(keys))
     for k, t in enumerate(targets):
-        for row, key in enumerate(("style", "task")):
-            ax = fig.add_subplot(2, len(targets), row * len(targets) + k + 1)
+        for row, key in enumerate(keys):
+            ax = fig.add_subplot(len(keys), len(targets), row * len(targets) + k + 1)
             for m, c in curves[t].items():
-                ax.plot(c["step"], c[key], label=m)
-            ax.set_title(f"{ROW_LABELS.get(t, t)} from the base: {key} reward", fontsize=9)
+                ax.plot(c["step"], c.get(key, []), label=m)
+            if lines.get(key, 0) > 0:
+                ax.axhline(lines[key], ls="--", c="k", lw=1)
+            label = key.replace("_", " ") if key == "episode_length" else f"{key} reward"
+            ax.set_title(f"{ROW_LABELS.get(t, t)} from the base: {label}", fontsize=9)
             ax.set_xlabel("PPO iteration (epoch)")
-            ax.set_ylabel(f"mean {key} reward")
+            ax.set_ylabel(f"mean {label}")
             ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -164,7 +175,7 @@ def run_adaptation(
                 frozen[t] = rb["behaviours"][1].get("frozen_check")
     rows = adaptation_table(base_res, tgt_res, base, targets)
     C._write_csv(out / "table42.csv", rows)
-    _plot_curves(curves, out / "adaptation_curves.png", targets)
+    _plot_curves(curves, out / "adaptation_curves.png", targets, cfg)
     summary = {
         "rows": rows,
         "base": base,
