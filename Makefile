@@ -11,7 +11,7 @@ export PYTHONUNBUFFERED := 1
 
 help: ## show this help
 	@echo "jaxprior — make targets (each one sets up .venv first if needed):"
-	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-14s %s\n", $$1, $$2}'
+	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-18s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml constraints.txt
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "jaxprior needs Python >= 3.11, found " + sys.version.split()[0]'

@@ -14,7 +14,10 @@ Times the real functions of :class:`jaxprior.dart.agent.DartAgent` at the sizes 
   world-model step also encodes its 64 x 20 frames with the tokenizer, so the share understates the GPT alone.
 * per step kind, XLA's own cost analysis of the compiled step (``Compiled.cost_analysis()``: FLOPs and bytes
   accessed) and from it the achieved TFLOP/s, GB/s and arithmetic intensity (FLOP/byte): whether a step is
-  compute- or memory-bound, i.e. where the time goes inside each part.
+  compute- or memory-bound, i.e. where the time goes inside each part. XLA counts the body of a loop
+  once, whatever its trip count (checked on jax 0.10: a ``lax.scan`` of 10 matmuls reports one matmul's
+  FLOPs), so for a step built on ``lax.scan`` — the imagination + actor-critic step (burn-in, 20
+  imagined steps, token-by-token decoding) — the figures are lower bounds, flagged ``lower_bound``.
 
 Projection of one run (one game, one seed) from the measured step times and the schedule:
 ``collect_epochs * collect_s + sum_c (epochs - start_c) * steps_c * step_s_c`` (evaluation excluded), with
@@ -126,6 +129,7 @@ def run(argv=None) -> dict:
             xc["achieved_gbytes_per_s"] = xc["bytes_accessed"] / step_s / 1e9
             xc["flop_per_byte"] = xc["flops"] / xc["bytes_accessed"] if xc["bytes_accessed"] > 0 else float("nan")
             xc["share_of_peak"] = xc["achieved_tflops"] / args.peak_tflops
+        xc["lower_bound"] = name == "actor_critic"  # its scans are counted one body each (module docstring)
         parts[name]["xla_cost"] = xc
         print(f"{name}: {1.0 / step_s:.2f} steps/s (compile {compile_s:.1f} s); XLA cost {xc}", flush=True)
     figures["steps"] = parts

@@ -1,7 +1,7 @@
 """Presets for thesis chapter 4 (``jaxprior stride train --preset NAME``, ``make train-stride``).
 
 * ``cpu``: two short behaviours (Run, then Walk) of the Order-1 curriculum on the Brax MJX humanoid, all
-  three methods, in about ten minutes on 2 CPU cores: 16 worlds, 64-step episodes, tiny networks, a cap
+  three methods, in about five minutes on 2 CPU cores: 16 worlds, 64-step episodes, tiny networks, a cap
   of 150 PPO iterations per behaviour. What it measures is *balance*, not style: a behaviour succeeds
   once the trailing 5-iteration mean of PPO's ``episode_length`` (each world's last finished episode)
   is at least 0.9 × 64 steps, from iteration 10 on (``survival_threshold`` in

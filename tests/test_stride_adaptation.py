@@ -20,7 +20,7 @@ CFG = C.CurriculumConfig(
     style_threshold=0.3, task_threshold=0.05, eval_envs=4, eval_steps=12, trace_steps=12, toy_window=2,
     ppo=PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=16,
                   updates_per_chunk=2, policy_hidden=(16,), value_hidden=(16,)),
-    amp=AMPConfig(hidden=(16,), batch_size=32, disc_steps=1, buffer_size=128),
+    amp=AMPConfig(hidden=(16,), batch_size=32, disc_steps=1, buffer_size=128, normalizer="running"),
     stride=StrideConfig(frame_size=3, goal_size=3, action_size=3, window_frames=2, gru_width=8, state_hidden=(8,),
                         state_latent=8, task_hidden=(8,), task_latent=8, codeword_dim=8, codes_per_behaviour=4,
                         max_behaviours=1, composer_hidden=(8,), decoder_hidden=(8,), critic_hidden=(8,)),
@@ -43,7 +43,7 @@ def test_table_rows_and_outputs(run):
     assert [r["task"] for r in rows] == ["Aim + Run", "Aim + Crouch", "Aim + Walk"]
     assert [r["base_policy"] for r in rows] == ["", "Run", "Run"]
     for r in rows:
-        assert 1 <= r["stride_epochs"] <= CFG.max_updates
+        assert r["stride_floored"] == (r["stride_reached"] and r["stride_epochs"] <= CFG.min_updates)
     for name in ("table42.csv", "table42.json", "adaptation_curves.png"):
         assert (out / name).exists(), name
     md = A.format_table(rows)
@@ -61,6 +61,9 @@ def test_speedup_rule():
     assert [r["speedup_vs_amp_scratch"] for r in rows] == [2.0, 3.0, 3.75]
     assert [r["censored_vs_amp_scratch"] for r in rows] == [False, False, True]
     assert ">30" in A.format_table(rows) and "| Aim + Walk | Run | 4 | 12 |" in A.format_table(rows)
+    rows = A.adaptation_table(base, tgt, "Run", ("Walk", "Crouch-Walk"), min_updates=4)
+    assert [r["stride_floored"] for r in rows] == [False, True, False]
+    assert "| Aim + Walk | Run | ≤4 | 12 |" in A.format_table(rows)
 
 
 def test_branches_share_the_frozen_base(run):
@@ -90,6 +93,12 @@ def test_resume_and_refusal(run):
         A.run_adaptation(CFG, out, show_progress=False)
     again = A.run_adaptation(CFG, out, resume=True, show_progress=False)
     assert again["rows"] == s["rows"]
+    with pytest.raises(ValueError, match="max_updates"):  # finished runs are never reused under another config
+        A.run_adaptation(dataclasses.replace(CFG, max_updates=5), out, resume=True, show_progress=False)
+    # a half-finished run (no table yet) is refused too without resume
+    (out / "table42.json").unlink()
+    with pytest.raises(FileExistsError, match="resume"):
+        A.run_adaptation(CFG, out, show_progress=False)
 
 
 def test_adaptation_config_checks():

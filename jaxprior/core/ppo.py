@@ -51,7 +51,8 @@ class PPOConfig:
     stagger_starts: bool = field(
         False, doc="Start each world's first episode at a random step count in [0, episode_length), so that time-limit "
         "resets spread over the run instead of all worlds resetting together (a saw-tooth in the training curves); "
-        "only the first episode of each world is shortened (as legged_gym's random initial episode counters).")
+        "only the first episode of each world is shortened (as legged_gym's random initial episode counters); its "
+        "logged length counts the random offset too.")
     num_minibatches: int = field(8, doc="Minibatches per epoch; num_envs * rollout_length must divide by it.", low=1)
     update_epochs: int = field(4, doc="Passes over each rollout batch.", low=1)
     learning_rate: float = field(3e-4, doc="Adam step size.", low=0.0)

@@ -87,10 +87,13 @@ def _curve(run_dir: pathlib.Path) -> dict:
     }
 
 
-def adaptation_table(base_results: dict, target_results: dict, base: str, targets: Sequence[str]) -> list[dict]:
+def adaptation_table(base_results: dict, target_results: dict, base: str, targets: Sequence[str],
+                     min_updates: int = 0) -> list[dict]:
     """Rows of Table 4.2: per task the epochs to threshold of every method, reached flags and the speed-up
     of STRIDE against each baseline (baseline ÷ STRIDE; ``censored`` when either run hit the cap, the ratio
-    is then a bound, not a measurement). ``base_results[m]`` / ``target_results[t][m]`` are the
+    is then a bound, not a measurement). ``{m}_floored`` marks a run that passed at the first iteration
+    the success test allows (``min_updates``): its epochs are an upper bound on the true time, so a
+    speed-up involving it is a bound too. ``base_results[m]`` / ``target_results[t][m]`` are the
     per-behaviour result dicts of :func:`run_curriculum`."""
     methods = list(base_results)
     rows = []
@@ -100,6 +103,7 @@ def adaptation_table(base_results: dict, target_results: dict, base: str, target
             r = res_by_m[m]
             row[f"{m}_epochs"] = int(r["epochs_to_threshold"])
             row[f"{m}_reached"] = bool(r["reached"])
+            row[f"{m}_floored"] = bool(r["reached"]) and int(r["epochs_to_threshold"]) <= min_updates
         if "stride" in methods:
             for m in methods:
                 if m == "stride":
@@ -152,11 +156,25 @@ def run_adaptation(
     checkpoint); without it an ``out_dir`` holding a table is refused.
     """
     out = pathlib.Path(out_dir)
-    if (out / "table42.json").exists() and not resume:
-        raise FileExistsError(f"{out} already holds an adaptation run (table42.json); pass resume=True (--resume) or another out dir")
-    out.mkdir(parents=True, exist_ok=True)
     cfg = adaptation_config(cfg, base, targets)
     base, targets = cfg.behaviours[0], tuple(M.canonical_behaviour(t) for t in targets)
+    # What the run started with, as JSON: finished behaviours are reloaded without a config check of their
+    # own, so a resume must match it.
+    record = json.loads(json.dumps({"curriculum": cfglib.to_dict(cfg), "base": base, "targets": list(targets)},
+                                   default=C._json_default))
+    started = out / "adaptation_config.json"
+    if not resume and (started.exists() or (out / "base").exists() or any(out.glob("to_*"))):
+        raise FileExistsError(f"{out} already holds an adaptation run; pass resume=True (--resume) or another out dir")
+    if resume and started.exists():
+        old = json.loads(started.read_text())
+        if old != record:
+            keys = sorted(k for k in set(old["curriculum"]) | set(record["curriculum"])
+                          if old["curriculum"].get(k) != record["curriculum"].get(k))
+            raise ValueError(f"{out}: cannot resume with another config than the run started with (differing "
+                             f"curriculum keys {keys}; base/targets then {old['base']}/{old['targets']}, now "
+                             f"{base}/{list(targets)}); use another out dir")
+    out.mkdir(parents=True, exist_ok=True)
+    started.write_text(json.dumps(record, indent=1) + "\n")
     t0 = time.perf_counter()
     setup = C._Setup(cfg)  # one set of envs / compiled PPOs for the base and every branch
     base_cfg = dataclasses.replace(cfg, behaviours=(base,))
@@ -173,7 +191,7 @@ def run_adaptation(
             curves[t][m] = _curve(branch / m / f"02_{C._slug(t)}")
             if m == "stride":
                 frozen[t] = rb["behaviours"][1].get("frozen_check")
-    rows = adaptation_table(base_res, tgt_res, base, targets)
+    rows = adaptation_table(base_res, tgt_res, base, targets, cfg.min_updates)
     C._write_csv(out / "table42.csv", rows)
     _plot_curves(curves, out / "adaptation_curves.png", targets, cfg)
     summary = {
@@ -193,11 +211,13 @@ def run_adaptation(
 
 
 def format_table(rows: Sequence[dict], methods: Optional[Sequence[str]] = None) -> str:
-    """Table 4.2 as Markdown (epochs to threshold; ``>N`` where the cap was hit)."""
+    """Table 4.2 as Markdown (epochs to threshold; ``>N`` where the cap was hit, ``≤N`` where the run
+    passed at the first allowed iteration)."""
     methods = list(methods or [k[: -len("_epochs")] for k in rows[0] if k.endswith("_epochs")])
     head = "| task | base policy | " + " | ".join(f"{m} epochs" for m in methods) + " |"
     lines = [head, "|" + "---|" * (2 + len(methods))]
     for r in rows:
-        cells = [(f"{r[f'{m}_epochs']}" if r[f"{m}_reached"] else f">{r[f'{m}_epochs']}") for m in methods]
+        cells = [(f">{r[f'{m}_epochs']}" if not r[f"{m}_reached"] else
+                  f"≤{r[f'{m}_epochs']}" if r.get(f"{m}_floored") else f"{r[f'{m}_epochs']}") for m in methods]
         lines.append(f"| {r['task']} | {r['base_policy'] or '—'} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

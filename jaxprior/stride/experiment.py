@@ -47,7 +47,11 @@ def _train(argv) -> int:
         cfg = cfglib.override(cfg, [f"behaviours={','.join(order[:n])}"])
     cfg = cfglib.override(cfg, a.set)
     t0 = time.perf_counter()
-    s = C.run_experiment(cfg, a.run_dir, resume=a.resume, show_progress=not a.no_progress)
+    try:
+        s = C.run_experiment(cfg, a.run_dir, resume=a.resume, show_progress=not a.no_progress)
+    except FileExistsError as err:
+        print(f"jaxprior stride train: {err}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - t0
     fc = s.get("frozen_check") or []
     print(f"stride: {len(s['behaviours'])} behaviours × {len(s['methods'])} methods in {wall:.0f} s; outputs in {a.run_dir}")
@@ -82,7 +86,11 @@ def _adapt(argv) -> int:
     except (cfglib.ConfigError, ValueError) as err:
         print(f"jaxprior stride adapt: {err}", file=sys.stderr)
         return 2
-    s = A.run_adaptation(cfg, a.run_dir, base=a.base, targets=a.targets, resume=a.resume, show_progress=not a.no_progress)
+    try:
+        s = A.run_adaptation(cfg, a.run_dir, base=a.base, targets=a.targets, resume=a.resume, show_progress=not a.no_progress)
+    except (FileExistsError, ValueError) as err:
+        print(f"jaxprior stride adapt: {err}", file=sys.stderr)
+        return 2
     print(f"stride adapt: task {s['task']}, {len(s['methods'])} methods in {s['wall_s']:.0f} s; outputs in {a.run_dir}")
     print(A.format_table(s["rows"]))
     bad = [t for t, f in s["frozen_check"].items() if not (f and f["ok"])]
