@@ -17,7 +17,10 @@ Times the real functions of :class:`jaxprior.dart.agent.DartAgent` at the sizes 
   compute- or memory-bound, i.e. where the time goes inside each part. XLA counts the body of a loop
   once, whatever its trip count (checked on jax 0.10: a ``lax.scan`` of 10 matmuls reports one matmul's
   FLOPs), so for a step built on ``lax.scan`` — the imagination + actor-critic step (burn-in, 20
-  imagined steps, token-by-token decoding) — the figures are lower bounds, flagged ``lower_bound``.
+  imagined steps, token-by-token decoding) — the figures are lower bounds, flagged ``lower_bound``. On
+  a GPU, convolutions run as cuDNN custom calls that the analysis does not count either (H100: 0.13
+  TFLOP for the paper tokenizer step, whose CPU count is 3.56 TFLOP), so take FLOPs from a CPU run
+  (``--preset paper --set tokenizer.batch_size=4 ...`` scales linearly) and times from the GPU.
 
 Projection of one run (one game, one seed) from the measured step times and the schedule:
 ``collect_epochs * collect_s + sum_c (epochs - start_c) * steps_c * step_s_c`` (evaluation excluded), with
