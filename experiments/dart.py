@@ -10,6 +10,10 @@
   d = 16, K = 16 of the 64x64 frames; 32-d transformers), 12 epochs of 250 steps (3,000 env steps), the
   components start after epochs 1 / 2 / 4 with 40 / 40 / 20 updates per epoch, 2 test episodes capped at 2,000
   frames (a full Pong game lasts ~3-4k frames even when lost 0-21; the cap keeps the evaluation short).
+
+Both take ``--game Crafter`` (Hafner 2021's 64x64 Crafter through the same host-batched env interface):
+episodes are capped at ``crafter_length`` steps (paper: Hafner's 10,000; cpu: 500), and the report adds
+the Crafter score of the test episodes (Eq. 1 of Hafner 2021) to their mean return.
 """
 
 from jaxprior.dart.agent import PLACEHOLDER_ACTIONS, DartConfig
@@ -42,6 +46,7 @@ def cpu() -> DartConfig:
         tokenizer_start=1, world_model_start=2, actor_critic_start=4,
         tokenizer_steps=40, world_model_steps=40, actor_critic_steps=20,
         train_max_frames=20_000, eval_episodes=2, eval_max_frames=2_000, eval_chunk=250, checkpoint_every=4,
+        crafter_length=500,  # GAME=Crafter: short episodes, so the CPU evaluation ends in seconds
     )
 
 

@@ -182,3 +182,26 @@ def test_bad_set_key_gives_a_clear_error(tmp_path, capsys):
     with pytest.raises(ConfigError):
         experiment.build_config("cpu", None, ["epochs=-1"])
     assert json.dumps(experiment.RESUME_IGNORE)
+
+
+def test_crafter_collects_and_scores():
+    """DART on Crafter: the host-batched Crafter env inside the compiled collection and evaluation scans,
+    17 actions, and the Crafter score of what the test episodes unlocked."""
+    cfg = experiment.build_config("cpu", "Crafter", TEST_SETTINGS + [
+        "crafter_area=16", "crafter_length=30", "collect_steps=40", "eval_chunk=16"])
+    agent = DartAgent(cfg)
+    assert agent.num_actions == 17 and agent.config.policy.num_actions == 17
+    state = agent.init(jax.random.PRNGKey(0))
+    state, m = agent.collect_epoch(state)
+    assert int(state.env_steps) == 80 and int(state.replay.count) == 40
+    assert m["collect/episodes"] >= 2.0  # 30-step episodes: every world finished at least one
+    frames = np.asarray(state.replay.frames[:, :40])
+    assert frames.shape == (2, 40, 64, 64, 3) and frames.std() > 0.0  # real rendered Crafter frames
+    scores = agent.evaluate(state, jax.random.PRNGKey(1))
+    ach = agent.last_eval_achievements
+    assert scores.shape == (2,) and ach.shape == (2, 22) and set(np.unique(ach)) <= {0.0, 1.0}
+    cm = agent.crafter_metrics()
+    rates = np.array(list(cm["success_rates"].values()))
+    np.testing.assert_allclose(rates, 100.0 * ach.mean(axis=0))
+    expected = np.expm1(np.mean(np.log1p(rates)))  # Hafner 2021, Eq. 1
+    assert cm["crafter_score"] == pytest.approx(expected, rel=1e-5, abs=1e-6)

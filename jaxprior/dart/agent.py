@@ -60,6 +60,10 @@ from jaxprior.dart import world_model as wm
 from jaxprior.dart.policy import DartPolicy, ImaginedRollout, PolicyConfig
 from jaxprior.dart.tokenizer import Tokenizer, TokenizerConfig
 from jaxprior.envs.atari import ATARI_100K_GAMES, AtariConfig, AtariEnv, AtariState
+from jaxprior.envs.crafter import ACHIEVEMENTS, CrafterConfig, CrafterEnv, crafter_score
+
+#: Games :class:`DartConfig` accepts: the 26 Atari 100k games and Crafter (Hafner 2021; thesis §3.4).
+GAMES: tuple[str, ...] = tuple(ATARI_100K_GAMES) + ("Crafter",)
 
 __all__ = ["DartConfig", "DartAgent", "TrainState", "CollectCarry", "PLACEHOLDER_ACTIONS"]
 
@@ -78,7 +82,12 @@ class DartConfig:
     ``policy.epsilon``, ``policy.memory`` and ``policy.obs_mask_ratio``.
     """
 
-    game: str = field("Pong", doc="Atari 100k game (ALE name).", choices=ATARI_100K_GAMES)
+    game: str = field("Pong", doc="Atari 100k game (ALE name), or Crafter (host-batched crafter 1.8.3, 17 actions).",
+                      choices=GAMES)
+    crafter_area: int = field(64, doc="Crafter only: side of the world in cells (Hafner: 64; smaller for tests).",
+                              low=16, high=256)
+    crafter_length: int = field(10_000, doc="Crafter only: step limit of an episode, training and test (Hafner: "
+                                            "10,000).", low=1)
     num_envs: int = field(1, doc="Emulators collecting in parallel (IRIS: 1).", low=1)
     tokenizer: TokenizerConfig = field(factory=TokenizerConfig.paper, doc="VQ-VAE tokenizer (Table 3.6).")
     world_model: wm.WorldModelConfig = field(
@@ -144,6 +153,14 @@ class DartConfig:
                         max_frames=self.train_max_frames, seed=self.seed if seed is None else seed)
         return c.test_mode(self.eval_max_frames) if test else c
 
+    def make_env(self, *, test: bool = False, num_envs: int | None = None, seed: int | None = None):
+        """The run's env: an :class:`AtariEnv` (training or test mode), or for ``game="Crafter"`` a
+        :class:`CrafterEnv` (no life loss, no-ops or frame skip: train and test differ only in the seed)."""
+        if self.game == "Crafter":
+            return CrafterEnv(CrafterConfig(num_envs=num_envs or self.num_envs, area=self.crafter_area,
+                                            length=self.crafter_length, seed=self.seed if seed is None else seed))
+        return AtariEnv(self.atari(test=test, num_envs=num_envs, seed=seed))
+
 
 @struct.dataclass
 class TrainState:
@@ -177,13 +194,14 @@ class DartAgent:
     def __init__(self, config: DartConfig):
         if not isinstance(config, DartConfig):
             raise TypeError(f"DartAgent: expected a DartConfig, got {type(config).__name__}")
-        self.env = AtariEnv(config.atari())
+        self.env = config.make_env()
         cfg = config.resolved(self.env.action_size)
         self.config = cfg
         self.num_actions = self.env.action_size
         self.tokenizer = Tokenizer(cfg.tokenizer)
         self.policy = DartPolicy(cfg.policy)
         self._eval_env = None
+        self.last_eval_achievements = None  # (eval_episodes, 22) after evaluate() on Crafter
         fast = cfg.xla_fast_compile and jax.default_backend() == "cpu"
         options = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True} if fast else None
         self.jit = functools.partial(jax.jit, compiler_options=options)
@@ -203,7 +221,7 @@ class DartAgent:
         """The test-mode emulators (``eval_episodes`` of them), built on first use."""
         if self._eval_env is None:
             cfg = self.config
-            self._eval_env = AtariEnv(cfg.atari(test=True, num_envs=cfg.eval_episodes, seed=cfg.seed + 1))
+            self._eval_env = cfg.make_env(test=True, num_envs=cfg.eval_episodes, seed=cfg.seed + 1)
             self._eval_reset = self.jit(self._eval_env.reset)
         return self._eval_env
 
@@ -351,36 +369,55 @@ class DartAgent:
 
     # ------------------------------------------------------------------ evaluation
 
-    def _eval_scan(self, tok_state, pol_params, carry: CollectCarry, done: jax.Array, score: jax.Array):
+    def _eval_scan(self, tok_state, pol_params, carry: CollectCarry, done: jax.Array, score: jax.Array,
+                   ach: jax.Array):
         cfg = self.config
         n = cfg.eval_episodes
         zero = self.policy.initial_memory(n)
 
         def body(inner, _):
-            c, done, score = inner
+            c, done, score, ach = inner
             key, k_act = jax.random.split(c.key)
             action, mem = self._act(tok_state, pol_params, c.mem, c.env.obs, k_act, cfg.policy.temperature_test, 0.0)
             nxt = self.eval_env.step(c.env, action)
             end = nxt.terminated | nxt.truncated
             first_end = end & ~done
             score = jnp.where(first_end, nxt.info["episode_return"], score)
+            if "achievements" in nxt.info:  # Crafter: what the finished episode unlocked
+                ach = jnp.where(first_end[:, None], nxt.info["achievements"].astype(jnp.float32), ach)
             mem = jnp.where(end[:, None], zero, mem)
-            return (CollectCarry(env=nxt, mem=mem, key=key), done | end, score), None
+            return (CollectCarry(env=nxt, mem=mem, key=key), done | end, score, ach), None
 
-        (carry, done, score), _ = jax.lax.scan(body, (carry, done, score), None, length=cfg.eval_chunk)
-        return carry, done, score
+        (carry, done, score, ach), _ = jax.lax.scan(body, (carry, done, score, ach), None, length=cfg.eval_chunk)
+        return carry, done, score, ach
 
     def evaluate(self, state: TrainState, key: jax.Array) -> np.ndarray:
-        """Test-mode returns of ``eval_episodes`` episodes (the first episode of each test emulator)."""
+        """Test-mode returns of ``eval_episodes`` episodes (the first episode of each test emulator).
+
+        For Crafter, :attr:`last_eval_achievements` is then the ``(eval_episodes, 22)`` 0/1 matrix of what
+        each episode unlocked (``(eval_episodes, 0)`` for Atari), for the Crafter score."""
         n = self.config.eval_episodes
         k_env, k_act = jax.random.split(key)
         _ = self.eval_env  # builds the test emulators and their reset on first use
         carry = CollectCarry(env=self._eval_reset(k_env), mem=self.policy.initial_memory(n), key=k_act)
         done = jnp.zeros((n,), bool)
         score = jnp.zeros((n,), jnp.float32)
+        n_ach = len(ACHIEVEMENTS) if self.config.game == "Crafter" else 0
+        ach = jnp.zeros((n, n_ach), jnp.float32)
         while not bool(jnp.all(done)):
-            carry, done, score = self._eval_chunk(state.tokenizer, state.policy.params, carry, done, score)
+            carry, done, score, ach = self._eval_chunk(state.tokenizer, state.policy.params, carry, done, score, ach)
+        self.last_eval_achievements = np.asarray(ach)
         return np.asarray(score, np.float64)
+
+    def crafter_metrics(self) -> dict:
+        """Success rate per achievement (percent of the last evaluation's episodes that unlocked it) and the
+        Crafter score (Hafner 2021, Eq. 1) of the last :meth:`evaluate`; ``{}`` for Atari or before one."""
+        ach = self.last_eval_achievements
+        if ach is None or ach.shape[-1] == 0:
+            return {}
+        rates = 100.0 * (ach > 0).mean(axis=0)
+        return {"crafter_score": float(crafter_score(rates)),
+                "success_rates": {a: float(r) for a, r in zip(ACHIEVEMENTS, rates)}}
 
     # ------------------------------------------------------------------ host snapshot
 

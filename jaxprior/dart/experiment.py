@@ -138,6 +138,8 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
                 if cfg.eval_every and epoch % cfg.eval_every == 0 and epoch != cfg.epochs:
                     scores = agent.evaluate(state, jax.random.fold_in(eval_key, epoch))
                     row["eval/return"] = float(scores.mean())
+                    if cfg.game == "Crafter":
+                        row["eval/crafter_score"] = agent.crafter_metrics()["crafter_score"]
                 logger.log(epoch, row)
                 if epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs:
                     _save(ckpt, agent, state, epoch)
@@ -156,6 +158,8 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
     summary = {"game": cfg.game, "seed": cfg.seed, "epochs": cfg.epochs, "resumed_from": start,
                "env_steps": int(state.env_steps), "eval_mean": float(scores.mean()),
                "eval_returns": scores.tolist(), "timings": timings}
+    if cfg.game == "Crafter":  # the thesis' Crafter metric (Hafner 2021, Eq. 1) next to the mean return
+        summary.update(agent.crafter_metrics())
     _write_report(run_dir, cfg, summary)
     summary["state"] = state
     return summary
@@ -185,11 +189,16 @@ def _write_report(run_dir: pathlib.Path, cfg: DartConfig, summary: dict) -> None
         vals = [r[k] for r in rows if k in r and math.isfinite(r[k])]
         lines.append(f"| {k} | {vals[0]:.4g} | {vals[-1]:.4g} |")
     t = summary["timings"]
+    cap = f"step cap {cfg.crafter_length}" if cfg.game == "Crafter" else f"frame cap {cfg.eval_max_frames}"
     lines += ["", f"Evaluation (test mode, temperature {cfg.policy.temperature_test}, {cfg.eval_episodes} episodes, "
-                  f"frame cap {cfg.eval_max_frames}): mean return {summary['eval_mean']:.2f}; per episode "
+                  f"{cap}): mean return {summary['eval_mean']:.2f}; per episode "
                   f"{', '.join(f'{s:g}' for s in summary['eval_returns'])}.",
               f"Env steps: {summary['env_steps']}; epochs {cfg.epochs}; wall time train {t['train_s']:.0f} s, "
               f"eval {t['eval_s']:.0f} s on {jax.devices()[0].platform}.", ""]
+    if "crafter_score" in summary:
+        unlocked = [f"{a} {r:g} %" for a, r in summary["success_rates"].items() if r > 0]
+        lines += [f"Crafter score (Hafner 2021, Eq. 1) of the test episodes: {summary['crafter_score']:.2f} %; "
+                  f"success rates: {', '.join(unlocked) or 'nothing unlocked'}.", ""]
     (run_dir / "report.md").write_text("\n".join(lines))
 
 
