@@ -12,6 +12,9 @@ Times the real functions of :class:`jaxprior.dart.agent.DartAgent` at the sizes 
   share of the device's peak (``--peak-tflops``; default: the H100 SXM dense TF32 peak, 494.7 TFLOP/s,
   which is what JAX's default float32 matmul precision runs on; on other devices pass the figure). The timed
   world-model step also encodes its 64 x 20 frames with the tokenizer, so the share understates the GPT alone.
+* with ``token_cache`` (the default; ``--set token_cache=false`` for IRIS' re-encoding) the world-model and
+  actor-critic steps read tokens from the per-epoch cache, and the encoding of the stored frames is timed
+  (frames/s) and projected once per epoch in which either trains;
 * per step kind, XLA's own cost analysis of the compiled step (``Compiled.cost_analysis()``: FLOPs and bytes
   accessed) and from it the achieved TFLOP/s, GB/s and arithmetic intensity (FLOP/byte): whether a step is
   compute- or memory-bound, i.e. where the time goes inside each part. XLA counts the body of a loop
@@ -23,7 +26,8 @@ Times the real functions of :class:`jaxprior.dart.agent.DartAgent` at the sizes 
   (``--preset paper --set tokenizer.batch_size=4 ...`` scales linearly) and times from the GPU.
 
 Projection of one run (one game, one seed) from the measured step times and the schedule:
-``collect_epochs * collect_s + sum_c (epochs - start_c) * steps_c * step_s_c`` (evaluation excluded), with
+``collect_epochs * collect_s + sum_c (epochs - start_c) * steps_c * step_s_c`` (+ the token cache's encodings;
+evaluation excluded), with
 the share of each part — where the time goes. It is a projection, labelled as such, not a timed run.
 
 Usage: ``python -m benchmarks.dart_components [--preset paper|cpu] [--game Pong] [--steps 10]``.
@@ -81,6 +85,9 @@ def run(argv=None) -> dict:
     p.add_argument("--fill-epochs", type=int, default=2, help="collection epochs before the training steps are timed")
     p.add_argument("--peak-tflops", type=float, default=H100_TF32_DENSE_TFLOPS)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="key=value")
+    p.add_argument("--parts", nargs="+", choices=("tokenizer", "world_model", "actor_critic"),
+                   default=["tokenizer", "world_model", "actor_critic"],
+                   help="steps to time (the projection needs all three)")
     args = p.parse_args(argv)
     if args.steps < 1 or args.fill_epochs < 1:
         raise SystemExit(f"dart_components: --steps and --fill-epochs must be >= 1, got {vars(args)}")
@@ -111,14 +118,32 @@ def run(argv=None) -> dict:
     replay = state.replay
 
     k0 = jax.random.PRNGKey(2)
-    specs = (
-        ("tokenizer", agent.tokenizer_step, state.tokenizer, lambda s: (s, replay)),
-        ("world_model", agent.world_model_step, state.world_model, lambda s: (s, state.tokenizer, replay)),
-        ("actor_critic", agent.actor_critic_step, state.policy,
-         lambda s: (s, state.world_model.params, state.tokenizer, replay)),
-    )
+    if cfg.token_cache:  # the steps read the per-epoch token cache (DartConfig.token_cache); time its filling too
+        cache = jax.block_until_ready(agent.encode_replay(state.tokenizer, replay))  # compiles the chunk
+        t = time.perf_counter()
+        cache = jax.block_until_ready(agent.encode_replay(state.tokenizer, replay, cache))
+        held = int(np.asarray(replay.count)) * cfg.num_envs
+        figures["encode_frames"] = held
+        figures["encode_s"] = time.perf_counter() - t
+        figures["encode_frames_per_s"] = held / figures["encode_s"]
+        print(f"token cache: {figures['encode_frames_per_s']:.0f} frames/s ({held} frames)", flush=True)
+        specs = (
+            ("tokenizer", agent.tokenizer_step, state.tokenizer, lambda s: (s, replay)),
+            ("world_model", agent.world_model_step_cached, state.world_model, lambda s: (s, cache, replay)),
+            ("actor_critic", agent.actor_critic_step_cached, state.policy,
+             lambda s: (s, state.world_model.params, cache, replay)),
+        )
+    else:
+        specs = (
+            ("tokenizer", agent.tokenizer_step, state.tokenizer, lambda s: (s, replay)),
+            ("world_model", agent.world_model_step, state.world_model, lambda s: (s, state.tokenizer, replay)),
+            ("actor_critic", agent.actor_critic_step, state.policy,
+             lambda s: (s, state.world_model.params, state.tokenizer, replay)),
+        )
     parts = {}
     for name, jitted, init, args_of in specs:
+        if name not in args.parts:
+            continue
         compiled, compile_s, xc = _compile(jitted, *args_of(init), k0)
 
         def fn(s, compiled=compiled, args_of=args_of):
@@ -136,6 +161,11 @@ def run(argv=None) -> dict:
         parts[name]["xla_cost"] = xc
         print(f"{name}: {1.0 / step_s:.2f} steps/s (compile {compile_s:.1f} s); XLA cost {xc}", flush=True)
     figures["steps"] = parts
+    if set(parts) != {"tokenizer", "world_model", "actor_critic"}:
+        from benchmarks.common import write_result
+
+        write_result("dart_components_parts", vars(args), figures)
+        return figures
     flops = wm.train_step_flops(cfg.world_model)
     total_flops = float(flops.get("train", flops.get("total", 0.0))) if isinstance(flops, dict) else float(flops)
     figures["world_model_flops"] = flops
@@ -149,6 +179,12 @@ def run(argv=None) -> dict:
         "world_model": max(0, cfg.epochs - cfg.world_model_start) * cfg.world_model_steps * parts["world_model"]["step_s"],
         "actor_critic": max(0, cfg.epochs - cfg.actor_critic_start) * cfg.actor_critic_steps * parts["actor_critic"]["step_s"],
     }
+    if cfg.token_cache:  # one encoding of the stored frames per epoch in which the world model or policy trains
+        first = min(cfg.world_model_start if cfg.world_model_steps else cfg.epochs,
+                    cfg.actor_critic_start if cfg.actor_critic_steps else cfg.epochs)
+        frames = sum(min(min(e, cfg.collect_epochs) * cfg.collect_steps, cfg.capacity) * cfg.num_envs
+                     for e in range(first + 1, cfg.epochs + 1))
+        sched["token_cache"] = frames / figures["encode_frames_per_s"]
     total = sum(sched.values())
     figures["projection"] = {"seconds": sched, "total_s": total, "total_h": total / 3600.0,
                              "share": {k: v / total for k, v in sched.items()},

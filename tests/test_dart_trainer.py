@@ -157,6 +157,30 @@ def test_world_model_loss_falls_on_replayed_data(runs, agent):
     assert np.mean(losses[-5:]) < 0.8 * np.mean(losses[:5])
 
 
+def test_token_cache_equals_encoding_on_the_fly(runs, agent):
+    """The per-epoch token cache (DartConfig.token_cache) holds exactly the current tokenizer's tokens of the
+    stored frames, and the cached world-model / actor-critic steps match the steps that re-encode (IRIS)."""
+    state = runs[1]["state"]
+    tok, rep = state.tokenizer, state.replay
+    cache = agent.encode_replay(tok, rep)
+    held = int(rb.size(rep))
+    assert cache.shape == (agent.config.num_envs, agent.config.capacity, agent.config.world_model.tokens_per_frame)
+    direct = np.asarray(agent._tokens(tok, rep.frames[:, :held]))
+    np.testing.assert_array_equal(np.asarray(cache[:, :held]), direct)
+    assert not np.all(direct == direct.reshape(-1)[0])  # real tokens, not a constant
+    with pytest.raises(ValueError, match="aligned with the replay"):
+        rb.sample_segments(rep, jax.random.PRNGKey(0), 2, 3, tokens=cache[:, :3])
+    key = jax.random.PRNGKey(7)
+    wm_a, ma = agent.world_model_step(state.world_model, tok, rep, key)
+    wm_b, mb = agent.world_model_step_cached(state.world_model, cache, rep, key)
+    assert float(ma["loss"]) == pytest.approx(float(mb["loss"]), rel=1e-5)
+    for x, y in zip(jax.tree.leaves(wm_a.params), jax.tree.leaves(wm_b.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
+    pol_a, pa = agent.actor_critic_step(state.policy, state.world_model.params, tok, rep, key)
+    pol_b, pb = agent.actor_critic_step_cached(state.policy, state.world_model.params, cache, rep, key)
+    assert float(pa["loss"]) == pytest.approx(float(pb["loss"]), rel=1e-5, abs=1e-6)
+
+
 def test_attention_map_and_cli_json(runs, agent, tmp_path, capsys):
     full_dir = runs[0]
     out = experiment.attention(full_dir, tmp_path / "att.png", states=20, agent=agent)

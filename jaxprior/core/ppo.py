@@ -182,6 +182,12 @@ class PPO:
         else:
             lr = config.learning_rate
         self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
+        trainable = getattr(self.network, "trainable_mask", None)
+        if trainable is not None:
+            # Adam moments only for the trainable leaves: frozen ones get a zero gradient and keep their value
+            # (see update), so moments for them would be zeros updated every step (STRIDE: 7 of 8 slots).
+            # The clip's global norm is unchanged, the frozen gradients being zero.
+            self.optimizer = optax.masked(self.optimizer, trainable)
         self.mesh = mesh
         self._chunk_cache: dict[int, Any] = {}
 
@@ -217,16 +223,19 @@ class PPO:
         def env_step(carry, key):
             worlds, hook_carries = carry
             obs = worlds.obs
-            out = self.network.apply(state.params, self._norm(state.obs_stats, obs))
-            raw = out.dist.sample(key)
-            log_prob = out.dist.log_prob(raw)
-            action = out.dist.postprocess(raw)
-            worlds, so = vec_step(self.env, worlds, action, episode_length=c.episode_length)
+            with jax.named_scope("policy"):
+                out = self.network.apply(state.params, self._norm(state.obs_stats, obs))
+                raw = out.dist.sample(key)
+                log_prob = out.dist.log_prob(raw)
+                action = out.dist.postprocess(raw)
+            with jax.named_scope("env_step"):
+                worlds, so = vec_step(self.env, worlds, action, episode_length=c.episode_length)
             step = StepData(obs, action, so.final_obs, so.reward, so.terminated, so.done, so.info)
             reward = so.reward * c.reward_scale
             new_carries, hook_metrics = [], {}
             for h, hs, hc in zip(self.hooks, state.hook_states, hook_carries):
-                hc, r, m = h.reward(hs, hc, step)
+                with jax.named_scope("hook_reward"):
+                    hc, r, m = h.reward(hs, hc, step)
                 reward = reward + r
                 new_carries.append(hc)
                 hook_metrics[f"{h.name}/reward"] = jnp.mean(r)
@@ -235,9 +244,10 @@ class PPO:
             return (worlds, tuple(new_carries)), (tr, step, hook_metrics)
 
         key, k_roll = jax.random.split(state.key)
-        (worlds, carries), (traj, steps, hook_metrics) = jax.lax.scan(
-            env_step, (state.worlds, state.hook_carries), jax.random.split(k_roll, c.rollout_length)
-        )
+        with jax.named_scope("ppo_rollout"):  # named scopes only label ops (benchmarks/profile_trace.py)
+            (worlds, carries), (traj, steps, hook_metrics) = jax.lax.scan(
+                env_step, (state.worlds, state.hook_carries), jax.random.split(k_roll, c.rollout_length)
+            )
         return key, worlds, carries, traj, steps, hook_metrics
 
     # ------------------------------------------------------------------ loss
@@ -268,13 +278,14 @@ class PPO:
         c = self.config
         key, worlds, carries, traj, steps, hook_metrics = self._rollout(state)
         stats = state.obs_stats
-        if c.normalize_obs:
-            stats = rl.running_stats_update(stats, traj.obs)
-        values = self.network.value(state.params, self._norm(stats, traj.obs))
-        next_values = self.network.value(state.params, self._norm(stats, traj.next_obs))
-        advantages, returns = rl.gae(
-            traj.reward, values, next_values, traj.terminated, traj.done, gamma=c.gamma, lam=c.gae_lambda
-        )
+        with jax.named_scope("ppo_gae"):
+            if c.normalize_obs:
+                stats = rl.running_stats_update(stats, traj.obs)
+            values = self.network.value(state.params, self._norm(stats, traj.obs))
+            next_values = self.network.value(state.params, self._norm(stats, traj.next_obs))
+            advantages, returns = rl.gae(
+                traj.reward, values, next_values, traj.terminated, traj.done, gamma=c.gamma, lam=c.gae_lambda
+            )
         batch = {
             "obs": traj.obs,
             "raw_action": traj.raw_action,
@@ -309,17 +320,20 @@ class PPO:
             return jax.lax.scan(sgd_step, carry, shuffled)
 
         key, k_epochs, k_hooks, k_post = jax.random.split(key, 4)
-        (params, opt_state), losses = jax.lax.scan(
-            epoch, (state.params, state.opt_state), jax.random.split(k_epochs, c.update_epochs)
-        )
+        with jax.named_scope("ppo_sgd"):
+            (params, opt_state), losses = jax.lax.scan(
+                epoch, (state.params, state.opt_state), jax.random.split(k_epochs, c.update_epochs)
+            )
         post_update = getattr(self.network, "post_update", None)
         if post_update is not None:  # non-gradient parameter updates, e.g. a VQ codebook's EMA (thesis §4.3.2)
-            params, post_metrics = post_update(params, self._norm(stats, traj.obs), k_post)
+            with jax.named_scope("ppo_post_update"):
+                params, post_metrics = post_update(params, self._norm(stats, traj.obs), k_post)
             hook_metrics.update({f"net/{k}": v for k, v in post_metrics.items()})
         hook_states = []
         hook_keys = jax.random.split(k_hooks, max(1, len(self.hooks)))
         for i, (h, hs) in enumerate(zip(self.hooks, state.hook_states)):
-            hs, m = h.update(hs, steps, hook_keys[i])
+            with jax.named_scope("hook_update"):
+                hs, m = h.update(hs, steps, hook_keys[i])
             hook_states.append(hs)
             hook_metrics.update({f"{h.name}/{k}": v for k, v in m.items()})
 

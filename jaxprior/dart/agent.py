@@ -26,8 +26,15 @@ Choices and deviations, each named:
   from zeros after every episode end (terminated or truncated), as in the burn-in masking of the replay.
 * **Imagination context** (IRIS ``ActorCritic.imagine``): the world model is restarted from the last real frame
   alone (C = 1), and the policy's memory comes from a burn-in over the ``burn_in`` real frames before it.
-* **Tokens are recomputed** by the current tokenizer at every world-model / actor-critic step (IRIS does the
-  same; the replay stores frames, never stale tokens). No gradient flows into the tokenizer from them.
+* **Tokens come from the current tokenizer** (IRIS re-encodes the sampled frames at every world-model /
+  actor-critic step; the replay stores frames, never stale tokens). No gradient flows into the tokenizer from
+  them. With ``token_cache=True`` (default) :meth:`DartAgent.train_epoch` encodes the stored frames once per
+  epoch, after the tokenizer's steps, and the world-model and actor-critic steps read their tokens from that
+  cache: within an epoch the phases run in turn (tokenizer, then world model, then actor-critic), so the
+  tokenizer does not change while the cache is read and the tokens are those IRIS computes, up to float
+  rounding between batch shapes. It saves most of the encoder work: a paper-size epoch otherwise encodes
+  400 x ~1,300 frames (the 64 x 20 world-model segments and the 64 x 21 actor-critic contexts), against at most
+  the 100k stored frames once. ``token_cache=False`` keeps IRIS' on-the-fly encoding.
 * **ε** lives in ``PolicyConfig.epsilon`` (Table 3.8); it applies to real collection only, and ``epsilon=0`` is
   Table 3.2's "no ε exploration". Collection runs for the first ``collect_epochs`` epochs (IRIS: 500 x 200 =
   100k steps).
@@ -121,6 +128,11 @@ class DartConfig:
     tensorboard: bool = field(True, doc="Also write TensorBoard events under run_dir/tb.")
     xla_fast_compile: bool = field(False, doc="On CPU, compile the agent's functions at XLA backend optimisation "
                                               "level 0: ~2x faster compiles, slower steps (tests, smoke runs).")
+    token_cache: bool = field(True, doc="Encode the replay once per epoch after the tokenizer's steps and feed "
+                                        "the world-model and actor-critic steps from it (module docstring); "
+                                        "False: re-encode the sampled frames at every step, as IRIS does.")
+    encode_batch: int = field(1024, doc="Frames per stream encoded per compiled call when filling the token cache.",
+                              low=1)
     seed: int = field(0, doc="Seed of parameters, sampling, collection and evaluation.", low=0)
 
     def __post_init__(self):
@@ -208,6 +220,9 @@ class DartAgent:
         self.tokenizer_step = self.jit(self._tokenizer_step)
         self.world_model_step = self.jit(self._world_model_step)
         self.actor_critic_step = self.jit(self._actor_critic_step)
+        self.world_model_step_cached = self.jit(self._world_model_step_cached)
+        self.actor_critic_step_cached = self.jit(self._actor_critic_step_cached)
+        self._encode_chunk = self.jit(self._encode_chunk_impl, donate_argnums=(2,))
         self.collect = self.jit(self._collect)
         self._eval_chunk = self.jit(self._eval_scan)
         self._env_reset = self.jit(self.env.reset)
@@ -306,32 +321,69 @@ class DartAgent:
         frames = rb.sample_frames(replay, k_s, self.config.tokenizer.batch_size)
         return self.tokenizer._train_step_impl(tok_state, frames.astype(jnp.float32) / 255.0, k_t)
 
-    def _world_model_step(self, wm_state, tok_state, replay, key):
+    def _world_model_step(self, wm_state, tok_state, replay, key, token_cache=None):
         cfg = self.config.world_model
         k_s, k_t = jax.random.split(key)
-        seg = rb.sample_segments(replay, k_s, cfg.batch_size, cfg.context_steps)
-        batch = wm.WorldModelBatch(tokens=self._tokens(tok_state, seg.frames), actions=seg.actions,
+        seg = rb.sample_segments(replay, k_s, cfg.batch_size, cfg.context_steps, tokens=token_cache)
+        tokens = seg.frames if token_cache is not None else self._tokens(tok_state, seg.frames)
+        batch = wm.WorldModelBatch(tokens=tokens, actions=seg.actions,
                                    rewards=seg.rewards, dones=seg.terminated, mask=seg.mask)
         return wm.train_step(wm_state, batch, k_t)
 
-    def imagine(self, pol_params, wm_params, tok_state, replay, key):
-        """Burn-in over ``burn_in`` real frames, then ``horizon`` imagined steps: an :class:`ImaginedRollout`."""
+    def _world_model_step_cached(self, wm_state, token_cache, replay, key):
+        return self._world_model_step(wm_state, None, replay, key, token_cache)
+
+    def _encode_chunk_impl(self, tok_state, replay, tokens, start):
+        c = min(self.config.encode_batch, replay.capacity)
+        frames = jax.lax.dynamic_slice_in_dim(replay.frames, start, c, axis=1)  # (N, c, H, W, 3); start clamped
+        new = self._tokens(tok_state, frames).astype(tokens.dtype)
+        return jax.lax.dynamic_update_slice_in_dim(tokens, new, jnp.clip(start, 0, replay.capacity - c), axis=1)
+
+    def empty_token_cache(self) -> jax.Array:
+        """A zero token cache (N, capacity, K) int32 for :meth:`encode_replay`."""
+        cfg = self.config
+        return jnp.zeros((cfg.num_envs, cfg.capacity, cfg.world_model.tokens_per_frame), jnp.int32)
+
+    def encode_replay(self, tok_state, replay: rb.ReplayState, tokens: jax.Array | None = None) -> jax.Array:
+        """Tokens (N, capacity, K) of every stored frame under ``tok_state`` (slots never written stay 0).
+
+        Encodes the held slots ``[0, size)`` of every stream in compiled chunks of ``encode_batch`` frames;
+        ``tokens`` (donated) is the buffer to write into, e.g. the previous epoch's cache."""
+        cfg = self.config
+        if tokens is None:
+            tokens = self.empty_token_cache()
+        held = int(rb.size(replay))
+        c = min(cfg.encode_batch, replay.capacity)
+        for start in range(0, held, c):
+            tokens = self._encode_chunk(tok_state, replay, tokens, jnp.asarray(min(start, replay.capacity - c),
+                                                                               jnp.int32))
+        return tokens
+
+    def imagine(self, pol_params, wm_params, tok_state, replay, key, token_cache=None):
+        """Burn-in over ``burn_in`` real frames, then ``horizon`` imagined steps: an :class:`ImaginedRollout`.
+        With ``token_cache`` (:meth:`encode_replay`) the context's tokens are read from it."""
         cfg = self.config
         pc = cfg.policy
         k_s, k_i = jax.random.split(key)
-        ctx = rb.sample_context(replay, k_s, pc.batch_size, pc.burn_in + 1)
-        tokens = self._tokens(tok_state, ctx.frames)
-        mem = self.policy._burn_in(pol_params, tokens[:, :-1], mask=ctx.mask[:, :-1])
+        ctx = rb.sample_context(replay, k_s, pc.batch_size, pc.burn_in + 1, tokens=token_cache)
+        with jax.named_scope("context_tokens"):
+            tokens = ctx.frames if token_cache is not None else self._tokens(tok_state, ctx.frames)
+        with jax.named_scope("burn_in"):  # scopes only label ops (benchmarks/profile_trace.py)
+            mem = self.policy._burn_in(pol_params, tokens[:, :-1], mask=ctx.mask[:, :-1])
         fn = self.policy.policy_fn(pol_params, pc.temperature_train)
-        roll = wm.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32), pc.horizon,
-                          k_i, cfg.imagine_temperature, cfg=cfg.world_model)
+        with jax.named_scope("imagine"):
+            roll = wm.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32),
+                              pc.horizon, k_i, cfg.imagine_temperature, cfg=cfg.world_model)
         return ImaginedRollout(tokens=roll.tokens, actions=roll.actions, rewards=roll.rewards, dones=roll.dones,
                                mem=mem)
 
-    def _actor_critic_step(self, pol_state, wm_params, tok_state, replay, key):
+    def _actor_critic_step(self, pol_state, wm_params, tok_state, replay, key, token_cache=None):
         k_i, k_t = jax.random.split(key)
-        rollout = self.imagine(pol_state.params, wm_params, tok_state, replay, k_i)
+        rollout = self.imagine(pol_state.params, wm_params, tok_state, replay, k_i, token_cache)
         return self.policy._train_step(pol_state, rollout, k_t)
+
+    def _actor_critic_step_cached(self, pol_state, wm_params, token_cache, replay, key):
+        return self._actor_critic_step(pol_state, wm_params, None, replay, key, token_cache)
 
     def train_epoch(self, state: TrainState) -> tuple[TrainState, dict]:
         """One IRIS epoch after collection: each component trains when ``epoch > its start``."""
@@ -343,16 +395,24 @@ class DartAgent:
         phases = (("tokenizer", cfg.tokenizer_start, cfg.tokenizer_steps),
                   ("world_model", cfg.world_model_start, cfg.world_model_steps),
                   ("actor_critic", cfg.actor_critic_start, cfg.actor_critic_steps))
+        cache = None
         for name, start, steps in phases:
             if epoch <= start or steps == 0:
                 continue
+            if cfg.token_cache and name != "tokenizer" and cache is None:  # the tokenizer is done for this epoch
+                cache = self.encode_replay(tok, state.replay)
             history = []
             for _ in range(steps):
                 key, k = jax.random.split(key)
                 if name == "tokenizer":
                     tok, m = self.tokenizer_step(tok, state.replay, k)
                 elif name == "world_model":
-                    wms, m = self.world_model_step(wms, tok, state.replay, k)
+                    if cache is not None:
+                        wms, m = self.world_model_step_cached(wms, cache, state.replay, k)
+                    else:
+                        wms, m = self.world_model_step(wms, tok, state.replay, k)
+                elif cache is not None:
+                    pol, m = self.actor_critic_step_cached(pol, wms.params, cache, state.replay, k)
                 else:
                     pol, m = self.actor_critic_step(pol, wms.params, tok, state.replay, k)
                 history.append(m)

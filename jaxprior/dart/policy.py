@@ -516,9 +516,11 @@ class DartPolicy:
         return ActorCriticState(params=params, opt_state=self.optimizer.init(params), step=jnp.zeros((), jnp.int32))
 
     def _train_step(self, state: ActorCriticState, rollout: ImaginedRollout, key: jax.Array):
-        (_, metrics), grads = jax.value_and_grad(self._actor_critic_loss, has_aux=True)(state.params, rollout, key)
-        updates, opt_state = self.optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
+        with jax.named_scope("ac_loss"):  # scopes only label ops (benchmarks/profile_trace.py)
+            (_, metrics), grads = jax.value_and_grad(self._actor_critic_loss, has_aux=True)(state.params, rollout, key)
+        with jax.named_scope("ac_optimizer"):
+            updates, opt_state = self.optimizer.update(grads, state.opt_state, state.params)
+            params = optax.apply_updates(state.params, updates)
         metrics = dict(metrics, grad_norm=optax.tree.norm(grads))
         return ActorCriticState(params=params, opt_state=opt_state, step=state.step + 1), metrics
 

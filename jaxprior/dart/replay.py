@@ -152,8 +152,9 @@ def _random_steps(replay: ReplayState, key: jax.Array, batch: int) -> tuple[jax.
     return stream, t.astype(jnp.int32)
 
 
-def _gather(replay: ReplayState, stream, times, ref_time) -> Segments:
-    """Steps at absolute ``times`` (B, L) of ``stream`` (B,), valid where present and in ``ref_time``'s episode."""
+def _gather(replay: ReplayState, stream, times, ref_time, tokens=None) -> Segments:
+    """Steps at absolute ``times`` (B, L) of ``stream`` (B,), valid where present and in ``ref_time``'s episode.
+    With ``tokens`` (an (N, cap, ...) array aligned with the slots) its rows are returned as ``frames``."""
     cap = replay.capacity
     slots = jnp.mod(times, cap)
     s = stream[:, None]
@@ -161,8 +162,9 @@ def _gather(replay: ReplayState, stream, times, ref_time) -> Segments:
     ref_episode = replay.episode[stream, ref_slot]
     present = (replay.time[s, slots] == times) & (times >= 0)
     mask = present & (replay.episode[s, slots] == ref_episode[:, None]) & (replay.time[stream, ref_slot] >= 0)[:, None]
+    payload = replay.frames if tokens is None else tokens
     return Segments(
-        frames=replay.frames[s, slots],
+        frames=payload[s, slots],
         actions=jnp.where(mask, replay.actions[s, slots], 0),
         rewards=jnp.where(mask, replay.rewards[s, slots], 0.0),
         terminated=mask & replay.terminated[s, slots],
@@ -176,26 +178,36 @@ def sample_frames(replay: ReplayState, key: jax.Array, batch: int) -> jax.Array:
     return replay.frames[stream, jnp.mod(t, replay.capacity)]
 
 
-def sample_segments(replay: ReplayState, key: jax.Array, batch: int, length: int) -> Segments:
+def _check_tokens(where: str, replay: ReplayState, tokens) -> None:
+    if tokens is not None and tuple(tokens.shape[:2]) != tuple(replay.frames.shape[:2]):
+        raise ValueError(f"replay.{where}: tokens must be aligned with the replay's slots, shape "
+                         f"{tuple(replay.frames.shape[:2])} + (K,) (streams, capacity, tokens per frame), got "
+                         f"{tuple(tokens.shape)}")
+
+
+def sample_segments(replay: ReplayState, key: jax.Array, batch: int, length: int, tokens=None) -> Segments:
     """``batch`` segments of ``length`` steps starting at uniformly drawn stored steps (world-model batches).
 
     Steps after the end of the start step's episode, or not yet collected, are masked (padding after the valid
-    steps, as :func:`jaxprior.dart.world_model.loss` expects).
+    steps, as :func:`jaxprior.dart.world_model.loss` expects). With ``tokens`` (N, cap, K), a per-slot token
+    cache (:meth:`jaxprior.dart.agent.DartAgent.encode_replay`), ``frames`` holds the steps' tokens instead.
     """
+    _check_tokens("sample_segments", replay, tokens)
     stream, t0 = _random_steps(replay, key, batch)
     times = t0[:, None] + jnp.arange(length, dtype=jnp.int32)[None, :]
-    return _gather(replay, stream, times, t0)
+    return _gather(replay, stream, times, t0, tokens)
 
 
-def sample_context(replay: ReplayState, key: jax.Array, batch: int, length: int) -> Segments:
+def sample_context(replay: ReplayState, key: jax.Array, batch: int, length: int, tokens=None) -> Segments:
     """``batch`` contexts of ``length`` steps *ending* at uniformly drawn stored steps (actor-critic burn-in).
 
     The last step is always valid; earlier steps of another episode (before its start) or already overwritten
-    are masked, so a burn-in restarts its memory at the episode start.
+    are masked, so a burn-in restarts its memory at the episode start. ``tokens``: as for :func:`sample_segments`.
     """
+    _check_tokens("sample_context", replay, tokens)
     stream, t_end = _random_steps(replay, key, batch)
     times = t_end[:, None] - jnp.arange(length - 1, -1, -1, dtype=jnp.int32)[None, :]
-    return _gather(replay, stream, times, t_end)
+    return _gather(replay, stream, times, t_end, tokens)
 
 
 def stored_steps(replay: ReplayState, stream: int, last: int) -> dict[str, Any]:

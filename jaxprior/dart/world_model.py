@@ -568,7 +568,8 @@ def _imagine(params, policy_carry, context_tokens, context_actions, key, tempera
     b, _, k = context_tokens.shape
     tcfg = cfg.transformer
     cache = init_kv_cache(tcfg, b)
-    cache = model.apply(params, context_tokens, context_actions, cache, method=WorldModelNet.prefill)
+    with jax.named_scope("wm_prefill"):  # scopes only label ops (benchmarks/profile_trace.py)
+        cache = model.apply(params, context_tokens, context_actions, cache, method=WorldModelNet.prefill)
 
     def refresh(cache, frame):
         # IRIS WorldModelEnv: restart the cache from the current frame alone when the next step would overflow.
@@ -587,14 +588,17 @@ def _imagine(params, policy_carry, context_tokens, context_actions, key, tempera
     def step(carry, step_key):
         cache, frame, pcarry = carry
         k_policy, k_reward, k_done, k_tokens = jax.random.split(step_key, 4)
-        cache = jax.lax.cond(cache.length + k + 1 > tcfg.max_len, refresh, keep, cache, frame)
-        action, pcarry, extras = policy_fn(pcarry, frame, k_policy)
+        with jax.named_scope("wm_refresh"):
+            cache = jax.lax.cond(cache.length + k + 1 > tcfg.max_len, refresh, keep, cache, frame)
+        with jax.named_scope("policy_act"):
+            action, pcarry, extras = policy_fn(pcarry, frame, k_policy)
         if tuple(jnp.shape(action)) != (b,):
             raise ValueError(f"world_model.imagine: policy_fn must return actions of shape ({b},) (batch), got "
                              f"shape {tuple(jnp.shape(action))}")
         action = jnp.asarray(action).astype(jnp.int32)
-        logits0, reward_logits, done_logits, cache = model.apply(params, frame[:, k - 1], action, cache,
-                                                                 method=WorldModelNet.step_action)
+        with jax.named_scope("wm_action"):
+            logits0, reward_logits, done_logits, cache = model.apply(params, frame[:, k - 1], action, cache,
+                                                                     method=WorldModelNet.step_action)
         token0 = _sample_tokens(jax.random.fold_in(k_tokens, 0), logits0, temperature)
 
         def next_token(inner, index):
@@ -603,7 +607,8 @@ def _imagine(params, policy_carry, context_tokens, context_actions, key, tempera
             new = _sample_tokens(jax.random.fold_in(k_tokens, index), logits, temperature)
             return (cache, new), (new, logits)
 
-        (cache, _), (rest, rest_logits) = jax.lax.scan(next_token, (cache, token0), jnp.arange(1, k))
+        with jax.named_scope("wm_tokens"):
+            (cache, _), (rest, rest_logits) = jax.lax.scan(next_token, (cache, token0), jnp.arange(1, k))
         new_frame = jnp.concatenate([token0[:, None], jnp.swapaxes(rest, 0, 1)], axis=1)
         reward_probs = jax.nn.softmax(reward_logits, axis=-1)
         if reward_mode == "sample":

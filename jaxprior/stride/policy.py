@@ -321,7 +321,8 @@ class _StateEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, window: jax.Array) -> tuple[jax.Array, jax.Array]:
-        h, _ = nn.RNN(nn.GRUCell(self.gru_width), return_carry=True, name="gru")(window)
+        # unrolled: the window is a few frames, and a loop of 4 tiny steps costs more in loop overhead on a GPU
+        h, _ = nn.RNN(nn.GRUCell(self.gru_width), return_carry=True, unroll=window.shape[-2], name="gru")(window)
         z = MLP(tuple(self.hidden), self.latent, self.activation, name="mlp")(h)
         return h, z
 

@@ -1,0 +1,46 @@
+"""benchmarks/profile_trace.py: device time by named scope from a real JAX profiler trace (CPU here)."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from benchmarks import profile_trace as PT
+
+
+def test_op_names_and_scope_keys():
+    def f(x):
+        with jax.named_scope("alpha"):
+            y = jnp.sin(x) @ x
+        with jax.named_scope("beta"):
+            with jax.named_scope("gamma"):
+                z = jnp.tanh(y) * 3.0
+        return z
+
+    text = jax.jit(f).lower(jnp.ones((64, 64))).compile().as_text()
+    module, table = PT.op_names(text)
+    assert module.startswith("jit_f")
+    names = set(table.values())
+    assert any("/alpha/" in n for n in names) and any("/beta/gamma/" in n for n in names)
+    assert PT._scope_key("jit(f)/while/body/beta/gamma/tanh", ("alpha", "gamma", "beta")) == "beta/gamma"
+    assert PT._scope_key("jit(f)/add", ("alpha",)) == "(other)"
+
+
+def test_profile_attributes_device_time_to_scopes(tmp_path):
+    def f(x):
+        with jax.named_scope("big"):
+            for _ in range(4):
+                x = jnp.tanh(x @ x)
+        with jax.named_scope("small"):
+            y = x.sum()
+        return y
+
+    x = jax.random.normal(jax.random.PRNGKey(0), (256, 256))
+    compiled = jax.jit(f).lower(x).compile()
+    s = PT.profile("t", compiled, lambda: jax.block_until_ready(compiled(x)), 2, str(tmp_path), ("big", "small"))
+    assert s["wall_s_per_call"] > 0 and s["device_busy_s_per_call"] > 0 and s["ops_per_call"] >= 1
+    scopes = s["scopes_s_per_call"]
+    # XLA may fuse both scopes into one op (named after its root): at least one known scope gets the time
+    assert set(scopes) & {"big", "small"} and all(v > 0 for v in scopes.values())
+    assert sum(scopes.values()) == pytest.approx(s["device_busy_s_per_call"])
+    assert sum(s["scope_share"].values()) == pytest.approx(1.0)
+    assert not (tmp_path / "trace_t").exists()  # removed unless keep_trace
