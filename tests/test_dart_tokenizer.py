@@ -228,3 +228,24 @@ def test_perceptual_weight_zero_disables_term(micro):
     assert float(m["perceptual"]) == 0.0
     expect = m["reconstruction"] + m["codebook"] + 0.25 * m["commitment"]
     np.testing.assert_allclose(float(total), float(expect), rtol=1e-6)
+
+
+def test_bfloat16_compute_matches_float32_and_trains(micro):
+    """``dtype='bfloat16'``: same parameters, latents within bf16 rounding of the float32 pass, float32
+    outputs, and a few train steps still lower the reconstruction loss."""
+    f32 = T.Tokenizer(micro)
+    b16 = T.Tokenizer(dataclasses.replace(micro, dtype="bfloat16"))
+    st = f32.init_train(jax.random.PRNGKey(4))
+    frames = jnp.asarray(_moving_squares(8, 16, seed=3))
+    z32 = np.asarray(f32.encode_latents(st.params, frames))
+    z16 = b16.encode_latents(st.params, frames)
+    assert z16.dtype == jnp.float32 and z16.shape == z32.shape
+    rel = np.linalg.norm(np.asarray(z16) - z32) / np.linalg.norm(z32)
+    assert 0 < rel < 3e-2, rel  # bf16 has an 8-bit mantissa: rounding is visible but small
+    out = b16.decode(st.params, st.codebook, b16.encode(st.params, st.codebook, frames))
+    assert out.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(out)))
+    losses = []
+    for i in range(25):
+        st, m = b16.train_step(st, frames, jax.random.PRNGKey(i))
+        losses.append(float(m["reconstruction"]))
+    assert np.all(np.isfinite(losses)) and np.mean(losses[-5:]) < 0.7 * losses[0], losses

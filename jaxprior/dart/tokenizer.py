@@ -51,6 +51,7 @@ Frames enter as uint8 ``(..., 64, 64, 3)`` (or floats in [0, 1]); internally the
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Literal, Optional
 
@@ -120,6 +121,9 @@ class TokenizerConfig:
     learning_rate: float = field(1e-4, doc="Adam learning rate (Table 3.6: 0.0001).", low=0.0)
     grad_clip: float = field(10.0, doc="Global-norm gradient clip (IRIS: 10).", low=0.0)
     batch_size: int = field(64, doc="Frames per training batch (Table 3.6: 64); sampled by the caller.", low=1)
+    dtype: Literal["float32", "bfloat16"] = field(
+        "float32", doc="Compute dtype of the encoder and decoder convolutions, norms and attention (params stay "
+        "float32; latents, quantisation and losses are float32).")
 
     def __post_init__(self):
         cfglib.validate(self)
@@ -177,8 +181,13 @@ class TokenizerConfig:
 # networks
 
 
-def _norm(groups: int, width: int) -> nn.GroupNorm:
-    return nn.GroupNorm(num_groups=math.gcd(groups, width), epsilon=1e-6)
+def _norm(groups: int, width: int, dtype=jnp.float32) -> nn.GroupNorm:
+    # flax computes the group statistics in float32 whatever the compute dtype
+    return nn.GroupNorm(num_groups=math.gcd(groups, width), epsilon=1e-6, dtype=dtype)
+
+
+def _conv(features: int, kernel, dtype, **kw) -> nn.Conv:
+    return nn.Conv(features, kernel, dtype=dtype, param_dtype=jnp.float32, **kw)
 
 
 class ResBlock(nn.Module):
@@ -188,16 +197,18 @@ class ResBlock(nn.Module):
     groups: int
     activation: str
     dropout: float
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
         act = _ACTIVATIONS[self.activation]
-        h = nn.Conv(self.width, (3, 3), padding="SAME", name="conv1")(act(_norm(self.groups, x.shape[-1])(x)))
-        h = act(_norm(self.groups, self.width)(h))
+        dt = self.dtype
+        h = _conv(self.width, (3, 3), dt, padding="SAME", name="conv1")(act(_norm(self.groups, x.shape[-1], dt)(x)))
+        h = act(_norm(self.groups, self.width, dt)(h))
         h = nn.Dropout(self.dropout, deterministic=not train)(h)
-        h = nn.Conv(self.width, (3, 3), padding="SAME", name="conv2")(h)
+        h = _conv(self.width, (3, 3), dt, padding="SAME", name="conv2")(h)
         if x.shape[-1] != self.width:
-            x = nn.Conv(self.width, (1, 1), name="skip")(x)
+            x = _conv(self.width, (1, 1), dt, name="skip")(x)
         return x + h
 
 
@@ -205,16 +216,18 @@ class AttnBlock(nn.Module):
     """Single-head spatial self-attention with a residual connection (VQGAN's ``AttnBlock``)."""
 
     groups: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         b, h, w, c = x.shape
-        y = _norm(self.groups, c)(x).reshape(b, h * w, c)
-        q = nn.Dense(c, name="q")(y)
-        k = nn.Dense(c, name="k")(y)
-        v = nn.Dense(c, name="v")(y)
-        att = jax.nn.softmax(jnp.einsum("bqc,bkc->bqk", q, k) / math.sqrt(c), axis=-1)
-        o = nn.Dense(c, name="proj")(jnp.einsum("bqk,bkc->bqc", att, v))
+        dt = self.dtype
+        dense = functools.partial(nn.Dense, c, dtype=dt, param_dtype=jnp.float32)
+        y = _norm(self.groups, c, dt)(x).reshape(b, h * w, c)
+        q, k, v = dense(name="q")(y), dense(name="k")(y), dense(name="v")(y)
+        logits = jnp.einsum("bqc,bkc->bqk", q, k, preferred_element_type=jnp.float32) / math.sqrt(c)
+        att = jax.nn.softmax(logits, axis=-1).astype(dt)  # softmax in float32
+        o = dense(name="proj")(jnp.einsum("bqk,bkc->bqc", att, v))
         return x + o.reshape(b, h, w, c)
 
 
@@ -227,23 +240,24 @@ class Encoder(nn.Module):
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         cfg = self.cfg
         act = _ACTIVATIONS[cfg.activation]
+        dt = jnp.dtype(cfg.dtype)
         res = cfg.image_size
-        h = nn.Conv(cfg.base_channels, (3, 3), padding="SAME", name="conv_in")(x)
+        h = _conv(cfg.base_channels, (3, 3), dt, padding="SAME", name="conv_in")(x)
         for level, mult in enumerate(cfg.channel_mult):
             width = cfg.base_channels * mult
             for i in range(cfg.num_res_blocks):
-                h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, name=f"down{level}_res{i}")(h, train)
+                h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name=f"down{level}_res{i}")(h, train)
                 if res in cfg.attn_resolutions:
-                    h = AttnBlock(cfg.norm_groups, name=f"down{level}_attn{i}")(h)
+                    h = AttnBlock(cfg.norm_groups, dt, name=f"down{level}_attn{i}")(h)
             if level < cfg.num_down:
-                h = nn.Conv(width, (3, 3), strides=(2, 2), padding="SAME", name=f"down{level}_sample")(h)
+                h = _conv(width, (3, 3), dt, strides=(2, 2), padding="SAME", name=f"down{level}_sample")(h)
                 res //= 2
         width = h.shape[-1]
-        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, name="mid_res0")(h, train)
-        h = AttnBlock(cfg.norm_groups, name="mid_attn")(h)
-        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, name="mid_res1")(h, train)
-        h = act(_norm(cfg.norm_groups, width)(h))
-        return nn.Conv(cfg.embed_dim, (3, 3), padding="SAME", name="conv_out")(h)
+        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name="mid_res0")(h, train)
+        h = AttnBlock(cfg.norm_groups, dt, name="mid_attn")(h)
+        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name="mid_res1")(h, train)
+        h = act(_norm(cfg.norm_groups, width, dt)(h))
+        return _conv(cfg.embed_dim, (3, 3), dt, padding="SAME", name="conv_out")(h).astype(jnp.float32)
 
 
 class Decoder(nn.Module):
@@ -255,24 +269,25 @@ class Decoder(nn.Module):
     def __call__(self, z: jax.Array, train: bool = False) -> jax.Array:
         cfg = self.cfg
         act = _ACTIVATIONS[cfg.activation]
+        dt = jnp.dtype(cfg.dtype)
         res = cfg.grid
         width = cfg.base_channels * cfg.channel_mult[-1]
-        h = nn.Conv(width, (3, 3), padding="SAME", name="conv_in")(z)
-        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, name="mid_res0")(h, train)
-        h = AttnBlock(cfg.norm_groups, name="mid_attn")(h)
-        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, name="mid_res1")(h, train)
+        h = _conv(width, (3, 3), dt, padding="SAME", name="conv_in")(z)
+        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name="mid_res0")(h, train)
+        h = AttnBlock(cfg.norm_groups, dt, name="mid_attn")(h)
+        h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name="mid_res1")(h, train)
         for level in reversed(range(len(cfg.channel_mult))):
             width = cfg.base_channels * cfg.channel_mult[level]
             for i in range(cfg.num_res_blocks + 1):
-                h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, name=f"up{level}_res{i}")(h, train)
+                h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name=f"up{level}_res{i}")(h, train)
                 if res in cfg.attn_resolutions:
-                    h = AttnBlock(cfg.norm_groups, name=f"up{level}_attn{i}")(h)
+                    h = AttnBlock(cfg.norm_groups, dt, name=f"up{level}_attn{i}")(h)
             if level > 0:
                 h = jnp.repeat(jnp.repeat(h, 2, axis=1), 2, axis=2)  # nearest-neighbour 2x
-                h = nn.Conv(width, (3, 3), padding="SAME", name=f"up{level}_sample")(h)
+                h = _conv(width, (3, 3), dt, padding="SAME", name=f"up{level}_sample")(h)
                 res *= 2
-        h = act(_norm(cfg.norm_groups, h.shape[-1])(h))
-        return nn.Conv(cfg.channels, (3, 3), padding="SAME", name="conv_out")(h)
+        h = act(_norm(cfg.norm_groups, h.shape[-1], dt)(h))
+        return _conv(cfg.channels, (3, 3), dt, padding="SAME", name="conv_out")(h).astype(jnp.float32)
 
 
 # ----------------------------------------------------------------------------------------------
