@@ -221,12 +221,28 @@ def test_gradient_penalty_nonnegative_and_reduces_input_gradient(trained, sample
     out, _ = trained
     g = {}
     ref = sampler.windows
+    agent = _agent_like(ref, jax.random.PRNGKey(11), 3.0)  # unlike ref: its rows must not enter the penalty
+
+    def reference_loss(params, s):  # the textbook form: separate passes and a vmap of per-sample input grads
+        z_ref, z_agent = (ref - s.mean) / s.std, (agent - s.mean) / s.std
+        apply = lambda z: hook.net.apply(params, z)  # noqa: E731
+        per = jax.vmap(jax.grad(lambda zi: apply(zi)))(z_ref)
+        data = jnp.mean(jax.nn.softplus(-apply(z_ref))) + jnp.mean(jax.nn.softplus(apply(z_agent)))
+        return data + 0.5 * hook.config.gradient_penalty * jnp.mean(jnp.sum(per**2, axis=-1))
+
     for gp, (hook, state, metrics) in out.items():
         assert float(metrics["grad_penalty"]) >= 0.0
-        norms, penalty = jax.jit(lambda s: (hook.input_gradient_norm(s, ref), hook.loss(s.params, s, ref, ref)[1]))(state)
+        norms, penalty = jax.jit(lambda s: (hook.input_gradient_norm(s, ref), hook.loss(s.params, s, ref, agent)[1]))(state)
         g[gp] = float(jnp.mean(norms))
         # the penalty term of the loss is E_ref ||∇ l||^2 of the same gradients
         np.testing.assert_allclose(penalty["grad_penalty"], jnp.mean(norms**2), rtol=1e-4)
+        # and the loss (value and parameter gradient) is the textbook one
+        (v, _), grads = jax.jit(jax.value_and_grad(lambda p, s: hook.loss(p, s, ref, agent), has_aux=True))(
+            state.params, state)
+        v_ref, grads_ref = jax.jit(jax.value_and_grad(reference_loss))(state.params, state)
+        np.testing.assert_allclose(v, v_ref, rtol=1e-5)
+        for a, b in zip(jax.tree.leaves(grads), jax.tree.leaves(grads_ref)):
+            np.testing.assert_allclose(a, b, rtol=2e-4, atol=1e-6)
     assert g[10.0] < 0.7 * g[0.0], g
 
 

@@ -225,14 +225,19 @@ class AMPHook(Hook):
         c = self.config
         z_ref = (ref - state.mean) / state.std
         z_agent = (agent - state.mean) / state.std
-        apply = lambda z: self.net.apply(params, z)  # noqa: E731
-        l_ref, l_agent = apply(z_ref), apply(z_agent)
+        n_ref = z_ref.shape[0]
+        # One pass over [ref; agent]: the logits and, by one vector-Jacobian product with cotangent 1 on the
+        # reference rows and 0 on the agent rows, the per-sample input gradients ∇_x l(x_i) of the reference
+        # rows (l_i depends on x_i alone, so the VJP of Σ_i c_i l_i is c_i ∇l_i row by row). Same values as a
+        # vmap of per-sample grads, with half the kernels per discriminator step (it runs 80 times an iteration).
+        logits, vjp = jax.vjp(lambda z: self.net.apply(params, z), jnp.concatenate([z_ref, z_agent], axis=0))
+        l_ref, l_agent = logits[:n_ref], logits[n_ref:]
+        (input_grads,) = vjp((jnp.arange(logits.shape[0]) < n_ref).astype(logits.dtype))
         if c.loss == "bce":
             data_loss = jnp.mean(jax.nn.softplus(-l_ref)) + jnp.mean(jax.nn.softplus(l_agent))
         else:
             data_loss = jnp.mean((l_ref - 1.0) ** 2) + jnp.mean((l_agent + 1.0) ** 2)
-        grads = jax.vmap(jax.grad(lambda zi: apply(zi)))(z_ref)
-        gp = jnp.mean(jnp.sum(grads**2, axis=-1))
+        gp = jnp.mean(jnp.sum(input_grads[:n_ref] ** 2, axis=-1))
         total = data_loss + 0.5 * c.gradient_penalty * gp
         metrics = {
             "disc_loss": data_loss,
