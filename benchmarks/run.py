@@ -15,6 +15,7 @@ BENCHMARKS = {
     "reward_chapter": "benchmarks.reward_chapter",
     "dart_components": "benchmarks.dart_components",
     "stride_humanoid": "benchmarks.stride_humanoid",
+    "profile_steps": "benchmarks.profile_steps",
 }
 
 
