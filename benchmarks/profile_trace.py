@@ -9,8 +9,9 @@ scopes in its HLO op's ``op_name`` metadata (read from ``compiled.as_text()``: t
 with ``/`` (``ppo_rollout/policy``). Ops outside every known scope count as ``(other)``.
 
 Returned per label: wall seconds per call, device-busy seconds per call (sum of op durations / n: on a GPU
-well under the wall time means launch gaps and host work), the same per scope with its share, the op count
-per call, and the ten most expensive ops by kernel name. A fusion's metadata is that of its root op, so
+well under the wall time means launch gaps and host work), the same per scope with its share and its op count
+(on a GPU each op is a kernel launch, so for small batches the count is what the time follows; on the CPU
+the count of XLA thunks is a proxy for it), the op count per call, and the ten most expensive ops by name. A fusion's metadata is that of its root op, so
 scope attribution is exact only up to fusions that straddle two scopes.
 
 The scopes are set in the library (``jax.named_scope`` costs nothing at run time): PPO's iteration
@@ -72,7 +73,7 @@ def summarize(trace_dir: str, hlo_texts, scopes, n_calls: int) -> dict:
     proc = {e["pid"]: e.get("args", {}).get("name", "") for e in events
             if e.get("ph") == "M" and e.get("name") == "process_name"}
     gpu_pids = {pid for pid, name in proc.items() if "GPU" in name or "/device:" in name and "CPU" not in name}
-    by_scope, by_kernel = collections.Counter(), collections.Counter()
+    by_scope, by_kernel, ops_by_scope = collections.Counter(), collections.Counter(), collections.Counter()
     count, busy = 0, 0.0
     for e in events:
         if e.get("ph") != "X" or "dur" not in e:
@@ -90,6 +91,7 @@ def summarize(trace_dir: str, hlo_texts, scopes, n_calls: int) -> dict:
             name = next((t[op] for t in tables.values() if op in t), "")
         dur = float(e["dur"]) * 1e-6
         by_scope[_scope_key(name, scopes)] += dur
+        ops_by_scope[_scope_key(name, scopes)] += 1
         by_kernel[e.get("name", op)[:80]] += dur
         busy += dur
         count += 1
@@ -99,6 +101,7 @@ def summarize(trace_dir: str, hlo_texts, scopes, n_calls: int) -> dict:
         "ops_per_call": count / per,
         "scopes_s_per_call": {k: v / per for k, v in by_scope.most_common()},
         "scope_share": {k: v / busy for k, v in by_scope.most_common()} if busy else {},
+        "scope_ops_per_call": {k: v / per for k, v in ops_by_scope.most_common()},
         "top_kernels_s_per_call": {k: v / per for k, v in by_kernel.most_common(10)},
         "gpu_trace": bool(gpu_pids),
     }
@@ -126,7 +129,7 @@ def print_summary(label: str, s: dict) -> None:
     print(f"--- {label}: wall {s['wall_s_per_call'] * 1e3:.1f} ms/call, device busy "
           f"{s['device_busy_s_per_call'] * 1e3:.1f} ms, {s['ops_per_call']:.0f} ops/call (gpu trace: {s['gpu_trace']})")
     for k, v in s["scopes_s_per_call"].items():
-        print(f"    {k:40s} {v * 1e3:9.2f} ms  {100 * s['scope_share'][k]:5.1f} %")
+        print(f"    {k:40s} {v * 1e3:9.2f} ms  {100 * s['scope_share'][k]:5.1f} %  {s['scope_ops_per_call'][k]:8.0f} ops")
     print("    top kernels:")
     for k, v in s["top_kernels_s_per_call"].items():
         print(f"      {v * 1e3:8.2f} ms  {k}")

@@ -358,3 +358,31 @@ def test_ppo_behaviour_2_keeps_slice_1_and_decoder_1_bit_identical():
     # per_slice: each of 3 updates x 64 samples selects one code in each of the 2 live slices
     assert int(_np(cb1.usage).sum()) == 3 * 64 * 2
     np.testing.assert_allclose(_np(m["net/newest_slice_frac"]), 1.0)
+
+
+def test_fused_gru_equals_flax_gru_cell():
+    """FusedGRU is flax's GRUCell run over the window from h = 0, with the gate kernels side by side."""
+    import flax.linen as nn
+
+    from jaxprior.stride.policy import FusedGRU
+
+    d, hw, t = 7, 5, 4
+    xs = jax.random.normal(jax.random.PRNGKey(0), (3, t, d))
+    fused = FusedGRU(hw).init(jax.random.PRNGKey(1), xs)["params"]
+    # random biases too, so the placement of every parameter is checked
+    fused = {**fused, "input_bias": jax.random.normal(jax.random.PRNGKey(2), (3 * hw,)),
+             "hidden_bias": jax.random.normal(jax.random.PRNGKey(3), (hw,))}
+    wi, bi, wh = fused["input_kernel"], fused["input_bias"], fused["hidden_kernel"]
+    g = lambda a, j: a[..., j * hw:(j + 1) * hw]  # noqa: E731
+    cell = {"ir": {"kernel": g(wi, 0), "bias": g(bi, 0)}, "iz": {"kernel": g(wi, 1), "bias": g(bi, 1)},
+            "in": {"kernel": g(wi, 2), "bias": g(bi, 2)}, "hr": {"kernel": g(wh, 0)}, "hz": {"kernel": g(wh, 1)},
+            "hn": {"kernel": g(wh, 2), "bias": fused["hidden_bias"]}}
+    h_ref, _ = nn.RNN(nn.GRUCell(hw), return_carry=True).apply({"params": {"cell": cell}}, xs)
+    h = FusedGRU(hw).apply({"params": fused}, xs)
+    np.testing.assert_allclose(np.asarray(h), np.asarray(h_ref), rtol=1e-5, atol=1e-6)
+    # initial distribution: each recurrent gate block orthogonal, zero biases
+    p0 = FusedGRU(hw).init(jax.random.PRNGKey(4), xs)["params"]
+    for j in range(3):
+        blk = np.asarray(g(p0["hidden_kernel"], j))
+        np.testing.assert_allclose(blk.T @ blk, np.eye(hw), atol=1e-5)
+    assert not np.any(np.asarray(p0["input_bias"])) and not np.any(np.asarray(p0["hidden_bias"]))

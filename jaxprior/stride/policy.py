@@ -311,6 +311,52 @@ def _concrete(x: Any) -> Optional[np.ndarray]:
 # ----------------------------------------------------------------------------------------------------
 
 
+def _orthogonal_blocks(blocks: int):
+    """Init of an (H, blocks * H) kernel as ``blocks`` independent orthogonal H x H matrices side by side."""
+    base = nn.initializers.orthogonal()
+
+    def init(key, shape, dtype=jnp.float32):
+        h = shape[0]
+        return jnp.concatenate([base(k, (h, h), dtype) for k in jax.random.split(key, blocks)], axis=1)
+
+    return init
+
+
+class FusedGRU(nn.Module):
+    """A GRU over a short sequence from h = 0 (Cho et al. 2014, the gate form of ``flax.linen.GRUCell``)::
+
+        r = σ(W_ir x + b_ir + W_hr h)      z = σ(W_iz x + b_iz + W_hz h)
+        n = tanh(W_in x + b_in + r ⊙ (W_hn h + b_hn))      h' = (1 - z) ⊙ n + z ⊙ h
+
+    with the three input maps of all time steps in one matrix product (they do not depend on h) and the
+    three recurrent maps of a step in another, the loop unrolled: the same function and initial
+    distribution as ``nn.RNN(nn.GRUCell(H))`` (LeCun-normal input kernels, orthogonal recurrent blocks,
+    zero biases) in 1 + T matrix products instead of 6 T, which matters on a GPU where this small
+    network runs once per PPO minibatch step. Parameters: ``input_kernel (d, 3H)``, ``input_bias (3H)``,
+    ``hidden_kernel (H, 3H)``, ``hidden_bias (H)`` (b_hn), gate order r, z, n.
+    Input ``(..., T, d)``; returns the state after the last step, ``(..., H)``.
+    """
+
+    width: int
+
+    @nn.compact
+    def __call__(self, xs: jax.Array) -> jax.Array:
+        hw = self.width
+        wi = self.param("input_kernel", nn.initializers.lecun_normal(), (xs.shape[-1], 3 * hw), jnp.float32)
+        bi = self.param("input_bias", nn.initializers.zeros_init(), (3 * hw,), jnp.float32)
+        wh = self.param("hidden_kernel", _orthogonal_blocks(3), (hw, 3 * hw), jnp.float32)
+        bh = self.param("hidden_bias", nn.initializers.zeros_init(), (hw,), jnp.float32)
+        xi = xs @ wi + bi  # (..., T, 3H)
+        h = jnp.zeros(xs.shape[:-2] + (hw,), xi.dtype)
+        for t in range(xs.shape[-2]):
+            hh = h @ wh
+            r = jax.nn.sigmoid(xi[..., t, :hw] + hh[..., :hw])
+            z = jax.nn.sigmoid(xi[..., t, hw : 2 * hw] + hh[..., hw : 2 * hw])
+            n = jnp.tanh(xi[..., t, 2 * hw :] + r * (hh[..., 2 * hw :] + bh))
+            h = (1.0 - z) * n + z * h
+        return h
+
+
 class _StateEncoder(nn.Module):
     """GRU-MLP_state (Alg. 4.1 line 1): a GRU over the window from h = 0, then an MLP to z_state."""
 
@@ -321,8 +367,7 @@ class _StateEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, window: jax.Array) -> tuple[jax.Array, jax.Array]:
-        # unrolled: the window is a few frames, and a loop of 4 tiny steps costs more in loop overhead on a GPU
-        h, _ = nn.RNN(nn.GRUCell(self.gru_width), return_carry=True, unroll=window.shape[-2], name="gru")(window)
+        h = FusedGRU(self.gru_width, name="gru")(window)
         z = MLP(tuple(self.hidden), self.latent, self.activation, name="mlp")(h)
         return h, z
 
@@ -637,12 +682,14 @@ class StridePolicy:
             "perplexity": vq.perplexity(hist),
             "codes_used": jnp.sum(jnp.sum(hist, axis=0) > 0).astype(jnp.float32),
         }
+        w_mean = jnp.mean(f.weights, axis=0)  # one reduction for all slots (this runs every PPO minibatch step)
         for j in range(c.max_behaviours):
-            aux[f"w/{j}"] = jnp.mean(f.weights[:, j])
+            aux[f"w/{j}"] = w_mean[j]
         if c.query == "union":
             slice_of = codebook_from_params(params["codebook"], c).slice_id[f.code]
+            slice_frac = jnp.mean(jax.nn.one_hot(slice_of, c.max_behaviours, dtype=jnp.float32), axis=0)
             for j in range(c.max_behaviours):
-                aux[f"code_slice/{j}"] = jnp.mean((slice_of == j).astype(jnp.float32))
+                aux[f"code_slice/{j}"] = slice_frac[j]
         a = c.action_size
         dist = self._dist(f.loc.reshape(lead + (a,)), f.scale.reshape(lead + (a,)))
         return PolicyOutput(dist=dist, value=value.reshape(lead), aux_loss=c.commitment_weight * f.commitment, aux=aux)
