@@ -181,7 +181,10 @@ class PPO:
             lr = optax.linear_schedule(config.learning_rate, 0.0, total)
         else:
             lr = config.learning_rate
-        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
+        # optax.flatten: clip and Adam on one vector of all (trainable) leaves, the same arithmetic in a few
+        # kernels instead of a few per leaf: the SGD step is latency-bound on a GPU at these network sizes.
+        self.optimizer = optax.flatten(
+            optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5)))
         trainable = getattr(self.network, "trainable_mask", None)
         if trainable is not None:
             # Adam moments only for the trainable leaves: frozen ones get a zero gradient and keep their value
@@ -310,7 +313,14 @@ class PPO:
             if mask is not None:
                 new_params = jax.tree.map(lambda n, o, t: jnp.where(t, n, o), new_params, params, mask)
             m["grad_norm"] = optax.tree.norm(grads)
-            return (new_params, opt_state), m
+            names[:] = sorted(m)  # the scalar metrics travel as one vector: one write per step, not one each
+            for k in names:
+                if jnp.ndim(m[k]) != 0:
+                    raise ValueError(f"PPO: loss metric {k!r} must be a scalar (network aux metrics are batch "
+                                     f"means), got shape {jnp.shape(m[k])}")
+            return (new_params, opt_state), jnp.stack([jnp.asarray(m[k], jnp.float32) for k in names])
+
+        names: list[str] = []
 
         def epoch(carry, k):
             k_perm, k_ent = jax.random.split(k)
@@ -321,9 +331,10 @@ class PPO:
 
         key, k_epochs, k_hooks, k_post = jax.random.split(key, 4)
         with jax.named_scope("ppo_sgd"):
-            (params, opt_state), losses = jax.lax.scan(
+            (params, opt_state), stacked = jax.lax.scan(
                 epoch, (state.params, state.opt_state), jax.random.split(k_epochs, c.update_epochs)
             )
+            losses = {k: stacked[..., i] for i, k in enumerate(names)}
         post_update = getattr(self.network, "post_update", None)
         if post_update is not None:  # non-gradient parameter updates, e.g. a VQ codebook's EMA (thesis §4.3.2)
             with jax.named_scope("ppo_post_update"):

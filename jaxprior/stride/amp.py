@@ -189,7 +189,9 @@ class AMPHook(Hook):
         self.config = config
         self.observation_size = reference.observation_size
         self.net = Discriminator(tuple(config.hidden), config.activation)
-        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
+        # one flat vector for clip + Adam: the same arithmetic in a few kernels (80 steps per PPO iteration)
+        self.optimizer = optax.flatten(
+            optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)))
 
     # ------------------------------------------------------------------ model
     def logits(self, state: AMPState, x: jax.Array) -> jax.Array:
@@ -316,11 +318,14 @@ class AMPHook(Hook):
             (_, m), grads = jax.value_and_grad(self.loss, has_aux=True)(params, state, ref, agent)
             updates, opt_state = self.optimizer.update(grads, opt_state, params)
             m["disc_grad_norm"] = optax.tree.norm(grads)
-            return (optax.apply_updates(params, updates), opt_state), m
+            names[:] = sorted(m)  # one metric vector per step (one write instead of one per metric)
+            return (optax.apply_updates(params, updates), opt_state), jnp.stack([m[k] for k in names])
 
-        (params, opt_state), metrics = jax.lax.scan(
+        names: list[str] = []
+        (params, opt_state), stacked = jax.lax.scan(
             sgd, (state.params, state.opt_state), jax.random.split(k_steps, c.disc_steps)
         )
+        metrics = {k: stacked[:, i] for i, k in enumerate(names)}
         n_insert = min(n_fresh, c.buffer_size)
         if n_insert < n_fresh:
             rows = jax.random.permutation(k_insert, n_fresh)[:n_insert]
