@@ -181,10 +181,9 @@ class PPO:
             lr = optax.linear_schedule(config.learning_rate, 0.0, total)
         else:
             lr = config.learning_rate
-        # optax.flatten: clip and Adam on one vector of all (trainable) leaves, the same arithmetic in a few
-        # kernels instead of a few per leaf: the SGD step is latency-bound on a GPU at these network sizes.
-        self.optimizer = optax.flatten(
-            optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5)))
+        # (optax.flatten, one vector for clip + Adam, cut the op count but made the CPU SGD step ~1.4x slower:
+        # measured with benchmarks/profile_steps.py, session 4; not used.)
+        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
         trainable = getattr(self.network, "trainable_mask", None)
         if trainable is not None:
             # Adam moments only for the trainable leaves: frozen ones get a zero gradient and keep their value

@@ -189,9 +189,7 @@ class AMPHook(Hook):
         self.config = config
         self.observation_size = reference.observation_size
         self.net = Discriminator(tuple(config.hidden), config.activation)
-        # one flat vector for clip + Adam: the same arithmetic in a few kernels (80 steps per PPO iteration)
-        self.optimizer = optax.flatten(
-            optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate)))
+        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
 
     # ------------------------------------------------------------------ model
     def logits(self, state: AMPState, x: jax.Array) -> jax.Array:
