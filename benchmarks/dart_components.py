@@ -12,7 +12,7 @@ Times the real functions of :class:`jaxprior.dart.agent.DartAgent` at the sizes 
   share of the device's peak (``--peak-tflops``; default: the H100 SXM dense TF32 peak, 494.7 TFLOP/s,
   which is what JAX's default float32 matmul precision runs on; on other devices pass the figure). The timed
   world-model step also encodes its 64 x 20 frames with the tokenizer, so the share understates the GPT alone.
-* with ``token_cache`` (the default; ``--set token_cache=false`` for IRIS' re-encoding) the world-model and
+* with ``token_cache`` (the default; ``--set token_cache=never`` for IRIS' re-encoding) the world-model and
   actor-critic steps read tokens from the per-epoch cache, and the encoding of the stored frames is timed
   (frames/s) and projected once per epoch in which either trains;
 * per step kind, XLA's own cost analysis of the compiled step (``Compiled.cost_analysis()``: FLOPs and bytes
@@ -118,15 +118,18 @@ def run(argv=None) -> dict:
     replay = state.replay
 
     k0 = jax.random.PRNGKey(2)
-    if cfg.token_cache:  # the steps read the per-epoch token cache (DartConfig.token_cache); time its filling too
+    use_cache = cfg.token_cache != "never"
+    if use_cache:  # the steps read the per-epoch token cache (DartConfig.token_cache); time its filling too
+        from jaxprior.dart import replay as rb
+
         cache = jax.block_until_ready(agent.encode_replay(state.tokenizer, replay))  # compiles the chunk
         t = time.perf_counter()
         cache = jax.block_until_ready(agent.encode_replay(state.tokenizer, replay, cache))
-        held = int(np.asarray(replay.count)) * cfg.num_envs
-        figures["encode_frames"] = held
+        encoded = agent.encode_cost(int(rb.size(replay)))  # whole chunks, every stream
+        figures["encode_frames"] = encoded
         figures["encode_s"] = time.perf_counter() - t
-        figures["encode_frames_per_s"] = held / figures["encode_s"]
-        print(f"token cache: {figures['encode_frames_per_s']:.0f} frames/s ({held} frames)", flush=True)
+        figures["encode_frames_per_s"] = encoded / figures["encode_s"]
+        print(f"token cache: {figures['encode_frames_per_s']:.0f} frames/s ({encoded} frames)", flush=True)
         specs = (
             ("tokenizer", agent.tokenizer_step, state.tokenizer, lambda s: (s, replay)),
             ("world_model", agent.world_model_step_cached, state.world_model, lambda s: (s, cache, replay)),
@@ -179,12 +182,15 @@ def run(argv=None) -> dict:
         "world_model": max(0, cfg.epochs - cfg.world_model_start) * cfg.world_model_steps * parts["world_model"]["step_s"],
         "actor_critic": max(0, cfg.epochs - cfg.actor_critic_start) * cfg.actor_critic_steps * parts["actor_critic"]["step_s"],
     }
-    if cfg.token_cache:  # one encoding of the stored frames per epoch in which the world model or policy trains
+    if use_cache:  # one encoding of the stored frames (whole chunks) per epoch in which the world model or policy
+        # trains. The step times are those of the cached steps: with token_cache='auto' an epoch that would skip
+        # the cache (cheaper to re-encode; small presets only) is counted as cached, so the figure is approximate.
         first = min(cfg.world_model_start if cfg.world_model_steps else cfg.epochs,
                     cfg.actor_critic_start if cfg.actor_critic_steps else cfg.epochs)
-        frames = sum(min(min(e, cfg.collect_epochs) * cfg.collect_steps, cfg.capacity) * cfg.num_envs
+        frames = sum(agent.encode_cost(min(min(e, cfg.collect_epochs) * cfg.collect_steps, cfg.capacity))
                      for e in range(first + 1, cfg.epochs + 1))
         sched["token_cache"] = frames / figures["encode_frames_per_s"]
+        figures["token_cache_frames"] = frames
     total = sum(sched.values())
     figures["projection"] = {"seconds": sched, "total_s": total, "total_h": total / 3600.0,
                              "share": {k: v / total for k, v in sched.items()},

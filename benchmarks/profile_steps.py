@@ -89,7 +89,7 @@ def run_dart(args, out_dir: str) -> dict:
         label, _, sets = spec.partition(":")
         overrides = list(args.dart_set) + [x for x in sets.split(",") if x]
         var = agent if not overrides else DartAgent(build_config(preset, args.game, overrides))
-        if var.config.token_cache:  # as train_epoch runs it: tokens from the per-epoch cache
+        if var.config.token_cache != "never":  # as train_epoch runs it at the paper sizes: tokens from the cache
             fn = var.actor_critic_step_cached
             tokens = var.encode_replay(state.tokenizer, state.replay)
             a = (state.policy, state.world_model.params, tokens, state.replay, jax.random.PRNGKey(3))

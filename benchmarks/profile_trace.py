@@ -36,6 +36,7 @@ PPO_SCOPES = ("ppo_rollout", "policy", "env_step", "hook_reward", "ppo_gae", "pp
 DART_SCOPES = ("context_tokens", "burn_in", "imagine", "wm_prefill", "wm_refresh", "policy_act", "wm_action", "wm_tokens",
                "ac_loss", "ac_optimizer")
 
+_CONTROL_RE = re.compile(r"^(while|conditional|call)(\.\d+)?$")
 _OP_RE = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{[^}]*op_name=\"([^\"]*)\"")
 
 
@@ -72,7 +73,12 @@ def summarize(trace_dir: str, hlo_texts, scopes, n_calls: int) -> dict:
     events = _events(trace_dir)
     proc = {e["pid"]: e.get("args", {}).get("name", "") for e in events
             if e.get("ph") == "M" and e.get("name") == "process_name"}
-    gpu_pids = {pid for pid, name in proc.items() if "GPU" in name or "/device:" in name and "CPU" not in name}
+    threads = {(e["pid"], e.get("tid")): e.get("args", {}).get("name", "") for e in events
+               if e.get("ph") == "M" and e.get("name") == "thread_name"}
+    gpu_pids = {pid for pid, name in proc.items() if "GPU" in name or ("/device:" in name and "CPU" not in name)}
+    # On a GPU keep the kernels on the stream lines only: the device process also has derived lines
+    # ("XLA Modules", "XLA Ops", "Steps") that repeat the same time.
+    streams = {key for key, name in threads.items() if key[0] in gpu_pids and "stream" in name.lower()}
     by_scope, by_kernel, ops_by_scope = collections.Counter(), collections.Counter(), collections.Counter()
     count, busy = 0, 0.0
     for e in events:
@@ -80,11 +86,13 @@ def summarize(trace_dir: str, hlo_texts, scopes, n_calls: int) -> dict:
             continue
         args = e.get("args") or {}
         if gpu_pids:
-            if e.get("pid") not in gpu_pids:
+            if e.get("pid") not in gpu_pids or (streams and (e["pid"], e.get("tid")) not in streams):
                 continue
         elif "hlo_op" not in args:
             continue
         op = args.get("hlo_op", "")
+        if not gpu_pids and _CONTROL_RE.match(op):
+            continue  # CPU: a loop / branch / call thunk's event spans its body's events (counted themselves)
         module = args.get("hlo_module", "")
         name = tables.get(module, {}).get(op)
         if name is None:  # module names can carry a suffix in the trace; try every table

@@ -4,6 +4,7 @@ exact resume, eval.csv, the attention map and config errors. One tiny agent is c
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -179,6 +180,41 @@ def test_token_cache_equals_encoding_on_the_fly(runs, agent):
     pol_a, pa = agent.actor_critic_step(state.policy, state.world_model.params, tok, rep, key)
     pol_b, pb = agent.actor_critic_step_cached(state.policy, state.world_model.params, cache, rep, key)
     assert float(pa["loss"]) == pytest.approx(float(pb["loss"]), rel=1e-5, abs=1e-6)
+    for x, y in zip(jax.tree.leaves(pol_a.params), jax.tree.leaves(pol_b.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
+
+
+def test_token_cache_chunks_cover_a_wrapped_replay(cfg, runs):
+    """Chunked encoding (clamped last chunk, 2 streams) of a ring that has wrapped: every slot gets its frame's
+    tokens; and the cost helpers count whole chunks."""
+    small = DartAgent(override(cfg, ["encode_batch=10"]))  # 5 slots per stream per call
+    tok = runs[1]["state"].tokenizer
+    n, cap = 2, 13
+    rep = rb.init(n, cap)
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # 3 x 8 = 24 steps > 13: the ring wraps
+        frames = rng.integers(0, 256, (8, n, 64, 64, 3), dtype=np.uint8)
+        z = np.zeros((8, n), bool)
+        rep = rb.add(rep, frames, np.zeros((8, n), np.int32), np.zeros((8, n), np.float32), z, z)
+    assert int(rep.count) == 24 and small.encode_chunk_size(cap) == 5
+    tokens = small.encode_replay(tok, rep, jnp.full((n, cap, 16), -1, jnp.int32))
+    np.testing.assert_array_equal(np.asarray(tokens), np.asarray(small._tokens(tok, rep.frames)))
+    assert small.encode_cost(13) == 15 * 2 and small.encode_cost(10) == 10 * 2
+
+
+def test_train_epoch_with_and_without_the_cache_agree(runs, agent, monkeypatch):
+    """The cache is filled after the tokenizer's steps: a whole epoch gives the same losses either way."""
+    state = runs[1]["state"]
+    out = {}
+    for use in (False, True):
+        monkeypatch.setattr(agent, "use_token_cache", lambda epoch, replay, use=use: use)
+        out[use] = agent.train_epoch(state)
+    (sa, ma), (sb, mb) = out[False], out[True]
+    assert any(k.startswith("actor_critic/") for k in ma) and ma.keys() == mb.keys()
+    for k in ma:
+        assert ma[k] == pytest.approx(mb[k], rel=1e-4, abs=1e-5), k
+    for x, y in zip(jax.tree.leaves(sa.policy.params), jax.tree.leaves(sb.policy.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-3, atol=1e-5)
 
 
 def test_attention_map_and_cli_json(runs, agent, tmp_path, capsys):

@@ -44,3 +44,21 @@ def test_profile_attributes_device_time_to_scopes(tmp_path):
     assert sum(scopes.values()) == pytest.approx(s["device_busy_s_per_call"])
     assert sum(s["scope_share"].values()) == pytest.approx(1.0)
     assert not (tmp_path / "trace_t").exists()  # removed unless keep_trace
+
+
+def test_loops_are_not_counted_twice(tmp_path):
+    """A loop's own event spans its body's events on the CPU; only the body ops may count, so the device-busy
+    time of a sequential loop stays within the wall time times the threads XLA may use."""
+    import os
+
+    def f(x):
+        with jax.named_scope("loop"):
+            x = jax.lax.fori_loop(0, 20, lambda i, y: jnp.tanh(y @ y) * 0.5, x)
+        return x.sum()
+
+    x = jax.random.normal(jax.random.PRNGKey(1), (128, 128))
+    compiled = jax.jit(f).lower(x).compile()
+    s = PT.profile("loop", compiled, lambda: jax.block_until_ready(compiled(x)), 3, str(tmp_path), ("loop",))
+    assert s["ops_per_call"] >= 20  # the body's ops, once per iteration
+    assert s["device_busy_s_per_call"] <= 1.05 * s["wall_s_per_call"] * (os.cpu_count() or 1) + 2e-4, s
+    assert not any(k.startswith("while") for k in s["top_kernels_s_per_call"])

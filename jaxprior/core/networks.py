@@ -10,7 +10,9 @@ A *policy network* for :func:`jaxprior.core.ppo.make_train` is any object with
 and optionally
 
 * ``trainable_mask(params) -> pytree of bool`` (same structure as params): leaves marked False get no
-  gradient and stay bit-identical through PPO updates (STRIDE's frozen slices and decoders, Alg. 4.1);
+  gradient and stay bit-identical through PPO updates (STRIDE's frozen slices and decoders, Alg. 4.1), and
+  Adam keeps moments for the True leaves only (``optax.masked``). The leaves must be Python bools (a static
+  mask), and the function must depend on the tree's structure only: it is also called on gradient trees;
 * ``post_update(params, obs (T, B, obs), key) -> (params, metrics)``: a non-gradient update run inside the
   compiled PPO iteration after the SGD epochs (e.g. the EMA update of a VQ codebook, thesis §4.3.2),
 

@@ -34,7 +34,9 @@ Choices and deviations, each named:
   tokenizer does not change while the cache is read and the tokens are those IRIS computes, up to float
   rounding between batch shapes. It saves most of the encoder work: a paper-size epoch otherwise encodes
   400 x ~1,300 frames (the 64 x 20 world-model segments and the 64 x 21 actor-critic contexts), against at most
-  the 100k stored frames once. ``token_cache=False`` keeps IRIS' on-the-fly encoding.
+  the 100k stored frames once. ``token_cache='auto'`` (default) uses it in each epoch where it encodes fewer
+  frames than the steps would (always at the paper sizes; in the small cpu preset the two are close);
+  ``'never'`` keeps IRIS' on-the-fly encoding.
 * **ε** lives in ``PolicyConfig.epsilon`` (Table 3.8); it applies to real collection only, and ``epsilon=0`` is
   Table 3.2's "no ε exploration". Collection runs for the first ``collect_epochs`` epochs (IRIS: 500 x 200 =
   100k steps).
@@ -53,7 +55,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -128,11 +130,13 @@ class DartConfig:
     tensorboard: bool = field(True, doc="Also write TensorBoard events under run_dir/tb.")
     xla_fast_compile: bool = field(False, doc="On CPU, compile the agent's functions at XLA backend optimisation "
                                               "level 0: ~2x faster compiles, slower steps (tests, smoke runs).")
-    token_cache: bool = field(True, doc="Encode the replay once per epoch after the tokenizer's steps and feed "
-                                        "the world-model and actor-critic steps from it (module docstring); "
-                                        "False: re-encode the sampled frames at every step, as IRIS does.")
-    encode_batch: int = field(1024, doc="Frames per stream encoded per compiled call when filling the token cache.",
-                              low=1)
+    token_cache: Literal["auto", "always", "never"] = field(
+        "auto", doc="Encode the stored frames once per epoch after the tokenizer's steps and feed the world-model "
+        "and actor-critic steps from that cache (module docstring): 'auto' in each epoch where that encodes "
+        "fewer frames than the steps would, 'always', or 'never' (re-encode the sampled frames at every step, "
+        "as IRIS does).")
+    encode_batch: int = field(1024, doc="Frames encoded per compiled call when filling the token cache (split "
+                                        "over the emulator streams).", low=1)
     seed: int = field(0, doc="Seed of parameters, sampling, collection and evaluation.", low=0)
 
     def __post_init__(self):
@@ -333,8 +337,26 @@ class DartAgent:
     def _world_model_step_cached(self, wm_state, token_cache, replay, key):
         return self._world_model_step(wm_state, None, replay, key, token_cache)
 
+    def encode_chunk_size(self, capacity: int | None = None) -> int:
+        """Slots per stream encoded by one compiled call of :meth:`encode_replay`."""
+        cfg = self.config
+        return max(1, min(cfg.encode_batch // cfg.num_envs, cfg.capacity if capacity is None else capacity))
+
+    def encode_cost(self, held: int) -> int:
+        """Frames :meth:`encode_replay` encodes for ``held`` stored steps per stream (whole chunks)."""
+        c = self.encode_chunk_size()
+        return -(-int(held) // c) * c * self.config.num_envs
+
+    def on_the_fly_cost(self, world_model: bool, actor_critic: bool) -> int:
+        """Frames the world-model and actor-critic steps of one epoch encode without the cache."""
+        cfg = self.config
+        n = cfg.world_model_steps * cfg.world_model.batch_size * cfg.world_model.context_steps if world_model else 0
+        if actor_critic:
+            n += cfg.actor_critic_steps * cfg.policy.batch_size * (cfg.policy.burn_in + 1)
+        return n
+
     def _encode_chunk_impl(self, tok_state, replay, tokens, start):
-        c = min(self.config.encode_batch, replay.capacity)
+        c = self.encode_chunk_size(replay.capacity)
         frames = jax.lax.dynamic_slice_in_dim(replay.frames, start, c, axis=1)  # (N, c, H, W, 3); start clamped
         new = self._tokens(tok_state, frames).astype(tokens.dtype)
         return jax.lax.dynamic_update_slice_in_dim(tokens, new, jnp.clip(start, 0, replay.capacity - c), axis=1)
@@ -345,15 +367,16 @@ class DartAgent:
         return jnp.zeros((cfg.num_envs, cfg.capacity, cfg.world_model.tokens_per_frame), jnp.int32)
 
     def encode_replay(self, tok_state, replay: rb.ReplayState, tokens: jax.Array | None = None) -> jax.Array:
-        """Tokens (N, capacity, K) of every stored frame under ``tok_state`` (slots never written stay 0).
+        """Tokens (N, capacity, K) of every stored frame under ``tok_state``.
 
-        Encodes the held slots ``[0, size)`` of every stream in compiled chunks of ``encode_batch`` frames;
-        ``tokens`` (donated) is the buffer to write into, e.g. the previous epoch's cache."""
-        cfg = self.config
+        Encodes the held slots ``[0, size)`` of every stream in compiled chunks (:meth:`encode_chunk_size`
+        slots per stream, ``encode_batch`` frames in all); the last chunk may also cover a few never-written
+        slots, whose tokens are never read (every sample of them is masked). ``tokens`` (donated) is the
+        buffer to write into, e.g. the previous epoch's cache."""
         if tokens is None:
             tokens = self.empty_token_cache()
         held = int(rb.size(replay))
-        c = min(cfg.encode_batch, replay.capacity)
+        c = self.encode_chunk_size(replay.capacity)
         for start in range(0, held, c):
             tokens = self._encode_chunk(tok_state, replay, tokens, jnp.asarray(min(start, replay.capacity - c),
                                                                                jnp.int32))
@@ -385,6 +408,15 @@ class DartAgent:
     def _actor_critic_step_cached(self, pol_state, wm_params, token_cache, replay, key):
         return self._actor_critic_step(pol_state, wm_params, None, replay, key, token_cache)
 
+    def use_token_cache(self, epoch: int, replay: rb.ReplayState) -> bool:
+        """Whether epoch ``epoch``'s world-model / actor-critic steps read the token cache (``token_cache``)."""
+        cfg = self.config
+        if cfg.token_cache != "auto":
+            return cfg.token_cache == "always"
+        wm_on = epoch > cfg.world_model_start and cfg.world_model_steps > 0
+        ac_on = epoch > cfg.actor_critic_start and cfg.actor_critic_steps > 0
+        return self.encode_cost(int(rb.size(replay))) < self.on_the_fly_cost(wm_on, ac_on)
+
     def train_epoch(self, state: TrainState) -> tuple[TrainState, dict]:
         """One IRIS epoch after collection: each component trains when ``epoch > its start``."""
         cfg = self.config
@@ -399,8 +431,8 @@ class DartAgent:
         for name, start, steps in phases:
             if epoch <= start or steps == 0:
                 continue
-            if cfg.token_cache and name != "tokenizer" and cache is None:  # the tokenizer is done for this epoch
-                cache = self.encode_replay(tok, state.replay)
+            if name != "tokenizer" and cache is None and self.use_token_cache(epoch, state.replay):
+                cache = self.encode_replay(tok, state.replay)  # the tokenizer is done for this epoch
             history = []
             for _ in range(steps):
                 key, k = jax.random.split(key)

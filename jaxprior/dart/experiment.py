@@ -47,8 +47,10 @@ from jaxprior.dart.agent import DartAgent, DartConfig
 
 __all__ = ["train", "attention", "load_checkpoint", "main", "RESUME_IGNORE"]
 
-#: Config keys that may change when resuming (besides DEFAULT_CONFIG_IGNORE): the run length and cadences.
-RESUME_IGNORE = tuple(DEFAULT_CONFIG_IGNORE) + ("epochs", "eval_every", "tensorboard", "xla_fast_compile")
+#: Config keys that may change when resuming (besides DEFAULT_CONFIG_IGNORE): the run length, cadences and the
+#: token cache's settings (which change how tokens are computed, not which).
+RESUME_IGNORE = tuple(DEFAULT_CONFIG_IGNORE) + ("epochs", "eval_every", "tensorboard", "xla_fast_compile",
+                                                 "token_cache", "encode_batch")  # the cache: same tokens
 
 #: Keys in which a reused agent's config may differ from train()'s cfg (used by the loop only, not compiled in).
 AGENT_IGNORE = ("epochs", "eval_every", "tensorboard", "checkpoint_every", "max_to_keep")

@@ -230,6 +230,7 @@ class AMPHook(Hook):
         # reference rows and 0 on the agent rows, the per-sample input gradients ∇_x l(x_i) of the reference
         # rows (l_i depends on x_i alone, so the VJP of Σ_i c_i l_i is c_i ∇l_i row by row). Same values as a
         # vmap of per-sample grads, with half the kernels per discriminator step (it runs 80 times an iteration).
+        # This needs a discriminator without cross-sample coupling (no batch norm or the like), as this MLP is.
         logits, vjp = jax.vjp(lambda z: self.net.apply(params, z), jnp.concatenate([z_ref, z_agent], axis=0))
         l_ref, l_agent = logits[:n_ref], logits[n_ref:]
         (input_grads,) = vjp((jnp.arange(logits.shape[0]) < n_ref).astype(logits.dtype))

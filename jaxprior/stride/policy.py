@@ -494,7 +494,7 @@ class StridePolicy:
             )
         return obs
 
-    def _check_params(self, params: Any, fn: str) -> None:
+    def _check_params(self, params: Any, fn: str, values: bool = True) -> None:
         if not isinstance(params, dict) or set(params) != {"slots", "codebook"}:
             got = sorted(params) if isinstance(params, dict) else type(params).__name__
             raise ValueError(f"StridePolicy.{fn}: params must be a dict with keys ['codebook', 'slots'], got {got}")
@@ -504,7 +504,7 @@ class StridePolicy:
                 f"StridePolicy.{fn}: params['slots'] must hold slot_0..slot_{self.config.max_behaviours - 1} "
                 f"(max_behaviours={self.config.max_behaviours}), got {sorted(params['slots'])}"
             )
-        n = _concrete(params["codebook"]["num_slices"])
+        n = _concrete(params["codebook"]["num_slices"]) if values else None
         if n is not None and int(round(float(n))) < self.behaviour:
             raise ValueError(
                 f"StridePolicy.{fn}: behaviour {self.behaviour} needs {self.behaviour} codebook slices, the params "
@@ -707,7 +707,8 @@ class StridePolicy:
     def trainable_mask(self, params: dict) -> dict:
         """True only for slot ``k-1`` (its encoders, composer, decoder D_k and critic); every other slot
         (so the frozen decoders D_j, j < k) and the whole codebook are False (§4.4.2, Alg. 4.1 line 9)."""
-        self._check_params(params, "trainable_mask")
+        # structure only: optax.masked (core.ppo) also calls this on gradient trees, whose values mean nothing here
+        self._check_params(params, "trainable_mask", values=False)
         k = self.behaviour
         slots = {
             name: jax.tree.map(lambda _, t=(name == f"slot_{k - 1}"): t, slot) for name, slot in params["slots"].items()
