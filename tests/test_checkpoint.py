@@ -356,8 +356,13 @@ def test_flipped_byte_in_array_data_is_detected(saved, state, tmp_path):
         else:
             assert_bit_exact(restored, state)  # the flipped byte was in a file that is not read
             outcomes[rel] = "unused"
-    biggest = max(data_files, key=sizes.get)  # holds the array bytes
+    # The biggest data file that restore reads holds the array bytes. Files under ocdbt.process_*/ are
+    # per-process staging copies that a restore does not read (flips there come out "unused"); when the
+    # save happens to leave one of them bigger than the merged file, it must not be the one checked.
+    read = [rel for rel in data_files if not str(rel).startswith("ocdbt.process_")] or data_files
+    biggest = max(read, key=sizes.get)
     assert outcomes[biggest] == "detected", outcomes
+    assert "detected" in outcomes.values()
 
 
 def test_damaged_metadata_gives_checkpoint_error(saved, tmp_path):

@@ -28,7 +28,7 @@ Choices and deviations, each named:
   alone (C = 1), and the policy's memory comes from a burn-in over the ``burn_in`` real frames before it.
 * **Tokens come from the current tokenizer** (IRIS re-encodes the sampled frames at every world-model /
   actor-critic step; the replay stores frames, never stale tokens). No gradient flows into the tokenizer from
-  them. With ``token_cache=True`` (default) :meth:`DartAgent.train_epoch` encodes the stored frames once per
+  them. With the token cache (``token_cache``) :meth:`DartAgent.train_epoch` encodes the stored frames once per
   epoch, after the tokenizer's steps, and the world-model and actor-critic steps read their tokens from that
   cache: within an epoch the phases run in turn (tokenizer, then world model, then actor-critic), so the
   tokenizer does not change while the cache is read and the tokens are those IRIS computes, up to float
@@ -357,9 +357,9 @@ class DartAgent:
 
     def _encode_chunk_impl(self, tok_state, replay, tokens, start):
         c = self.encode_chunk_size(replay.capacity)
-        frames = jax.lax.dynamic_slice_in_dim(replay.frames, start, c, axis=1)  # (N, c, H, W, 3); start clamped
+        frames = jax.lax.dynamic_slice_in_dim(replay.frames, start, c, axis=1)  # (N, c, H, W, 3)
         new = self._tokens(tok_state, frames).astype(tokens.dtype)
-        return jax.lax.dynamic_update_slice_in_dim(tokens, new, jnp.clip(start, 0, replay.capacity - c), axis=1)
+        return jax.lax.dynamic_update_slice_in_dim(tokens, new, start, axis=1)  # start <= cap - c (encode_replay)
 
     def empty_token_cache(self) -> jax.Array:
         """A zero token cache (N, capacity, K) int32 for :meth:`encode_replay`."""
@@ -427,12 +427,14 @@ class DartAgent:
         phases = (("tokenizer", cfg.tokenizer_start, cfg.tokenizer_steps),
                   ("world_model", cfg.world_model_start, cfg.world_model_steps),
                   ("actor_critic", cfg.actor_critic_start, cfg.actor_critic_steps))
-        cache = None
+        cache, decided = None, False
         for name, start, steps in phases:
             if epoch <= start or steps == 0:
                 continue
-            if name != "tokenizer" and cache is None and self.use_token_cache(epoch, state.replay):
-                cache = self.encode_replay(tok, state.replay)  # the tokenizer is done for this epoch
+            if name != "tokenizer" and not decided:  # the tokenizer is done for this epoch
+                decided = True
+                if self.use_token_cache(epoch, state.replay):
+                    cache = self.encode_replay(tok, state.replay)
             history = []
             for _ in range(steps):
                 key, k = jax.random.split(key)
