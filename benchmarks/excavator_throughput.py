@@ -1,7 +1,7 @@
 """Env-steps per second of the MJX excavator at 1, 256 and 4096 parallel worlds.
 
 Each measurement jits one ``lax.scan`` of ``steps`` batched steps through
-:func:`jaxprior.envs.base.vec_step` (time limit and auto-reset included, as a trainer runs it) with
+:func:`jaxprior.core.env.vec_step` (time limit and auto-reset included, as a trainer runs it) with
 uniform random set-points drawn inside the scan, compiles it (compile time reported, excluded from the
 rate), runs it once to warm up, then times ``repeats`` calls with ``block_until_ready`` and reports the
 median.  ``physics_steps_per_s`` counts MJX steps (4 per env step at the default 240 Hz / 60 Hz).
@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 
 def measure(num_worlds: int, steps: int, repeats: int, frames_per_step: int, seed: int = 0) -> dict:
-    from jaxprior.envs.base import vec_reset, vec_step
+    from jaxprior.core.env import vec_reset, vec_step
     from jaxprior.envs.excavator import ExcavatorConfig, ExcavatorEnv
 
     env = ExcavatorEnv(ExcavatorConfig(frames_per_step=frames_per_step))

@@ -7,7 +7,7 @@
 """
 
 from jaxprior.core.ppo import PPOConfig
-from jaxprior.core.trainer import PPORunConfig
+from jaxprior.brax_ppo.experiment import PPORunConfig
 
 
 def cpu() -> PPORunConfig:

@@ -4,5 +4,7 @@ Implements the thesis "Efficient Reinforcement Learning using Improved Prior Mod
 reward priors (ch. 2), the DART token world model (ch. 3) and the STRIDE growing skill codebook (ch. 4).
 """
 
-__version__ = "0.1.0"
+from jaxprior.core.version import __version__
+
+__all__ = ["__version__"]
 

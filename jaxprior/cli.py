@@ -35,7 +35,7 @@ def _add_run_args(p: argparse.ArgumentParser, chapter: str, default_dir: str) ->
 
 def _load_config(chapter: str, args):
     import experiments
-    from jaxprior.config import describe, override
+    from jaxprior.core.config import describe, override
 
     cfg = experiments.get(chapter, args.preset)
     if args.help_config:
@@ -45,9 +45,10 @@ def _load_config(chapter: str, args):
 
 
 def cmd_ppo_train(args) -> int:
-    from jaxprior.config import to_dict
-    from jaxprior.core.logging import plot_metrics
-    from jaxprior.core.trainer import build_ppo, run_ppo
+    from jaxprior.core.config import to_dict
+    from jaxprior.core.reporting import plot_metrics
+    from jaxprior.brax_ppo.experiment import build_ppo
+    from jaxprior.core.driver import run_ppo
 
     cfg = _load_config("ppo", args)
     ppo = build_ppo(cfg)
@@ -180,7 +181,7 @@ def main(argv=None) -> int:
         return stride_main(args.rest)
     if args.command in PENDING:
         return pending(args.command)
-    from jaxprior.config import ConfigError
+    from jaxprior.core.config import ConfigError
     from jaxprior.core.checkpoint import CheckpointError
 
     try:

@@ -25,9 +25,10 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     import shutil
 
     import experiments
-    from jaxprior.config import to_dict
-    from jaxprior.core.logging import plot_metrics
-    from jaxprior.core.trainer import build_ppo, run_ppo
+    from jaxprior.core.config import to_dict
+    from jaxprior.core.reporting import plot_metrics
+    from jaxprior.brax_ppo.experiment import build_ppo
+    from jaxprior.core.driver import run_ppo
 
     cfg = experiments.get("ppo", "cpu")
     run_dir = out / "ppo"

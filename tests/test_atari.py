@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from jaxprior.config import ConfigError
+from jaxprior.core.config import ConfigError
 from jaxprior.dart import random_baseline as rb
 from jaxprior.envs.atari import (
     ATARI_100K_GAMES,

@@ -6,7 +6,7 @@ import pytest
 from jaxprior.envs import humanoid as H
 from jaxprior.stride import bvh as B
 from jaxprior.stride import motions as M
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 
 @pytest.fixture(scope="module")

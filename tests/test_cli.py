@@ -44,7 +44,7 @@ def test_help_config_lists_documented_keys(capsys):
 
 def test_every_preset_documents_every_field():
     import experiments
-    from jaxprior.config import fields_without_doc
+    from jaxprior.core.config import fields_without_doc
 
     for chapter in experiments.CHAPTERS:
         for name in experiments.presets(chapter):

@@ -1,4 +1,4 @@
-"""Tests for jaxprior.config: documented frozen configs, dict/JSON round trips, CLI overrides, checks."""
+"""Tests for jaxprior.core.config: documented frozen configs, dict/JSON round trips, CLI overrides, checks."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Literal, Optional
 
 import pytest
 
-from jaxprior.config import (
+from jaxprior.core.config import (
     ConfigError,
     describe,
     field,

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior.config import ConfigError
+from jaxprior.core.config import ConfigError
 from jaxprior.envs.atari import Trajectory
 from jaxprior.envs.crafter import (
     ACHIEVEMENTS,

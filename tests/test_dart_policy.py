@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 
-from jaxprior.config import ConfigError, fields_without_doc
+from jaxprior.core.config import ConfigError, fields_without_doc
 from jaxprior.dart.policy import ActorCriticState, DartPolicy, ImaginedRollout, PolicyConfig
 
 K = 4

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior import config as cfglib
+from jaxprior.core import config as cfglib
 from jaxprior.core import vq
 from jaxprior.dart import perceptual as perc
 from jaxprior.dart import tokenizer as T

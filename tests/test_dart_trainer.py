@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from experiments.dart import PRESETS
-from jaxprior.config import ConfigError, override
-from jaxprior.core.logging import read_metrics
+from jaxprior.core.config import ConfigError, override
+from jaxprior.core.reporting import read_metrics
 from jaxprior.dart import experiment
 from jaxprior.dart import replay as rb
 from jaxprior.dart.agent import DartAgent

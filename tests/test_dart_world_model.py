@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior.config import ConfigError, fields_without_doc
+from jaxprior.core.config import ConfigError, fields_without_doc
 from jaxprior.core.transformer import TransformerConfig
 from jaxprior.dart import world_model as wm
 

@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior.envs.base import EnvState, vec_reset, vec_step
+from jaxprior.core.env import EnvState, vec_reset, vec_step
 from jaxprior.envs.toy import PointEnv
 
 

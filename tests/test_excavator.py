@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxprior.config import ConfigError
-from jaxprior.envs.base import vec_reset, vec_step
+from jaxprior.core.config import ConfigError
+from jaxprior.core.env import vec_reset, vec_step
 from jaxprior.envs.excavator import engine as eng
 from jaxprior.envs.excavator import kinematics as kin
 from jaxprior.envs.excavator import spec
@@ -25,7 +25,7 @@ from jaxprior.envs.excavator.env import (
     info_keys,
     track_pressures,
 )
-from jaxprior.reward import scoring
+from jaxprior.envs.excavator import events as scoring
 
 T = 280  # steps per scripted episode (the thesis' limit)
 W = 4  # waypoints per scenario (padded)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from jaxprior.envs.gymnasium import JaxGymnasiumEnv
+from jaxprior.envs.gym_adapter import JaxGymnasiumEnv
 from jaxprior.envs.toy import PointEnv
 
 
@@ -86,7 +86,7 @@ def test_bad_inputs_are_rejected_with_what_was_expected():
 
 def test_excavator_through_the_adapter_passes_check_env():
     from jaxprior.envs.excavator import EPISODE_LENGTH, ExcavatorEnv
-    from jaxprior.reward.scoring import COUNTERS
+    from jaxprior.envs.excavator.events import COUNTERS
 
     env = JaxGymnasiumEnv(ExcavatorEnv(), episode_length=EPISODE_LENGTH, seed=0)
     assert env.observation_space.shape == (19,) and env.action_space.shape == (4,)

@@ -10,7 +10,7 @@ import pytest
 from jaxprior.envs import humanoid as H
 from jaxprior.stride import amp_obs as A
 from jaxprior.stride import motions as M
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 FRAMES_PER_CYCLE = 36  # even, so half a cycle is a whole number of frames
 

@@ -11,7 +11,7 @@ import pytest
 
 from jaxprior.reward import dataset as ds
 from jaxprior.reward import operators as op
-from jaxprior.reward import scoring
+from jaxprior.envs.excavator import events as scoring
 
 N_OPS = 6
 MAX_STEPS = 400

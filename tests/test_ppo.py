@@ -100,8 +100,8 @@ def test_config_checks():
 def test_ppo_learns_brax_inverted_pendulum():
     """The acceptance test of the core: Brax inverted_pendulum past a return of 800 (max 1000)."""
     import experiments
-    from jaxprior.config import override
-    from jaxprior.core.trainer import build_ppo
+    from jaxprior.core.config import override
+    from jaxprior.brax_ppo.experiment import build_ppo
 
     cfg = override(experiments.get("ppo", "cpu"), ["ppo.total_env_steps=240000"])
     ppo = build_ppo(cfg)
@@ -154,7 +154,7 @@ def test_trainable_mask_freezes_leaves_bit_identically_and_post_update_runs():
 
 
 def test_stagger_starts_spreads_time_limit_resets():
-    from jaxprior.envs.base import vec_step
+    from jaxprior.core.env import vec_step
 
     def first_reset_steps(stagger):
         cfg = PPOConfig(num_envs=64, rollout_length=4, num_minibatches=4, episode_length=20, stagger_starts=stagger)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxprior.reward import dataset as D
-from jaxprior.reward import scoring
+from jaxprior.envs.excavator import events as scoring
 
 
 def _columns(steps=60, seed=0, counts=None):

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from jaxprior.core.ppo import PPOConfig, make_train
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 from jaxprior.reward import kl_reward, models
 from jaxprior.reward.hook import RewardPriorHook
-from jaxprior.reward.scoring import SAFETY_INPUTS
+from jaxprior.envs.excavator.events import SAFETY_INPUTS
 
 
 class FeatureEnv:

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior import config as cfglib
+from jaxprior.core import config as cfglib
 from jaxprior.reward import dataset as D
 from jaxprior.reward import kl_reward as K
 from jaxprior.reward import models as M

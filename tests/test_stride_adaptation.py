@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxprior import config as cfglib
+from jaxprior.core import config as cfglib
 from jaxprior.core.ppo import PPOConfig
 from jaxprior.stride import adaptation as A
 from jaxprior.stride import curriculum as C

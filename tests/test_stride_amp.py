@@ -12,13 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior.config import ConfigError
+from jaxprior.core.config import ConfigError
 from jaxprior.core.ppo import PPOConfig, StepData, make_train
 from jaxprior.envs import humanoid as H
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 from jaxprior.stride import amp_obs
 from jaxprior.stride import motions as M
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 from jaxprior.stride import task_env as T
 from jaxprior.stride.amp import AMPConfig, AMPHook
 from jaxprior.stride.policy import StrideConfig

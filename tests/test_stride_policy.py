@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxprior.config import ConfigError
+from jaxprior.core.config import ConfigError
 from jaxprior.core.ppo import PPOConfig, make_train
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 from jaxprior.envs.toy import PointEnv
 from jaxprior.stride.policy import (
     StrideConfig,

@@ -302,7 +302,7 @@ def _find_non_json(value: Any, where: str) -> str | None:
 
 
 def _versions() -> dict[str, str]:
-    from jaxprior import __version__ as jaxprior_version
+    from jaxprior.core.version import __version__ as jaxprior_version
 
     versions = {"jaxprior": jaxprior_version, "python": platform.python_version()}
     for package in _VERSION_PACKAGES:

@@ -16,7 +16,7 @@ network and returns a :class:`PPO` whose
 * ``train(key) -> (state, metrics)`` is the pure full run (init + every update in one scan), jit/vmap-able
   over seeds.
 
-:func:`jaxprior.core.trainer.run` drives chunks with logging, checkpoints, resume and NaN guards.
+:func:`jaxprior.core.driver.run_ppo` drives chunks with logging, checkpoints, resume and NaN guards.
 
 Hooks (:class:`Hook`) add reward terms computed inside the compiled rollout and extra learners with their
 own parameters (the chapter-2 reward prior, the chapter-4 AMP discriminator).
@@ -32,10 +32,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxprior.config import field
+from jaxprior.core.config import field
 from jaxprior.core import rl
 from jaxprior.core.networks import ActorCritic
-from jaxprior.envs.base import Env, StepOut, VecState, vec_reset, vec_step
+from jaxprior.core.env import Env, VecState, vec_reset, vec_step
+from jaxprior.core.rollout import policy_rollout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,7 +183,7 @@ class PPO:
         else:
             lr = config.learning_rate
         # (optax.flatten, one vector for clip + Adam, cut the op count but made the CPU SGD step ~1.4x slower:
-        # measured with benchmarks/profile_steps.py, session 4; not used.)
+        # measured with benchmarks/profile_steps.py; not used.)
         self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
         trainable = getattr(self.network, "trainable_mask", None)
         if trainable is not None:
@@ -215,8 +216,15 @@ class PPO:
             update_step=jnp.zeros((), jnp.int32),
         )
 
-    def _norm(self, stats, obs):
+    # ------------------------------------------------------------------ policy
+    def normalize(self, stats, obs):
+        """The observations as the network sees them (running normalisation when ``config.normalize_obs``)."""
         return rl.normalize(stats, obs) if self.config.normalize_obs else obs
+
+    def act(self, params, stats, obs, key=None):
+        """The policy's env action for raw ``obs``: a sample with ``key``, the distribution's mode without."""
+        dist = self.network.apply(params, self.normalize(stats, obs)).dist
+        return dist.postprocess(dist.mode() if key is None else dist.sample(key))
 
     # ------------------------------------------------------------------ rollout
     def _rollout(self, state: TrainState):
@@ -226,7 +234,7 @@ class PPO:
             worlds, hook_carries = carry
             obs = worlds.obs
             with jax.named_scope("policy"):
-                out = self.network.apply(state.params, self._norm(state.obs_stats, obs))
+                out = self.network.apply(state.params, self.normalize(state.obs_stats, obs))
                 raw = out.dist.sample(key)
                 log_prob = out.dist.log_prob(raw)
                 action = out.dist.postprocess(raw)
@@ -255,7 +263,7 @@ class PPO:
     # ------------------------------------------------------------------ loss
     def _loss(self, params, stats, mb: dict):
         c = self.config
-        out = self.network.apply(params, self._norm(stats, mb["obs"]))
+        out = self.network.apply(params, self.normalize(stats, mb["obs"]))
         log_prob = out.dist.log_prob(mb["raw_action"])
         adv = mb["advantages"]
         if c.normalize_advantages:
@@ -283,8 +291,8 @@ class PPO:
         with jax.named_scope("ppo_gae"):
             if c.normalize_obs:
                 stats = rl.running_stats_update(stats, traj.obs)
-            values = self.network.value(state.params, self._norm(stats, traj.obs))
-            next_values = self.network.value(state.params, self._norm(stats, traj.next_obs))
+            values = self.network.value(state.params, self.normalize(stats, traj.obs))
+            next_values = self.network.value(state.params, self.normalize(stats, traj.next_obs))
             advantages, returns = rl.gae(
                 traj.reward, values, next_values, traj.terminated, traj.done, gamma=c.gamma, lam=c.gae_lambda
             )
@@ -337,7 +345,7 @@ class PPO:
         post_update = getattr(self.network, "post_update", None)
         if post_update is not None:  # non-gradient parameter updates, e.g. a VQ codebook's EMA (thesis §4.3.2)
             with jax.named_scope("ppo_post_update"):
-                params, post_metrics = post_update(params, self._norm(stats, traj.obs), k_post)
+                params, post_metrics = post_update(params, self.normalize(stats, traj.obs), k_post)
             hook_metrics.update({f"net/{k}": v for k, v in post_metrics.items()})
         hook_states = []
         hook_keys = jax.random.split(k_hooks, max(1, len(self.hooks)))
@@ -419,24 +427,15 @@ class PPO:
 def _evaluate(ppo: PPO, params, stats, key, n: int, deterministic: bool):
     fn = ppo._chunk_cache.get(("eval", n, deterministic))
     if fn is None:
+        length = ppo.config.episode_length
 
         def run(params, stats, key):
             k_env, k_act = jax.random.split(key)
-            worlds = vec_reset(ppo.env, k_env, n)
-
-            def body(carry, k):
-                worlds, alive, ret, length = carry
-                out = ppo.network.apply(params, ppo._norm(stats, worlds.obs))
-                raw = out.dist.mode() if deterministic else out.dist.sample(k)
-                worlds, so = vec_step(ppo.env, worlds, out.dist.postprocess(raw), episode_length=ppo.config.episode_length)
-                ret = ret + alive * so.reward
-                length = length + alive
-                alive = alive * (1.0 - so.done)
-                return (worlds, alive, ret, length), None
-
-            init = (worlds, jnp.ones((n,)), jnp.zeros((n,)), jnp.zeros((n,)))
-            (_, _, ret, length), _ = jax.lax.scan(body, init, jax.random.split(k_act, ppo.config.episode_length))
-            return {"eval_return": jnp.mean(ret), "eval_return_std": jnp.std(ret), "eval_length": jnp.mean(length)}
+            act = lambda obs, k: ppo.act(params, stats, obs, None if deterministic else k)  # noqa: E731
+            out = policy_rollout(act, ppo.env, k_env, num_envs=n, steps=length, episode_length=length,
+                                 action_keys=jax.random.split(k_act, length))
+            ret = out["return"]
+            return {"eval_return": jnp.mean(ret), "eval_return_std": jnp.std(ret), "eval_length": jnp.mean(out["length"])}
 
         fn = jax.jit(run)
         ppo._chunk_cache[("eval", n, deterministic)] = fn

@@ -62,8 +62,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.dart import replay as rb
 from jaxprior.dart import world_model as wm
 from jaxprior.dart.policy import DartPolicy, ImaginedRollout, PolicyConfig

@@ -3,7 +3,7 @@
 ``train(cfg, run_dir)`` runs the IRIS/DART epoch loop of :class:`jaxprior.dart.agent.DartAgent` (collect, then
 tokenizer / world model / actor-critic updates from their start epochs on) and writes into ``run_dir``:
 
-* ``metrics.jsonl`` / ``metrics.csv`` / ``tb/``: one row per epoch (:class:`jaxprior.core.logging.MetricsLogger`):
+* ``metrics.jsonl`` / ``metrics.csv`` / ``tb/``: one row per epoch (:class:`jaxprior.core.reporting.MetricsLogger`):
   mean losses of each component over the epoch's updates (``tokenizer/total``, ``world_model/loss``,
   ``actor_critic/loss`` and their parts), the loss of the epoch's first update (``.../first_...``), collection
   statistics, and wall times under ``time/`` (the only keys that differ between two identical runs);
@@ -39,9 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxprior import config as cfglib
+from jaxprior.core import config as cfglib
 from jaxprior.core.checkpoint import DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, check_config
-from jaxprior.core.logging import MetricsLogger, format_metrics, plot_metrics, progress, read_metrics
+from jaxprior.core.reporting import MetricsLogger, format_metrics, plot_metrics, progress, read_metrics
 from jaxprior.dart import replay as rb
 from jaxprior.dart.agent import DartAgent, DartConfig
 

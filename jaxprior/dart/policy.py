@@ -70,8 +70,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.core import rl
 from jaxprior.core.transformer import BidirectionalEncoder, TransformerConfig, average_attention
 

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from jaxprior.config import ConfigError
-from jaxprior.core.logging import progress as progress_bar
+from jaxprior.core.config import ConfigError
+from jaxprior.core.reporting import progress as progress_bar
 from jaxprior.envs.atari import ATARI_100K_GAMES, AtariBatch, AtariConfig
 
 __all__ = ["random_baseline", "main"]

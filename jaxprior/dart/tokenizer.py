@@ -62,8 +62,8 @@ import numpy as np
 import optax
 from flax import struct
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.core import vq
 from jaxprior.dart import perceptual as perc
 

@@ -61,7 +61,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from jaxprior.config import field, validate
+from jaxprior.core.config import field, validate
 from jaxprior.core.transformer import CausalTransformer, KVCache, TransformerConfig, init_kv_cache
 
 __all__ = [

@@ -78,7 +78,7 @@ import numpy as np
 from flax import struct
 from jax.experimental import io_callback
 
-from jaxprior.config import ConfigError, field, to_dict, validate
+from jaxprior.core.config import ConfigError, field, to_dict, validate
 
 __all__ = [
     "ATARI_100K_GAMES",
@@ -615,7 +615,7 @@ class AtariEnv(HostBatchEnv):
     callback closes over the host batch. ``reset(key)`` re-seeds the batch from the key
     (:func:`key_to_seed`), so a given key gives the same episodes whatever ``config.seed`` is. Not
     vmappable, not replayable from an old state (see the module docstring). It is batched already, so
-    it is *not* an :class:`~jaxprior.envs.base.Env` for :func:`~jaxprior.envs.base.vec_step` (which
+    it is *not* an :class:`~jaxprior.core.env.Env` for :func:`~jaxprior.core.env.vec_step` (which
     vmaps a single-world env); it does its own auto-reset and reports ``truncated`` itself.
     """
 

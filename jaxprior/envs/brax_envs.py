@@ -1,7 +1,7 @@
-"""Brax environments behind the jaxprior :class:`~jaxprior.envs.base.Env` interface.
+"""Brax environments behind the jaxprior :class:`~jaxprior.core.env.Env` interface.
 
 Brax's ``State.done`` marks termination (e.g. the pendulum fell, the humanoid's torso dropped); the time
-limit is applied by :func:`jaxprior.envs.base.vec_step`, so no Brax training wrappers are used here.
+limit is applied by :func:`jaxprior.core.env.vec_step`, so no Brax training wrappers are used here.
 Brax's ``metrics`` dict is exposed as ``EnvState.info`` so reward hooks can read it.
 """
 
@@ -12,13 +12,13 @@ import warnings
 import jax
 import jax.numpy as jnp
 
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 
 BRAX_BACKENDS = ("generalized", "mjx", "spring", "positional")
 
 
 class BraxEnv:
-    """Adapter from a Brax ``Env`` (``brax.envs.get_environment``) to :class:`~jaxprior.envs.base.Env`."""
+    """Adapter from a Brax ``Env`` (``brax.envs.get_environment``) to :class:`~jaxprior.core.env.Env`."""
 
     discrete = False
 

@@ -69,7 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior.config import ConfigError, field, to_dict, validate
+from jaxprior.core.config import ConfigError, field, to_dict, validate
 from jaxprior.envs.atari import HostBatchEnv, Trajectory, _key_words, _words_to_seed
 
 __all__ = [

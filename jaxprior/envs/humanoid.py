@@ -42,7 +42,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 HUMANOID_XML = str(importlib.resources.files("brax") / "envs" / "assets" / "humanoid.xml")
 

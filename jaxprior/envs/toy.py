@@ -1,6 +1,6 @@
 """A tiny pure-JAX environment: a point on a line that must be brought to the origin.
 
-It exists for fast tests and as the smallest example of the :class:`~jaxprior.envs.base.Env` protocol:
+It exists for fast tests and as the smallest example of the :class:`~jaxprior.core.env.Env` protocol:
 state ``x`` starts uniform in ``[-1, 1]``; a continuous action ``a ∈ [-1, 1]`` (or one of 3 discrete
 actions: left, stay, right) moves ``x`` by ``0.1·a``; reward ``1 − |x|``; the episode terminates when
 ``|x| > 2`` (pushed off the line).  The optimal return over an ``episode_length`` of ``L`` approaches ``L``.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 
 
 class PointEnv:

@@ -32,7 +32,7 @@ column                     unit   meaning
 ``engine_rpm_pct``         %      instantaneous engine speed / max speed
 ``bucket_height_m``        m      bucket height above the ground
 ``bucket_angle_deg``       deg    bucket angle with respect to the ground
-``<counter>``              count  for each name of :data:`jaxprior.reward.scoring.COUNTERS`: the
+``<counter>``              count  for each name of :data:`jaxprior.envs.excavator.events.COUNTERS`: the
                                   number of such infractions *during this step* (an increment, a
                                   non-negative integer; the session total is the column sum)
 ``bucket_goal_distance``   m      distance between the bucket and the goal position (Table 2.5)
@@ -41,7 +41,7 @@ column                     unit   meaning
 Index file ``index.csv``: exactly the columns ``session_id, score, expert, steps`` and the seven
 counters (:data:`INDEX_COLUMNS`), one row per session file. ``steps`` is the session's row count, each
 counter its session total, ``score`` the Table 2.2 score of those totals
-(:func:`jaxprior.reward.scoring.score`, floored at -100) and ``expert`` is ``1`` when score > -25 and
+(:func:`jaxprior.envs.excavator.events.score`, floored at -100) and ``expert`` is ``1`` when score > -25 and
 ``0`` otherwise (``true``/``false`` are read too). :func:`load_dataset` re-derives all of these from the
 session files and rejects any disagreement.
 
@@ -69,7 +69,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from jaxprior.reward import scoring
+from jaxprior.envs.excavator import events as scoring
 
 __all__ = [
     "DatasetError",

@@ -30,11 +30,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxprior.config import field, to_dict
+from jaxprior.core.config import field, to_dict
 from jaxprior.core.ppo import PPOConfig, make_train
-from jaxprior.envs.base import vec_reset, vec_step
+from jaxprior.core.env import vec_reset, vec_step
 from jaxprior.reward.hook import SETTINGS, RewardPriorHook
-from jaxprior.reward.scoring import COUNTERS
+from jaxprior.envs.excavator.events import COUNTERS
 
 #: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode).
 TABLE_ROWS = {
@@ -182,8 +182,8 @@ def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progress: bool = True,
         env_config=None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from."""
-    from jaxprior.core.logging import read_metrics
-    from jaxprior.core.trainer import run_ppo
+    from jaxprior.core.reporting import read_metrics
+    from jaxprior.core.driver import run_ppo
     from jaxprior.envs.excavator.env import ExcavatorEnv
     from jaxprior.reward import kl_reward, operators
     from jaxprior.reward.dataset import load_dataset, split_experts

@@ -46,8 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.reward import models
 from jaxprior.reward.dataset import Dataset, ExpertSplit, Session
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig, PriorFileError

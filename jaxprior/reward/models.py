@@ -16,7 +16,7 @@ with β = 1 this is the negative ELBO of a Gaussian likelihood of fixed variance
 further justification and is the default.
 
 **Infraction prior** q_I(z | K_t) (Fig. 2.9, Eq. 2.3-2.4). Input: the 5 safety counters of
-:data:`jaxprior.reward.scoring.SAFETY_INPUTS`; two dense layers of 8 units with ELU ("ELU for all layers
+:data:`jaxprior.envs.excavator.events.SAFETY_INPUTS`; two dense layers of 8 units with ELU ("ELU for all layers
 except outputs", §2.2.5); linear heads for μ and log σ² of a 2-d latent; from z an ELU layer of 8 and a
 linear unit predict the total infractions S_t. Loss (Eq. 2.4): (S_t − Ŝ_t)² + β_I · KL(q_I ‖ N(0, I)).
 
@@ -96,9 +96,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
-from jaxprior.reward import scoring
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
+from jaxprior.envs.excavator import events as scoring
 from jaxprior.reward.dataset import DYNAMIC_FEATURES, Session
 
 __all__ = [

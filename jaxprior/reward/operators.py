@@ -75,11 +75,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 from jaxprior.envs.excavator import kinematics as kin
 from jaxprior.envs.excavator import spec
 from jaxprior.reward import dataset as ds
-from jaxprior.reward import scoring
+from jaxprior.envs.excavator import events as scoring
 
 __all__ = [
     "OperatorParams",
@@ -476,7 +476,7 @@ def make_dataset(
     before the guard existed) is not written: it is listed under ``dropped_physics_failure`` in
     ``operators.json`` and reported on stderr.
     """
-    from jaxprior.core.logging import progress as progress_bar
+    from jaxprior.core.reporting import progress as progress_bar
 
     out_dir = Path(out_dir)
     params = sample_population(operators, seed, skill=skill)

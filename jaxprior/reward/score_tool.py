@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxprior.reward import kl_reward
 from jaxprior.reward.dataset import load_session
-from jaxprior.reward.scoring import COUNTERS, score as table_score
+from jaxprior.envs.excavator.events import COUNTERS, score as table_score
 
 
 def low_segments(values: np.ndarray, offset: int, threshold: float = 0.0, min_len: int = 3) -> list[tuple[int, int]]:

@@ -33,8 +33,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from jaxprior import config as cfglib
-from jaxprior.core.logging import read_metrics
+from jaxprior.core import config as cfglib
+from jaxprior.core.reporting import read_metrics
 from jaxprior.stride import curriculum as C
 from jaxprior.stride import motions as M
 

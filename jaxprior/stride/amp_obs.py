@@ -47,7 +47,7 @@ from flax import struct
 
 from jaxprior.envs import humanoid as H
 from jaxprior.stride import motions as M
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 _SIZES = (
     ("root_height", 1),

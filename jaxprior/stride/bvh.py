@@ -52,7 +52,7 @@ import numpy as np
 
 from jaxprior.envs import humanoid as H
 from jaxprior.stride import motions as M
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}

@@ -14,7 +14,7 @@ behaviour (Table 4.1 hyper-parameters in the ``paper`` preset), and records what
 
 Per behaviour: a reference sampler from that behaviour's clip (:mod:`jaxprior.stride.amp_obs`), PPO with
 :class:`~jaxprior.stride.amp.AMPHook`, trained until the success threshold or the cap, in segments of
-``ppo.updates_per_chunk`` iterations through :func:`jaxprior.core.trainer.run_ppo` (its checkpoints,
+``ppo.updates_per_chunk`` iterations through :func:`jaxprior.core.driver.run_ppo` (its checkpoints,
 NaN guard, metrics and resume); then a policy checkpoint (``policy/``: params + observation normaliser,
 the one :mod:`jaxprior.stride.surgery` edits) and the discriminator (``disc/``), and a re-evaluation of
 every earlier behaviour (forgetting table). For ``stride`` the earlier slots (encoders, composer,
@@ -72,14 +72,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.core import rl
 from jaxprior.core.checkpoint import Checkpointer
-from jaxprior.core.logging import progress, read_metrics
+from jaxprior.core.reporting import progress, read_metrics
 from jaxprior.core.ppo import PPOConfig, make_train
-from jaxprior.core.trainer import run_ppo
-from jaxprior.envs.base import EnvState, vec_reset, vec_step
+from jaxprior.core.driver import run_ppo
+from jaxprior.core.env import EnvState, vec_reset, vec_step
 from jaxprior.stride import analysis
 from jaxprior.stride import motions as M
 from jaxprior.stride.amp import AMPConfig, AMPHook

@@ -25,7 +25,7 @@ import time
 
 def _train(argv) -> int:
     import experiments.stride as presets
-    from jaxprior import config as cfglib
+    from jaxprior.core import config as cfglib
     from jaxprior.stride import curriculum as C
 
     p = argparse.ArgumentParser(prog="jaxprior stride train", description="STRIDE continual curriculum and baselines")
@@ -68,7 +68,7 @@ def _train(argv) -> int:
 
 def _adapt(argv) -> int:
     import experiments.stride as presets
-    from jaxprior import config as cfglib
+    from jaxprior.core import config as cfglib
     from jaxprior.stride import adaptation as A
 
     p = argparse.ArgumentParser(prog="jaxprior stride adapt", description="Table 4.2: adapt an Aim + Run base policy")
@@ -128,9 +128,9 @@ def rollout_obs(ckpt, behaviour: int, steps: int | None = None, seed: int = 0):
     """Raw observations ``(T, eval_envs, obs)`` of the checkpoint's policy for ``behaviour`` in its env."""
     import jax
 
-    from jaxprior import config as cfglib
+    from jaxprior.core import config as cfglib
     from jaxprior.core import rl
-    from jaxprior.envs.base import vec_reset, vec_step
+    from jaxprior.core.env import vec_reset, vec_step
     from jaxprior.stride import curriculum as C
     from jaxprior.stride.policy import StridePolicy
 

@@ -64,9 +64,9 @@ import jax
 import numpy as np
 from flax import struct
 
-from jaxprior.config import field, validate
+from jaxprior.core.config import field, validate
 from jaxprior.envs import humanoid as H
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 #: The eight behaviours of thesis §4.5.1, in the thesis' Order-1 curriculum order (root = Run).
 BEHAVIOURS: tuple[str, ...] = (

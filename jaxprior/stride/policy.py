@@ -92,8 +92,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.core import rl, vq
 from jaxprior.core.networks import MLP, PolicyOutput
 

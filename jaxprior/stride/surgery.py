@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxprior import config as cfglib
+from jaxprior.core import config as cfglib
 from jaxprior.core import rl
 from jaxprior.core.checkpoint import CheckpointError, Checkpointer
 from jaxprior.stride import analysis

@@ -1,6 +1,6 @@
 """Goal-conditioned humanoid tasks for STRIDE and AMP (thesis ch. 4, §4.5; Peng et al. 2021, App. A).
 
-:class:`HumanoidTaskEnv` implements jaxprior's :class:`~jaxprior.envs.base.Env` protocol on Brax's open
+:class:`HumanoidTaskEnv` implements jaxprior's :class:`~jaxprior.core.env.Env` protocol on Brax's open
 ``humanoid`` with the MJX backend (13 bodies, 17 actuated hinges; see :mod:`jaxprior.envs.humanoid`).
 The physics, the 244-d proprioceptive frame (Brax's ``_get_obs``: ``qpos[2:]``, ``qvel``, centre-of-mass
 inertia and velocity, actuator forces) and the action scaling are Brax's; the goal, the reward, the fall
@@ -80,13 +80,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior import config as cfglib
-from jaxprior.config import field
+from jaxprior.core import config as cfglib
+from jaxprior.core.config import field
 from jaxprior.envs import humanoid as H
-from jaxprior.envs.base import EnvState
+from jaxprior.core.env import EnvState
 from jaxprior.stride import amp_obs
 from jaxprior.stride import motions as M
-from jaxprior.stride import rotations as rot
+from jaxprior.envs import rotations as rot
 
 TASKS = ("heading", "location", "heading_aim", "location_aim")
 #: Goal sizes per task (see the module docstring for the layout).

@@ -1,6 +1,6 @@
 """The open MJX excavator environment of thesis chapter 2 (the manoeuvring task of Fig. 2.2).
 
-:class:`ExcavatorEnv` implements jaxprior's :class:`~jaxprior.envs.base.Env` protocol (pure
+:class:`ExcavatorEnv` implements jaxprior's :class:`~jaxprior.core.env.Env` protocol (pure
 ``reset(key)``/``step(state, action)``, ``jit``/``vmap``-able over thousands of worlds);
 :class:`BraxExcavatorEnv` exposes the same simulation as a ``brax.envs.base.Env``.
 
@@ -10,7 +10,7 @@ re-expressed in the excavator's base frame) past poles carrying tennis balls and
 *terminates* when the bucket teeth are within ``goal_tolerance`` of the goal ("terminating when the
 excavator reached the goal") and is truncated after :data:`EPISODE_LENGTH` = 280 steps (the thesis'
 "maximum of 280 steps per episode"; the truncation itself is applied by
-:func:`jaxprior.envs.base.vec_step`, the gymnasium adapter or Brax's ``EpisodeWrapper``).
+:func:`jaxprior.core.env.vec_step`, the gymnasium adapter or Brax's ``EpisodeWrapper``).
 
 **Actions** (thesis §2.2.4: "a continuous 4-dimensional vector within a range of [-1,1], which
 represents the set-points for each actuator"): set-points for (swing, boom, stick, bucket) - the
@@ -59,7 +59,7 @@ rest).
 Dynamics and safety rewards (Eq. 2.8-2.9) are added by reward hooks from ``EnvState.info``.
 
 **Infraction counters** (Table 2.2 and the environment collision of Table 2.3; names from
-:data:`jaxprior.reward.scoring.COUNTERS`).  All are *events*, never frames of contact.  A *contact
+:data:`jaxprior.envs.excavator.events.COUNTERS`).  All are *events*, never frames of contact.  A *contact
 event* between the arm (boom outer segment, stick, bucket) and an object starts when, at any physics
 substep of the control step, their geoms interpenetrate (signed distance < 0, i.e. the contact
 solver is pushing) and the pair was not already in contact; it ends when, at the end of a control
@@ -103,12 +103,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior.config import field, validate
-from jaxprior.envs.base import EnvState
+from jaxprior.core.config import field, validate
+from jaxprior.core.env import EnvState
 from jaxprior.envs.excavator import engine as eng
 from jaxprior.envs.excavator import kinematics as kin
 from jaxprior.envs.excavator import mjcf, spec
-from jaxprior.reward import scoring
+from jaxprior.envs.excavator import events
 
 #: The thesis' time limit: "Each RL policy was run for a maximum of 280 steps per episode" (§2.2.5).
 EPISODE_LENGTH = 280
@@ -286,8 +286,8 @@ class ExcavatorEnv:
 
         self._house_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "house")
         self._house_subtree_mass = float(m.body_subtreemass[self._house_body])
-        self._penalties = jnp.asarray(scoring.penalty_vector())
-        self._ci = {c: i for i, c in enumerate(scoring.COUNTERS)}
+        self._penalties = jnp.asarray(events.penalty_vector())
+        self._ci = {c: i for i, c in enumerate(events.COUNTERS)}
 
         # start pose and the template data every reset starts from
         self.start = np.asarray(self.course.start, np.float32)
@@ -358,7 +358,7 @@ class ExcavatorEnv:
             info[f"total_{c}"] = state.totals[i]
         info[SELF_CONTACT] = self_inc
         info[f"total_{SELF_CONTACT}"] = state.self_total
-        info["score"] = jnp.maximum(scoring.SCORE_FLOOR, jnp.sum(self._penalties * state.totals))
+        info["score"] = jnp.maximum(events.SCORE_FLOOR, jnp.sum(self._penalties * state.totals))
         info.update(engine_out)
         info.update(feats)
         dist = jnp.linalg.norm(self.goal - tip)
@@ -390,7 +390,7 @@ class ExcavatorEnv:
             ground_contact=z,
             self_contact=z,
             down=zeros_obj,
-            totals=jnp.zeros((len(scoring.COUNTERS),), jnp.float32),
+            totals=jnp.zeros((len(events.COUNTERS),), jnp.float32),
             self_total=z,
             engine=es,
             steps=jnp.zeros((), jnp.int32),
@@ -399,7 +399,7 @@ class ExcavatorEnv:
         qd = jnp.zeros((4,), jnp.float32)
         info = self._info(
             inner,
-            jnp.zeros((len(scoring.COUNTERS),), jnp.float32),
+            jnp.zeros((len(events.COUNTERS),), jnp.float32),
             z,
             eng.engine_outputs(self.engine_params, es),
             tip,
@@ -481,7 +481,7 @@ class ExcavatorEnv:
         down = jnp.maximum(s.down, is_down.astype(jnp.float32))
         new_down = down - s.down
 
-        inc = jnp.zeros((len(scoring.COUNTERS),), jnp.float32)
+        inc = jnp.zeros((len(events.COUNTERS),), jnp.float32)
         ci = self._ci
         inc = inc.at[ci["poles_touched"]].set(jnp.sum(rise_obj[:np_]))
         inc = inc.at[ci["barrels_touched"]].set(jnp.sum(rise_obj[np_ : np_ + nr]))
@@ -529,7 +529,7 @@ class ExcavatorEnv:
 def info_keys() -> tuple[str, ...]:
     """The fixed keys of ``EnvState.info`` (for dataset columns and reward hooks)."""
     keys = []
-    for c in (*scoring.COUNTERS, *EXTRA_COUNTERS):
+    for c in (*events.COUNTERS, *EXTRA_COUNTERS):
         keys += [c, f"total_{c}"]
     keys.append("score")
     keys += list(eng.ENGINE_KEYS)

@@ -1,4 +1,4 @@
-"""Tests for jaxprior.core.logging: JSONL/CSV/TensorBoard metrics, resume, NaN, plots, progress, Timer."""
+"""Tests for jaxprior.core.reporting: JSONL/CSV/TensorBoard metrics, resume, NaN, plots, progress, Timer."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
-from jaxprior.core.logging import (
+from jaxprior.core.reporting import (
     NO_PROGRESS_ENV,
     MetricsLogger,
     Timer,

@@ -1,4 +1,4 @@
-"""A ``gymnasium.Env`` over any jaxprior :class:`~jaxprior.envs.base.Env`, for use from Gymnasium code.
+"""A ``gymnasium.Env`` over any jaxprior :class:`~jaxprior.core.env.Env`, for use from Gymnasium code.
 
 :class:`JaxGymnasiumEnv` runs one world of a pure JAX env behind Gymnasium's stateful API: ``reset``
 and ``step`` are jitted once and called with the single world's state, and everything returned is a
@@ -8,7 +8,7 @@ jaxprior convention for actions); a discrete one ``Discrete(action_size)``.  The
 ``Box(-inf, inf)`` unless the env declares finite ``observation_low``/``observation_high``.
 
 Time limit: ``truncated`` becomes ``True`` after ``episode_length`` steps without termination, as
-:func:`jaxprior.envs.base.vec_step` does for batched worlds.  Seeding: ``reset(seed=s)`` reseeds the
+:func:`jaxprior.core.env.vec_step` does for batched worlds.  Seeding: ``reset(seed=s)`` reseeds the
 env's ``np_random`` (Gymnasium's generator) and the JAX key of every later reset is drawn from it, so
 ``reset(seed=s)`` is reproducible and an unseeded ``reset()`` continues the stream.
 """

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from jaxprior.core.checkpoint import CheckpointError, Checkpointer
-from jaxprior.core.logging import read_metrics
+from jaxprior.core.reporting import read_metrics
 from jaxprior.core.ppo import Hook, PPOConfig, make_train
-from jaxprior.core.trainer import NonFiniteError, run_ppo
+from jaxprior.core.driver import NonFiniteError, run_ppo
 from jaxprior.envs.toy import PointEnv
 
 CFG = PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=2, episode_length=20,

@@ -1,0 +1,1 @@
+"""The core PPO on Brax environments (``jaxprior ppo ...``)."""

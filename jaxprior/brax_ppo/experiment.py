@@ -1,0 +1,39 @@
+"""The core PPO on a Brax environment: what ``jaxprior ppo train`` and ``make train-ppo`` run.
+
+Not a thesis chapter: the smallest complete application of :mod:`jaxprior.core.ppo` and the run driver
+(:func:`jaxprior.core.driver.run_ppo`), used to check the trainer against Brax's own PPO
+(``benchmarks/ppo_vs_brax.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from jaxprior.core.config import field
+from jaxprior.core.ppo import PPOConfig, make_train
+from jaxprior.envs.brax_envs import BraxEnv
+
+
+@dataclasses.dataclass(frozen=True)
+class PPORunConfig:
+    """PPO on a Brax environment: what ``jaxprior ppo train`` runs."""
+
+    env: str = field("inverted_pendulum", doc="Brax environment name (brax.envs registry).")
+    backend: Literal["generalized", "mjx", "spring", "positional"] = field("generalized", doc="Brax physics backend.")
+    seed: int = field(0, doc="PRNG seed of the whole run (init, env resets, sampling).")
+    num_devices: int = field(1, doc="Devices to shard the worlds over (0 = all visible devices).", low=0)
+    checkpoint_every: int = field(1, doc="Save a checkpoint every this many compiled chunks.", low=1)
+    keep_checkpoints: int = field(3, doc="Checkpoints kept on disk (oldest deleted first).", low=1)
+    ppo: PPOConfig = field(factory=PPOConfig, doc="PPO hyper-parameters.")
+
+
+def build_ppo(cfg: PPORunConfig, hooks=(), network=None):
+    """Create the env, mesh and :class:`~jaxprior.core.ppo.PPO` for a :class:`PPORunConfig`."""
+    env = BraxEnv(cfg.env, backend=cfg.backend)
+    mesh = None
+    if cfg.num_devices != 1:
+        from jaxprior.core import parallel
+
+        mesh = parallel.make_mesh(None if cfg.num_devices == 0 else cfg.num_devices)
+    return make_train(cfg.ppo, env, hooks=hooks, network=network, mesh=mesh)

@@ -1,0 +1,301 @@
+"""The run driver: the one host loop of every chunked, compiled training run in jaxprior.
+
+The hot path stays compiled; the driver only works *between* compiled chunks. :func:`open_run` checks the run
+directory (one error type, :class:`RunDirError`, for a started run without ``--resume``, a ``--resume`` with
+nothing to resume and a resume under another config) and :func:`drive` advances a train state chunk by chunk:
+
+1. ``advance(state, n)`` runs ``n`` iterations (one ``lax.scan`` of PPO updates, one DART epoch, ...) and returns
+   their metrics stacked along axis 0;
+2. every metric of every iteration is checked for NaN/Inf: the run stops with a :class:`NonFiniteError` naming
+   the iteration and the metric, without saving the bad state, so the last good checkpoint is kept;
+3. the metrics are logged (JSONL/CSV/TensorBoard through :class:`~jaxprior.core.reporting.MetricsLogger`) and the
+   progress bar moves (its ETA counts from the end of the first chunk, so it leaves compilation out);
+4. the whole state is checkpointed every ``checkpoint_every`` chunks and at the end;
+5. ``stop`` may end the run early (the STRIDE curriculum's success criterion).
+
+A Ctrl-C between or during chunks raises :class:`Interrupted`, whose one-line message names the last checkpoint.
+
+Resume restores the newest checkpoint and continues at the same chunk boundaries, so an interrupted and resumed
+CPU run produces bit-identical metrics to an uninterrupted one (``tests/test_driver.py``). :func:`run_ppo` is the
+driver applied to :class:`~jaxprior.core.ppo.PPO`; the reward experiment and the STRIDE curriculum call it, and
+the DART trainer calls :func:`drive` with its epochs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import time
+from typing import Any, Callable, Mapping, Optional, Sequence
+
+import jax
+import numpy as np
+
+from jaxprior.core.checkpoint import DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, ConfigMismatchError, check_config
+from jaxprior.core.reporting import MetricsLogger, format_metrics, progress
+
+
+class RunDirError(CheckpointError, FileExistsError):
+    """A run directory that cannot be used as asked: it holds a started run and ``--resume`` was not given,
+    ``--resume`` found nothing to resume, or the run it holds has another config than the one resuming it."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run; ``str()`` is one line naming the last checkpoint and how to continue."""
+
+
+class NonFiniteError(FloatingPointError):
+    """A loss, metric or parameter became NaN/Inf during training."""
+
+
+def first_nonfinite(metrics: Mapping[str, Any]) -> Optional[tuple[int, dict[str, float]]]:
+    """Index of the first iteration with a non-finite metric, and every non-finite metric there.
+
+    ``metrics`` holds per-iteration values stacked along axis 0 (as returned by ``PPO.chunk``).
+    """
+    arrays = {k: np.asarray(v, dtype=np.float64).reshape(len(np.asarray(v)), -1) for k, v in metrics.items()}
+    if not arrays:
+        return None
+    bad = {k: np.nonzero(~np.isfinite(a).all(axis=1))[0] for k, a in arrays.items()}
+    firsts = [int(b[0]) for b in bad.values() if b.size]
+    if not firsts:
+        return None
+    i = min(firsts)
+    return i, {k: float(arrays[k][i][~np.isfinite(arrays[k][i])][0]) for k, b in bad.items() if b.size and b[0] == i}
+
+
+def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[str, Any],
+             ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE, max_to_keep: int = 3,
+             checkpoints: str = "checkpoints") -> tuple[Checkpointer, Optional[dict]]:
+    """The checkpointer of ``run_dir/checkpoints`` and, when resuming, the newest checkpoint's metadata.
+
+    Raises :class:`RunDirError` when ``run_dir`` is a file, when it holds checkpoints and ``resume`` is false,
+    when ``resume`` is true and it holds none, and when the saved config differs from ``config_dict`` in a key
+    not in ``ignore`` (the message lists every differing key). Returns ``(checkpointer, None)`` for a fresh run.
+    """
+    run_dir = pathlib.Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunDirError(f"run directory {run_dir} is a file; expected a directory (or a path that does not exist)")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = Checkpointer(run_dir / checkpoints, max_to_keep=max_to_keep)
+    latest = ckpt.latest_step()
+    if not resume:
+        if latest is not None:
+            ckpt.close()
+            raise RunDirError(f"{ckpt.directory} already holds a started run (latest checkpoint {latest}); pass "
+                              "--resume to continue it, or choose another --run-dir")
+        return ckpt, None
+    if latest is None:
+        ckpt.close()
+        raise RunDirError(f"nothing to resume: {ckpt.directory} holds no checkpoint; start the run without --resume")
+    metadata = ckpt.restore_metadata()
+    try:
+        check_config(metadata, dict(config_dict), ignore=ignore)
+    except ConfigMismatchError as err:
+        ckpt.close()
+        raise RunDirError(f"cannot resume {ckpt.directory} under another config: {err}; resume with the run's own "
+                          "config, or choose another --run-dir") from None
+    return ckpt, metadata
+
+
+@dataclasses.dataclass
+class DriveResult:
+    """What :func:`drive` returns: the final state, iterations done, the last logged row and wall seconds."""
+
+    state: Any
+    done: int
+    last: dict
+    wall_s: float
+    stopped: bool  # ``stop`` ended the run before ``total``
+
+
+def restart_clock(bar: Any) -> None:
+    """Restart a tqdm bar's clock and rate estimate at its current count (e.g. after a chunk that compiled)."""
+    n = bar.n
+    bar.reset(total=bar.total)
+    bar.initial = bar.n = bar.last_print_n = n
+    bar.refresh()
+
+
+def per_iteration_rows(start: int, metrics: Mapping[str, Any], n: int) -> list[tuple[int, dict]]:
+    """Default rows: one per iteration ``start + 1 .. start + n``, each metric as a float."""
+    return [(start + i + 1, {k: float(np.asarray(v)[i]) for k, v in metrics.items()}) for i in range(n)]
+
+
+def drive(
+    state: Any,
+    *,
+    advance: Callable[[Any, int], tuple[Any, Mapping[str, Any]]],
+    done: int,
+    total: int,
+    chunk: int,
+    checkpointer: Checkpointer,
+    save: Callable[[Checkpointer, int, Any], None],
+    logger: Optional[MetricsLogger] = None,
+    rows: Callable[[int, Mapping[str, Any], int], list[tuple[int, dict]]] = per_iteration_rows,
+    checkpoint_every: int = 1,
+    bar: Any = None,
+    postfix: Sequence[str] = (),
+    what: str = "update",
+    stop: Optional[Callable[[Any, int, list[dict]], bool]] = None,
+    restart_eta: bool = True,
+) -> DriveResult:
+    """Advance ``state`` from ``done`` to ``total`` iterations in chunks of ``chunk`` (the last may be shorter).
+
+    Args:
+      advance: ``(state, n) -> (state, metrics)``: ``n`` iterations, metrics stacked along axis 0 (length ``n``).
+      save: ``save(checkpointer, iteration, state)`` writes a checkpoint; called after every ``checkpoint_every``
+        chunks (counted from iteration 0, so a resumed run saves where the uninterrupted one does) and at the end.
+      rows: turns a chunk's metrics into ``[(step, row), ...]`` for the logger (default: one row per iteration).
+      bar: a progress bar (:func:`~jaxprior.core.reporting.progress`) moved by each chunk; ``postfix`` names the
+        row keys it shows. The driver neither creates nor closes it, so several runs can share one bar. With
+        ``restart_eta`` the bar's clock restarts after the first chunk, so its rate and ETA leave compilation out.
+      what: the iteration's name in messages ("PPO update", "DART epoch").
+      stop: ``stop(state, done, rows_of_this_chunk) -> bool``, asked after each chunk has been logged and
+        checkpointed; ``True`` ends the run there (the state is checkpointed whatever ``checkpoint_every``).
+
+    Raises :class:`NonFiniteError` (state not saved) and :class:`Interrupted` (Ctrl-C).
+    """
+    t0 = time.perf_counter()
+    last: dict = {}
+    chunk_index = done // chunk
+    first = True
+    stopped = False
+    try:
+        while done < total:
+            n = min(chunk, total - done)
+            new_state, metrics = advance(state, n)
+            metrics = jax.device_get(metrics)
+            bad = first_nonfinite(metrics)
+            if bad is not None:
+                i, values = bad
+                latest = checkpointer.latest_step()
+                where = (f"the last good checkpoint ({what.split()[-1]} {latest}) is kept in {checkpointer.directory}"
+                         if latest is not None else "no checkpoint had been written yet")
+                listed = ", ".join(f"{k}={v}" for k, v in sorted(values.items()))
+                raise NonFiniteError(f"non-finite metrics at {what} {done + i + 1}: {listed}; training stopped and {where}")
+            state = new_state
+            chunk_rows = rows(done, metrics, n)
+            for step, row in chunk_rows:
+                if logger is not None:
+                    logger.log(step, row)
+                last = row
+            done += n
+            chunk_index += 1
+            stopped = stop is not None and stop(state, done, [r for _, r in chunk_rows])
+            if stopped or chunk_index % checkpoint_every == 0 or done >= total:
+                save(checkpointer, done, state)
+            if bar is not None:
+                bar.update(n)
+                if first and restart_eta:
+                    restart_clock(bar)
+                if postfix:
+                    bar.set_postfix_str(format_metrics(last, list(postfix)))
+            first = False
+            if stopped:
+                break
+    except KeyboardInterrupt:
+        latest = checkpointer.latest_step()
+        where = (f"the last checkpoint is {what} {latest} in {checkpointer.directory}; continue with --resume"
+                 if latest is not None else f"no checkpoint was written yet in {checkpointer.directory}")
+        raise Interrupted(f"interrupted at {what} {done}: {where}") from None
+    return DriveResult(state=state, done=done, last=last, wall_s=time.perf_counter() - t0, stopped=stopped)
+
+
+def run_ppo(
+    ppo,
+    *,
+    run_dir: str | pathlib.Path,
+    seed: int,
+    config_dict: Mapping[str, Any],
+    resume: bool = False,
+    checkpoint_every: int = 1,
+    keep_checkpoints: int = 3,
+    show_progress: bool = True,
+    evaluate: bool = True,
+    stop_after_updates: Optional[int] = None,
+    initial_state: Any = None,
+    bar: Any = None,
+    desc: str = "ppo",
+    stop: Optional[Callable[[Any, int, list[dict]], bool]] = None,
+) -> dict:
+    """Train ``ppo`` (a :class:`~jaxprior.core.ppo.PPO`) to ``config.num_updates`` iterations with :func:`drive`.
+
+    Args:
+      run_dir: where ``metrics.jsonl/csv``, ``tb/`` and ``checkpoints/`` go.
+      config_dict: the full experiment config (stored in every checkpoint; resume refuses a different one).
+      resume: continue from the newest checkpoint in ``run_dir/checkpoints`` (:class:`RunDirError` if there is
+        none, or if the checkpoints exist and ``resume`` is false).
+      stop_after_updates: stop (after checkpointing) once this many iterations are done — a deliberate
+        interruption, used to test that resume is exact.
+      initial_state: start from this train state instead of ``ppo.init(PRNGKey(seed))`` (ignored on resume,
+        which restores the checkpoint); e.g. a fresh state whose hook state was edited.
+      bar: an outer progress bar to move instead of a bar of this run's own (labelled ``desc``).
+      stop: handed to :func:`drive` (e.g. a success criterion); the run then ends early, unevaluated.
+
+    Returns a summary dict (updates, env steps, wall-clock, steps/s, last metrics, evaluation, ``state``).
+    """
+    c = ppo.config
+    run_dir = pathlib.Path(run_dir)
+    ckpt, metadata = open_run(run_dir, resume=resume, config_dict=config_dict, max_to_keep=keep_checkpoints)
+    key = jax.random.PRNGKey(seed)
+    if ppo.mesh is not None:
+        from jaxprior.core import parallel
+
+        init = lambda k: parallel.init_sharded(ppo.init, k, ppo.mesh)  # noqa: E731
+    else:
+        init = jax.jit(ppo.init)
+    try:
+        if metadata is not None:
+            target = jax.eval_shape(ppo.init, key)
+            if ppo.mesh is not None:
+                shardings = parallel.train_state_shardings(target, ppo.mesh)
+                target = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), target, shardings)
+            state, _ = ckpt.restore(target)
+        else:
+            state = init(key) if initial_state is None else initial_state
+        done = int(state.update_step)
+        total = c.num_updates if stop_after_updates is None else min(c.num_updates, stop_after_updates)
+        logger = MetricsLogger(run_dir, resume_step=done if metadata is not None else None)
+        own_bar = bar is None
+        if own_bar:
+            bar = progress(c.num_updates, desc=desc, unit="update", disable=None if show_progress else True)
+            bar.update(done)
+
+        def rows(start, metrics, n):
+            out = per_iteration_rows(start, metrics, n)
+            for step, row in out:
+                row["env_steps"] = float(step * c.batch_size)
+            return out
+
+        def save(checkpointer, done, state):
+            checkpointer.save(done, state, metadata={"config": dict(config_dict), "update": done,
+                                                      "env_steps": done * c.batch_size})
+
+        steps_at_start = done
+        try:
+            result = drive(state, advance=ppo.chunk, done=done, total=total, chunk=c.updates_per_chunk,
+                           checkpointer=ckpt, save=save, logger=logger, rows=rows, checkpoint_every=checkpoint_every,
+                           bar=bar, postfix=("episode_return", "policy_loss", "value_loss"), what="PPO update",
+                           stop=stop, restart_eta=own_bar)
+        finally:
+            if own_bar:
+                bar.close()
+            logger.close()
+        state, done, wall = result.state, result.done, result.wall_s
+        summary = {
+            "updates": done,
+            "env_steps": done * c.batch_size,
+            "wall_s": wall,
+            "env_steps_per_s": (done - steps_at_start) * c.batch_size / wall if wall > 0 else math.nan,
+            "last": result.last,
+            "stopped": result.stopped,
+        }
+        if evaluate and done >= c.num_updates:
+            ev = jax.device_get(ppo.evaluate(state, jax.random.PRNGKey(seed + 10_000)))
+            summary["eval"] = {k: float(v) for k, v in ev.items()}
+    finally:
+        ckpt.close()
+    summary["state"] = state
+    return summary
