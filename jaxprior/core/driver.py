@@ -70,7 +70,8 @@ def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[
              checkpoints: str = "checkpoints") -> tuple[Checkpointer, Optional[dict]]:
     """The checkpointer of ``run_dir/checkpoints`` and, when resuming, the newest checkpoint's metadata.
 
-    Raises :class:`RunDirError` when ``run_dir`` is a file, when it holds checkpoints and ``resume`` is false,
+    Raises :class:`RunDirError` when ``run_dir`` is a file, when it holds checkpoints (or an earlier run's
+    ``metrics.jsonl``, which a new run would mix with its own rows) and ``resume`` is false,
     when ``resume`` is true and it holds none, and when the saved config differs from ``config_dict`` in a key
     not in ``ignore`` (the message lists every differing key). Returns ``(checkpointer, None)`` for a fresh run.
     """
@@ -85,6 +86,10 @@ def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[
             ckpt.close()
             raise RunDirError(f"{ckpt.directory} already holds a started run (latest checkpoint {latest}); pass "
                               "--resume to continue it, or choose another --run-dir")
+        if (run_dir / "metrics.jsonl").exists():  # an earlier run's log (killed before its first checkpoint)
+            ckpt.close()
+            raise RunDirError(f"{run_dir} holds an earlier run's metrics.jsonl but no checkpoint to resume; choose "
+                              "another --run-dir (or delete that directory) to start a new run")
         return ckpt, None
     if latest is None:
         ckpt.close()
@@ -290,8 +295,9 @@ def run_ppo(
             "wall_s": wall,
             "env_steps_per_s": (done - steps_at_start) * c.batch_size / wall if wall > 0 else math.nan,
             "last": result.last,
-            "stopped": result.stopped,
         }
+        if stop is not None:
+            summary["stopped"] = result.stopped
         if evaluate and done >= c.num_updates:
             ev = jax.device_get(ppo.evaluate(state, jax.random.PRNGKey(seed + 10_000)))
             summary["eval"] = {k: float(v) for k, v in ev.items()}
