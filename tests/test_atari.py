@@ -14,14 +14,8 @@ from PIL import Image
 
 from jaxprior.core.config import ConfigError
 from jaxprior.dart import random_baseline as rb
-from jaxprior.envs.atari import (
-    ATARI_100K_GAMES,
-    AtariBatch,
-    AtariConfig,
-    AtariEnv,
-    key_to_seed,
-    rom_path,
-)
+from jaxprior.envs.atari import AtariBatch, AtariConfig, AtariEnv, ale_games, key_to_seed, rom_path
+from jaxprior.eval.atari_scores import GAMES as ATARI_100K_GAMES
 
 
 def _pil64(frame: np.ndarray) -> np.ndarray:
@@ -48,13 +42,16 @@ def _same(run_a: list[tuple], run_b: list[tuple]) -> bool:
 # ------------------------------------------------------------------------------------------- config
 
 
-def test_bad_game_name_lists_the_26_games():
-    assert len(ATARI_100K_GAMES) == 26
+def test_bad_game_name_lists_the_ale_games_with_the_26():
+    assert len(ATARI_100K_GAMES) == 26 and set(ATARI_100K_GAMES) <= set(ale_games())
     with pytest.raises(ConfigError) as err:
         AtariConfig(game="Pongg")
     msg = str(err.value)
     assert "game" in msg and "did you mean 'Pong'" in msg
     assert all(f"'{g}'" in msg for g in ATARI_100K_GAMES)
+    with pytest.raises(ConfigError) as err:  # the benchmark's random baseline takes only the 26
+        rb.random_baseline("Tetris", 1, progress=False)
+    assert all(f"'{g}'" in str(err.value) for g in ATARI_100K_GAMES)
     with pytest.raises(ConfigError, match="num_envs"):
         AtariConfig(num_envs=0)
 

@@ -1,4 +1,5 @@
-"""Tests of jaxprior.envs.crafter: host batch, io_callback collection, the Crafter score, random baseline.
+"""Tests of jaxprior.envs.crafter (host batch, io_callback collection), the Crafter score of
+jaxprior.eval.crafter_score and the Crafter random baseline of jaxprior.dart.random_baseline.
 
 Worlds are 16x16 cells (``area=16``) so that crafter's world generation stays cheap (~0.05 s a reset),
 and episodes are cut at ``length=5`` steps so that auto-resets happen within a few steps.
@@ -13,18 +14,13 @@ import numpy as np
 import pytest
 
 from jaxprior.core.config import ConfigError
-from jaxprior.envs.atari import Trajectory
-from jaxprior.envs.crafter import (
+from jaxprior.dart.random_baseline import crafter_random_baseline as random_baseline
+from jaxprior.envs.crafter import ACTIONS, CrafterBatch, CrafterConfig, CrafterEnv, env_seed
+from jaxprior.envs.host_emulator import Trajectory, key_to_seed
+from jaxprior.eval.crafter_score import (
     ACHIEVEMENTS,
-    ACTIONS,
-    CrafterBatch,
-    CrafterConfig,
-    CrafterEnv,
     crafter_score,
-    env_seed,
     finished_episodes,
-    key_to_seed,
-    random_baseline,
     score_from_episodes,
     success_rates,
 )
@@ -59,6 +55,8 @@ def collected():
 
 def test_score_formula_known_values():
     assert len(ACHIEVEMENTS) == 22 and len(set(ACHIEVEMENTS)) == 22
+    # The env's achievement vectors follow crafter's order; the score's names must be that order.
+    assert tuple(crafter.constants.achievements) == ACHIEVEMENTS
     assert float(crafter_score(np.zeros(22))) == 0.0
     np.testing.assert_allclose(float(crafter_score(np.full(22, 100.0))), 100.0, rtol=1e-5)
     one = np.zeros(22)
@@ -118,9 +116,9 @@ def test_config_and_action_validation(host_run):
     batch, _, _ = host_run
     assert batch.num_actions == 17 and batch.action_meanings == list(ACTIONS)
     with pytest.raises(ValueError, match=r"\[0, 17\)"):
-        batch._check_actions(np.array([0, 17]))
+        batch.check_actions(np.array([0, 17]))
     with pytest.raises(ValueError, match=r"shape \(2,\)"):
-        batch._check_actions(np.array([0]))
+        batch.check_actions(np.array([0]))
 
 
 def test_host_shapes_dtypes_and_auto_reset(host_run):
@@ -150,6 +148,7 @@ def test_host_shapes_dtypes_and_auto_reset(host_run):
 def test_host_matches_crafter_env_replay(host_run):
     """Env 0 of the batch is exactly crafter.Env(seed=env_seed(3, 0)), auto-reset included."""
     batch, first, steps = host_run
+    assert batch.achievements == ACHIEVEMENTS
     assert batch.env_seeds == [env_seed(3, 0), env_seed(3, 1)] and batch.env_seeds[0] != batch.env_seeds[1]
     ref = crafter.Env(area=(16, 16), size=(64, 64), length=5, seed=env_seed(3, 0))
     np.testing.assert_array_equal(ref.reset(), first[0])

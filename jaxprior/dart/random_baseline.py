@@ -1,4 +1,4 @@
-"""Score of a uniform-random policy on an Atari 100k game, under the evaluation protocol.
+"""Score of a uniform-random policy on an Atari 100k game (under the evaluation protocol) or on Crafter.
 
 The "Random" column of thesis Table 3.1 (taken from the Atari 100k literature) anchors the
 human-normalised score ``(agent − random) / (human − random)`` of §3.4. This module measures that anchor
@@ -12,12 +12,20 @@ Randomness (so that a run can be replayed by hand): the environment is an
 actions come from ``numpy.random.default_rng([seed, 1])``, one ``integers(num_actions)`` draw per
 agent step, across episodes without re-seeding.
 
+Crafter (:func:`crafter_random_baseline`): one :class:`~jaxprior.envs.crafter.CrafterBatch` env and
+the same action rule; it reports the episode returns and the Crafter score of Hafner (2021, Eq. 1;
+:mod:`jaxprior.eval.crafter_score`) over the episodes played.
+
+The published random-agent scores the Atari numbers are compared with are
+:data:`jaxprior.eval.atari_scores.RANDOM`; the game list is :data:`jaxprior.eval.atari_scores.GAMES`.
+
 CLI: ``jaxprior dart random-baseline --game G --episodes N [--seed S] [--json]`` (:func:`main`).
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import math
 import sys
@@ -29,9 +37,12 @@ import numpy as np
 
 from jaxprior.core.config import ConfigError
 from jaxprior.core.reporting import progress as progress_bar
-from jaxprior.envs.atari import ATARI_100K_GAMES, AtariBatch, AtariConfig
+from jaxprior.envs.atari import AtariBatch, AtariConfig
+from jaxprior.envs.crafter import CrafterBatch, CrafterConfig
+from jaxprior.eval.atari_scores import GAMES
+from jaxprior.eval.crafter_score import ACHIEVEMENTS, score_from_episodes
 
-__all__ = ["random_baseline", "main"]
+__all__ = ["random_baseline", "crafter_random_baseline", "main"]
 
 
 def random_baseline(
@@ -65,6 +76,11 @@ def random_baseline(
     """
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"random_baseline: episodes must be a positive int, got {episodes!r}")
+    if game not in GAMES:
+        close = difflib.get_close_matches(str(game), GAMES, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"random_baseline: game={game!r} is not one of the 26 Atari 100k games "
+                          f"{', '.join(map(repr, GAMES))}{hint}")
     cfg = AtariConfig(game=game, num_envs=1, seed=seed, noop_max=noop_max).test_mode(max_frames=max_frames)
     batch = AtariBatch(cfg)
     rng = np.random.default_rng([seed, 1])
@@ -124,13 +140,88 @@ def random_baseline(
     }
 
 
+def crafter_random_baseline(
+    episodes: int,
+    seed: int = 0,
+    *,
+    length: int = 10_000,
+    area: int = 64,
+    on_episode: Callable[[int, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Play ``episodes`` Crafter episodes with a uniform-random policy; report returns and the score.
+
+    One :class:`~jaxprior.envs.crafter.CrafterBatch` env (``CrafterConfig(num_envs=1, seed=seed,
+    length=length, area=area)``) and actions from ``numpy.random.default_rng([seed, 1]).integers(17)``,
+    one draw per step, across episodes (one env, so no bias towards short episodes from stopping a batch
+    early).
+
+    Returns a JSON-ready dict: ``episodes``, ``seed``, ``length``, ``area``, per-episode lists
+    ``returns``, ``lengths``, ``achievements`` (sorted names), ``truncated``; ``mean_return``,
+    ``std_return`` (population), ``mean_length``, ``success_rates`` ``{name: percent}``, ``score``
+    (:func:`~jaxprior.eval.crafter_score.score_from_episodes`), ``env_steps``, ``wall_s``.
+    """
+    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
+        raise ValueError(f"crafter_random_baseline: episodes must be a positive int, got {episodes!r}")
+    batch = CrafterBatch(CrafterConfig(num_envs=1, seed=seed, length=length, area=area))
+    if batch.achievements != ACHIEVEMENTS:
+        raise RuntimeError(f"crafter_random_baseline: the crafter package orders its achievements "
+                           f"{batch.achievements}, the Crafter score expects {ACHIEVEMENTS}")
+    rng = np.random.default_rng([seed, 1])
+    returns: list[float] = []
+    lengths: list[int] = []
+    unlocked: list[list[str]] = []
+    truncated: list[bool] = []
+    rows: list[np.ndarray] = []
+    env_steps = 0
+    start = time.perf_counter()
+    batch.reset()
+    while len(returns) < episodes:
+        _, _, term, trunc, info = batch.step(rng.integers(batch.num_actions, size=(1,)))
+        env_steps += 1
+        if term[0] or trunc[0]:
+            row = info["achievements"][0].copy()
+            rows.append(row)
+            record = {
+                "return": float(info["episode_return"][0]),
+                "length": int(info["episode_length"][0]),
+                "achievements": [name for name, hit in zip(ACHIEVEMENTS, row) if hit],
+                "truncated": bool(trunc[0]),
+            }
+            returns.append(record["return"])
+            lengths.append(record["length"])
+            unlocked.append(record["achievements"])
+            truncated.append(record["truncated"])
+            if on_episode is not None:
+                on_episode(len(returns) - 1, record)
+    wall = time.perf_counter() - start
+    scored = score_from_episodes(np.stack(rows))
+    arr = np.asarray(returns, np.float64)
+    return {
+        "episodes": episodes,
+        "seed": seed,
+        "length": length,
+        "area": area,
+        "returns": returns,
+        "lengths": lengths,
+        "achievements": unlocked,
+        "truncated": truncated,
+        "mean_return": float(arr.mean()),
+        "std_return": float(arr.std()),
+        "mean_length": float(np.mean(lengths)),
+        "success_rates": scored["success_rates"],
+        "score": scored["score"],
+        "env_steps": env_steps,
+        "wall_s": wall,
+    }
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="jaxprior dart random-baseline",
         description="Uniform-random policy on an Atari 100k game in test mode (no life-loss termination, "
         "108k-frame cap, frame-skip 4, no-op starts).",
     )
-    p.add_argument("--game", required=True, help="ALE game name, one of: " + ", ".join(ATARI_100K_GAMES)
+    p.add_argument("--game", required=True, help="ALE game name, one of: " + ", ".join(GAMES)
                    + "; or Crafter (Hafner 2021: prints the Crafter score too)")
     p.add_argument("--episodes", type=int, required=True, help="number of episodes to play")
     p.add_argument("--seed", type=int, default=0, help="seed of the no-op starts and of the policy")
@@ -183,13 +274,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _crafter(args) -> int:
     """``--game Crafter``: uniform-random Crafter episodes, their returns and the Crafter score."""
-    from jaxprior.envs.crafter import random_baseline as crafter_random
-
     def report(i: int, rec: dict[str, Any]) -> None:
         print(f"Crafter episode {i + 1}/{args.episodes}: return {rec['return']:g}, {rec['length']} steps, "
               f"{len(rec['achievements'])} achievements", flush=True)
 
-    summary = crafter_random(args.episodes, args.seed, on_episode=report)
+    summary = crafter_random_baseline(args.episodes, args.seed, on_episode=report)
     print(f"Crafter: mean return {summary['mean_return']:.2f} ± {summary['std_return']:.2f} over {args.episodes} "
           f"episodes, Crafter score {summary['score']:.2f} %")
     if args.json:

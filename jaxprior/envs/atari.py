@@ -20,7 +20,9 @@ protocol reproduced here, equivalent to gym's ``{Game}NoFrameskip-v4``:
   termination, episodes end at game over or at the ``max_frames`` = 108,000-frame cap (30 minutes of
   play), counted from the game reset, no-op frames included.
 
-Two layers:
+Two layers, on the generic host-emulator base of :mod:`jaxprior.envs.host_emulator` (auto-reset,
+seeding, action checks, snapshots, the ``io_callback`` wrapper); this module supplies the one-emulator
+reset and step:
 
 :class:`AtariBatch`
     ``num_envs`` ``ale_py.ALEInterface`` instances stepped in turn on the host (numpy in, numpy out),
@@ -29,13 +31,18 @@ Two layers:
     each; one when the two pooled frames are equal): about 1 ms per env-step.
 
 :class:`AtariEnv`
-    The JAX-side view: ``reset(key)`` / ``step(state, actions)`` call the host batch through
-    ``jax.experimental.io_callback(..., ordered=True)`` with fixed result shapes — the *whole batch* in
-    one callback per step — so a rollout of ``T`` steps of ``N`` envs is one compiled ``lax.scan``
-    (:meth:`AtariEnv.collect`). The emulators live on the host, outside JAX: the env is **not
-    vmappable** (JAX refuses to batch an ordered effect, and there is one physical emulator per env
-    anyway), a state cannot be stepped twice (each state carries a ``tick`` and the host rejects a
-    stale one), and ``pure_callback`` is not used because JAX may drop or repeat it.
+    The JAX-side view (a :class:`~jaxprior.envs.host_emulator.HostBatchEnv`): ``reset(key)`` /
+    ``step(state, actions)`` call the host batch through one ordered ``io_callback`` per batched step,
+    so a rollout of ``T`` steps of ``N`` envs is one compiled ``lax.scan`` (:meth:`AtariEnv.collect`).
+    The emulators live on the host, outside JAX: the env is not vmappable and a state cannot be
+    stepped twice.
+
+Games: :class:`AtariConfig` takes any ALE game name whose ROM ships with ale-py (:func:`ale_games`).
+The list of the 26 games of the Atari 100k benchmark lives once, next to their reference scores, in
+:data:`jaxprior.eval.atari_scores.GAMES`: environments import only ``jaxprior.core`` and the evaluation
+package imports nothing outside itself, so the environment does not need the list, and the chapters
+that run the benchmark (DART's config, :mod:`jaxprior.dart.random_baseline`) restrict their ``game``
+to it.
 
 Checkpoints: :meth:`AtariBatch.snapshot` / :meth:`AtariBatch.restore` save and restore the complete
 host state (every emulator through ``ALEInterface.cloneState(include_rng=True)`` /
@@ -66,56 +73,62 @@ Deviations from IRIS, and why:
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import functools
 import pickle
-import re
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from jax.experimental import io_callback
 
-from jaxprior.core.config import ConfigError, field, to_dict, validate
+from jaxprior.core.config import ConfigError, field, validate
+from jaxprior.envs.host_emulator import HostBatch, HostBatchEnv, HostBatchState, Trajectory, key_to_seed
 
 __all__ = [
-    "ATARI_100K_GAMES",
     "AtariConfig",
     "AtariBatch",
     "AtariEnv",
     "AtariState",
-    "HostBatchEnv",
+    "INFO_SPECS",
     "Trajectory",
+    "ale_games",
     "rom_path",
     "resize_bilinear",
     "key_to_seed",
 ]
 
-#: The 26 games of the Atari 100k benchmark (Kaiser et al. 2020; thesis Table 3.1), ALE names.
-ATARI_100K_GAMES = (
-    "Alien", "Amidar", "Assault", "Asterix", "BankHeist", "BattleZone", "Boxing", "Breakout",
-    "ChopperCommand", "CrazyClimber", "DemonAttack", "Freeway", "Frostbite", "Gopher", "Hero",
-    "Jamesbond", "Kangaroo", "Krull", "KungFuMaster", "MsPacman", "Pong", "PrivateEye", "Qbert",
-    "RoadRunner", "Seaquest", "UpNDown",
-)  # fmt: skip
-
-#: Keys of the per-step ``info`` dict of :class:`AtariBatch` / :class:`AtariEnv`, with their dtypes.
-INFO_DTYPES = {
-    "lives": np.int32,  # lives left after the step (0 for games without lives)
-    "game_over": np.bool_,  # the emulator reached a real game over on this step
-    "episode_return": np.float32,  # return of the (training) episode up to and including this step
-    "episode_length": np.int32,  # agent steps of that episode, this one included
-    "game_return": np.float32,  # score of the game since its last real reset (all lives)
-    "game_length": np.int32,  # agent steps since that reset
-    "game_frames": np.int32,  # emulator frames since that reset, no-op frames included
+#: Keys of the per-step ``info`` dict of :class:`AtariBatch` / :class:`AtariEnv`: (trailing shape, dtype).
+INFO_SPECS = {
+    "lives": ((), np.int32),  # lives left after the step (0 for games without lives)
+    "game_over": ((), np.bool_),  # the emulator reached a real game over on this step
+    "episode_return": ((), np.float32),  # return of the (training) episode up to and including this step
+    "episode_length": ((), np.int32),  # agent steps of that episode, this one included
+    "game_return": ((), np.float32),  # score of the game since its last real reset (all lives)
+    "game_length": ((), np.int32),  # agent steps since that reset
+    "game_frames": ((), np.int32),  # emulator frames since that reset, no-op frames included
 }
+
+#: The ``info`` keys a collected :class:`Trajectory` of an :class:`AtariEnv` keeps.
+TRAJ_INFO = ("lives", "game_over", "episode_return", "episode_length")
 
 
 # --------------------------------------------------------------------------------------------------
 # Configuration
 # --------------------------------------------------------------------------------------------------
+
+
+@functools.cache
+def _rom_ids() -> dict[str, str]:
+    """ALE game name -> ale-py ROM id of every bundled ROM (``MsPacman`` -> ``ms_pacman``)."""
+    from ale_py import roms
+
+    return {"".join(w.capitalize() for w in rom.split("_")): rom for rom in roms.get_all_rom_ids()}
+
+
+def ale_games() -> tuple[str, ...]:
+    """Every ALE game name :class:`AtariConfig` accepts: the games whose ROM ships with ale-py."""
+    return tuple(_rom_ids())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,8 +138,8 @@ class AtariConfig:
     The defaults are the *training* setting; :meth:`test_mode` gives the evaluation setting.
     """
 
-    game: str = field("Pong", doc="ALE game name, one of the 26 Atari 100k games (e.g. Pong, MsPacman).",
-                      choices=ATARI_100K_GAMES)
+    game: str = field("Pong", doc="ALE game name with a ROM bundled in ale-py (e.g. Pong, MsPacman; the 26 "
+                                  "Atari 100k games are jaxprior.eval.atari_scores.GAMES).")
     num_envs: int = field(1, doc="Emulators stepped together (one host callback per batched step).", low=1)
     frame_skip: int = field(4, doc="Emulator frames per agent action; rewards are summed over them.", low=1)
     max_pool: bool = field(True, doc="Observation = pixel-wise max of the last 2 frames of the skip (flicker).")
@@ -149,6 +162,12 @@ class AtariConfig:
             validate(self)
         except ConfigError as e:
             raise ConfigError(f"AtariConfig: {e}") from None
+        if self.game not in _rom_ids():
+            games = ale_games()
+            close = difflib.get_close_matches(self.game, games, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"AtariConfig: game={self.game!r} is not an ALE game with a bundled ROM, one of "
+                              f"{', '.join(map(repr, games))}{hint}")
 
     def test_mode(self, max_frames: int = 108_000) -> AtariConfig:
         """The evaluation protocol: no life-loss termination and a ``max_frames`` cap (108k frames)."""
@@ -159,10 +178,10 @@ def rom_path(game: str) -> Path:
     """Path of the bundled ROM of an ALE game name (``MsPacman`` -> ``.../roms/ms_pacman.bin``)."""
     from ale_py import roms
 
-    if game not in ATARI_100K_GAMES:
-        raise ValueError(f"rom_path: unknown game {game!r}; expected one of {', '.join(ATARI_100K_GAMES)}")
-    snake = re.sub(r"(?<!^)(?=[A-Z])", "_", game).lower()  # UpNDown -> up_n_down
-    return Path(roms.get_rom_path(snake))
+    rom = _rom_ids().get(game)
+    if rom is None:
+        raise ValueError(f"rom_path: unknown game {game!r}; expected one of {', '.join(ale_games())}")
+    return Path(roms.get_rom_path(rom))
 
 
 def resize_bilinear(frame: np.ndarray, size: int) -> np.ndarray:
@@ -172,65 +191,51 @@ def resize_bilinear(frame: np.ndarray, size: int) -> np.ndarray:
     return np.asarray(Image.fromarray(frame).resize((size, size), Image.Resampling.BILINEAR))
 
 
-def key_to_seed(key: jax.Array) -> int:
-    """The integer seed :meth:`AtariEnv.reset` derives from a PRNG key (raw ``uint32`` or typed)."""
-    return _words_to_seed(np.asarray(jax.device_get(_key_words(key))))
-
-
-def _key_words(key: jax.Array) -> jax.Array:
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    if key.dtype != jnp.uint32:
-        raise TypeError(f"expected a PRNG key (typed, or raw uint32 words), got dtype {key.dtype}")
-    return key.reshape(-1)
-
-
-def _words_to_seed(words: np.ndarray) -> int:
-    seed = 0
-    for w in np.asarray(words, np.uint32).reshape(-1):
-        seed = (seed << 32) | int(w)
-    return seed
-
-
 # --------------------------------------------------------------------------------------------------
 # Host batch
 # --------------------------------------------------------------------------------------------------
 
 
-class AtariBatch:
+class AtariBatch(HostBatch):
     """``num_envs`` ALE emulators with the Atari 100k preprocessing and auto-reset (host side, numpy).
 
     ``reset()`` returns observations ``(N, size, size, 3)`` uint8; ``step(actions)`` returns
     ``(obs, reward, terminated, truncated, info)`` where ``reward`` is the raw summed reward (float32),
     ``terminated`` marks a game over (or, with ``terminal_on_life_loss``, a lost life), ``truncated``
-    the frame cap, and ``info`` holds the :data:`INFO_DTYPES` arrays plus ``final_obs``: the last
+    the frame cap, and ``info`` holds the :data:`INFO_SPECS` arrays plus ``final_obs``: the last
     observation of each env's transition *before* any auto-reset. Envs that finished are reset in the
     same call, so ``obs`` is already the first observation of their next episode; for them
     ``info["episode_return"]`` is the finished episode's return (also kept in ``last_episode_return``).
+    A lost life in training continues the same game (:meth:`continue_world`).
 
     Seeding: env ``i`` draws its no-op counts from ``numpy.random.default_rng`` on the first child of
     ``SeedSequence(seed, spawn_key=(i,))`` and seeds its ALE from the second child. Without sticky
     actions the emulation itself is deterministic (checked: the ALE seed then changes nothing), so the
     no-op starts are the only randomness of the environment.
+
+    Snapshots (:meth:`snapshot` / :meth:`restore`) hold every emulator through
+    ``ALEInterface.cloneState(include_rng=True)``, the no-op RNGs, the frame buffers and the counters.
     """
+
+    info_specs = INFO_SPECS
+    snapshot_arrays = ("_raw", "_slot", "_lives", "_game_return", "_game_length")
 
     def __init__(self, config: AtariConfig):
         if not isinstance(config, AtariConfig):
             raise TypeError(f"AtariBatch: expected an AtariConfig, got {type(config).__name__}")
         import ale_py
 
-        self.config = config
-        self.num_envs = config.num_envs
         self._rom = str(rom_path(config.game))
         ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)
         self._ales = []
-        for _ in range(self.num_envs):
+        for _ in range(config.num_envs):
             ale = ale_py.ALEInterface()
             ale.setFloat("repeat_action_probability", float(config.repeat_action_probability))
             ale.setInt("frame_skip", 1)  # we skip frames ourselves, to pool the last two
             self._ales.append(ale)
         self._rngs: list[np.random.Generator] = []
-        self._seed_all(config.seed, load=True)
+        s = config.size
+        super().__init__(config, config.num_envs, (s, s, 3))
         ale0 = self._ales[0]
         actions = ale0.getLegalActionSet() if config.full_action_space else ale0.getMinimalActionSet()
         self.action_set = list(actions)
@@ -238,36 +243,27 @@ class AtariBatch:
         self.action_meanings = [a.name for a in self.action_set]
         self._noop = ale_py.Action.NOOP
         h, w = ale0.getScreenDims()
-        n, s = self.num_envs, config.size
-        self.observation_shape = (s, s, 3)
+        n = self.num_envs
         self._raw = np.zeros((n, 2, h, w, 3), np.uint8)  # ring of the last two raw frames per env
         self._slot = np.zeros((n,), np.int64)  # ring slot of the newest frame
-        self._obs = np.zeros((n, s, s, 3), np.uint8)
         self._lives = np.zeros((n,), np.int64)
-        self._ep_return = np.zeros((n,), np.float64)
-        self._ep_length = np.zeros((n,), np.int64)
         self._game_return = np.zeros((n,), np.float64)
         self._game_length = np.zeros((n,), np.int64)
-        self.last_episode_return = np.full((n,), np.nan, np.float64)
-        self._started = False
-        #: Counter of reset/step calls; :class:`AtariEnv` uses it to reject stale states.
-        self.tick = 0
 
-    # ---------------------------------------------------------------- seeding and resets
+    # ---------------------------------------------------------------- one emulator
 
-    def _seed_all(self, seed: int, *, load: bool) -> None:
-        if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
-            raise ValueError(f"AtariBatch.reset: seed must be a non-negative int, got {seed!r}")
+    def seed_worlds(self, seed: int, *, first: bool) -> None:
+        """Seed every env's no-op RNG (and its ALE, loading the ROM, when that matters)."""
         self._rngs = []
         for i, ale in enumerate(self._ales):
-            np_ss, ale_ss = np.random.SeedSequence(int(seed), spawn_key=(i,)).spawn(2)
+            np_ss, ale_ss = np.random.SeedSequence(seed, spawn_key=(i,)).spawn(2)
             self._rngs.append(np.random.default_rng(np_ss))
             # Without sticky actions the ALE's RNG is unused, so the (90 ms) ROM reload is skipped.
-            if load or self.config.repeat_action_probability > 0:
+            if first or self.config.repeat_action_probability > 0:
                 ale.setInt("random_seed", int(ale_ss.generate_state(1)[0] >> 1))
                 ale.loadROM(self._rom)
 
-    def _reset_game(self, i: int) -> np.ndarray:
+    def reset_world(self, i: int) -> np.ndarray:
         """Real reset of env ``i`` with a random number of no-op frames; returns its observation."""
         ale = self._ales[i]
         ale.reset_game()
@@ -279,7 +275,6 @@ class AtariBatch:
         ale.getScreenRGB(self._raw[i, 0])
         self._raw[i, 1] = self._raw[i, 0]
         self._lives[i] = ale.lives()
-        self._ep_return[i] = self._ep_length[i] = 0
         self._game_return[i] = self._game_length[i] = 0
         # Like IRIS' NoopResetEnv: the first observation is the last no-op frame, not a pooled pair.
         return resize_bilinear(self._raw[i, 0], self.config.size)
@@ -310,91 +305,41 @@ class AtariBatch:
             return np.maximum(resize_bilinear(newest, s), resize_bilinear(older, s))
         return resize_bilinear(np.maximum(newest, older), s)
 
-    def _after_life_loss(self, i: int) -> np.ndarray:
+    def step_world(self, i: int, action: int) -> tuple[np.ndarray, float, bool, bool, bool, dict[str, Any]]:
+        """One agent step (``frame_skip`` frames) of env ``i``; a game over or the frame cap resets it."""
+        ale = self._ales[i]
+        r, over, capped = self._advance(i, self.action_set[action])
+        obs = self._pooled(i)
+        lives = ale.lives()
+        # lives > 0: some games (Qbert) sit at 0 lives for a few frames before the game over.
+        life_lost = bool(lives < self._lives[i] and lives > 0)
+        self._lives[i] = lives
+        term = over or (self.config.terminal_on_life_loss and life_lost)
+        trunc = capped and not term
+        self._game_return[i] += r
+        self._game_length[i] += 1
+        info = {
+            "lives": lives,
+            "game_over": over,
+            "game_return": self._game_return[i],
+            "game_length": self._game_length[i],
+            "game_frames": ale.getEpisodeFrameNumber(),
+        }
+        return obs, r, term, trunc, over or capped, info
+
+    def continue_world(self, i: int) -> np.ndarray:
         """Start the next training episode after a lost life: one NOOP agent step, no game reset."""
         reward, over, capped = self._advance(i, self._noop)
         self._game_return[i] += reward
         self._game_length[i] += 1
         self._lives[i] = self._ales[i].lives()
         if over or capped:  # the game ended during that NOOP step: start a new game instead
-            return self._reset_game(i)
-        self._ep_return[i] = self._ep_length[i] = 0
+            return self.reset_world(i)
         return self._pooled(i)
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Reset every game (with no-op starts); ``seed`` re-seeds all envs first, as gymnasium's reset.
-
-        Returns the observations ``(N, size, size, 3)`` uint8 (a copy).
-        """
-        if seed is not None:
-            self._seed_all(seed, load=False)
-        for i in range(self.num_envs):
-            self._obs[i] = self._reset_game(i)
-        self.last_episode_return[:] = np.nan
-        self._started = True
-        self.tick += 1
-        return self._obs.copy()
-
-    # ---------------------------------------------------------------- stepping
-
-    def _check_actions(self, actions: Any) -> np.ndarray:
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs,):
-            raise ValueError(f"AtariBatch.step: actions must have shape ({self.num_envs},), got {a.shape}")
-        if a.dtype.kind not in "iu":
-            raise TypeError(f"AtariBatch.step: actions must be integers, got dtype {a.dtype}")
-        if a.size and (a.min() < 0 or a.max() >= self.num_actions):
-            raise ValueError(
-                f"AtariBatch.step: actions must lie in [0, {self.num_actions}) for {self.config.game} "
-                f"({', '.join(self.action_meanings)}), got values in [{a.min()}, {a.max()}]"
-            )
-        return a
-
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-        """Apply one action per env (indices into ``action_set``) and auto-reset finished envs.
-
-        Returns ``obs (N,S,S,3) uint8, reward (N,) float32, terminated (N,) bool, truncated (N,) bool,
-        info`` (see the class docstring).
-        """
-        if not self._started:
-            raise RuntimeError("AtariBatch.step: call reset() before the first step")
-        a = self._check_actions(actions)
-        n, cfg = self.num_envs, self.config
-        reward = np.zeros((n,), np.float32)
-        terminated = np.zeros((n,), np.bool_)
-        truncated = np.zeros((n,), np.bool_)
-        final_obs = np.empty_like(self._obs)
-        info = {k: np.zeros((n,), dt) for k, dt in INFO_DTYPES.items()}
-        for i in range(n):
-            ale = self._ales[i]
-            r, over, capped = self._advance(i, self.action_set[int(a[i])])
-            final_obs[i] = self._pooled(i)
-            lives = ale.lives()
-            # lives > 0: some games (Qbert) sit at 0 lives for a few frames before the game over.
-            life_lost = bool(lives < self._lives[i] and lives > 0)
-            self._lives[i] = lives
-            term = over or (cfg.terminal_on_life_loss and life_lost)
-            trunc = capped and not term
-            self._ep_return[i] += r
-            self._ep_length[i] += 1
-            self._game_return[i] += r
-            self._game_length[i] += 1
-            reward[i], terminated[i], truncated[i] = r, term, trunc
-            info["lives"][i] = lives
-            info["game_over"][i] = over
-            info["episode_return"][i] = self._ep_return[i]
-            info["episode_length"][i] = self._ep_length[i]
-            info["game_return"][i] = self._game_return[i]
-            info["game_length"][i] = self._game_length[i]
-            info["game_frames"][i] = ale.getEpisodeFrameNumber()
-            if term or trunc:
-                self.last_episode_return[i] = self._ep_return[i]
-                self._obs[i] = self._reset_game(i) if (over or capped) else self._after_life_loss(i)
-            else:
-                self._obs[i] = final_obs[i]
-        info["final_obs"] = final_obs
-        self.tick += 1
-        return self._obs.copy(), reward, terminated, truncated, info
+    def describe_actions(self) -> str:
+        """The game and its action meanings, for the error message of a bad action."""
+        return f"for {self.config.game} ({', '.join(self.action_meanings)})"
 
     # ---------------------------------------------------------------- introspection and checkpoints
 
@@ -403,51 +348,29 @@ class AtariBatch:
         return np.array([ale.getEpisodeFrameNumber() for ale in self._ales], np.int64)
 
     def current_info(self) -> dict[str, np.ndarray]:
-        """The running counters in the :data:`INFO_DTYPES` layout (``game_over`` all False)."""
+        """The running counters in the :data:`INFO_SPECS` layout (``game_over`` all False)."""
         return {
             "lives": self._lives.astype(np.int32),
             "game_over": np.zeros((self.num_envs,), np.bool_),
-            "episode_return": self._ep_return.astype(np.float32),
-            "episode_length": self._ep_length.astype(np.int32),
+            **self.episode_info(),
             "game_return": self._game_return.astype(np.float32),
             "game_length": self._game_length.astype(np.int32),
             "game_frames": self.frame_numbers().astype(np.int32),
         }
 
-    def snapshot(self) -> dict[str, Any]:
-        """Everything needed to continue exactly from here, as a picklable dict (see :meth:`restore`)."""
-        if not self._started:
-            raise RuntimeError("AtariBatch.snapshot: nothing to save before the first reset()")
+    def world_snapshot(self) -> dict[str, Any]:
+        """Every emulator (``cloneState(include_rng=True)``, pickled) and the no-op RNG states."""
         return {
-            "config": to_dict(self.config),
             "ale_states": [pickle.dumps(ale.cloneState(include_rng=True)) for ale in self._ales],
             "rng_states": [rng.bit_generator.state for rng in self._rngs],
-            "arrays": {
-                name: getattr(self, name).copy()
-                for name in ("_raw", "_slot", "_obs", "_lives", "_ep_return", "_ep_length", "_game_return",
-                             "_game_length", "last_episode_return")
-            },
-            "tick": self.tick,
         }
 
-    def restore(self, snap: dict[str, Any]) -> np.ndarray:
-        """Restore a :meth:`snapshot` (of a batch with the same config except ``seed``); returns obs."""
-        mine = to_dict(self.config)
-        theirs = snap.get("config", {})
-        for k in mine:
-            if k != "seed" and theirs.get(k) != mine[k]:
-                raise ValueError(
-                    f"AtariBatch.restore: snapshot config key {k!r} is {theirs.get(k)!r}, this batch has {mine[k]!r}"
-                )
+    def restore_worlds(self, snap: dict[str, Any]) -> None:
+        """Restore the emulators and no-op RNGs of a :meth:`snapshot`."""
         for ale, blob in zip(self._ales, snap["ale_states"]):
             ale.restoreState(pickle.loads(blob))
         for rng, st in zip(self._rngs, snap["rng_states"]):
             rng.bit_generator.state = st
-        for name, arr in snap["arrays"].items():
-            getattr(self, name)[...] = arr
-        self.tick = int(snap["tick"])
-        self._started = True
-        return self._obs.copy()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -456,156 +379,10 @@ class AtariBatch:
 
 
 @struct.dataclass
-class AtariState:
-    """What the compiled side knows of the batch after a reset/step (the emulators stay on the host).
-
-    Attributes:
-      obs: ``(N, S, S, 3)`` uint8 observation to act on (first frame of a new episode after a reset).
-      reward: ``(N,)`` float32 raw reward of the last step (0 after a reset).
-      terminated, truncated: ``(N,)`` bool flags of the last step.
-      info: the :data:`INFO_DTYPES` ``(N,)`` arrays and ``final_obs`` (pre-reset observation).
-      tick: ``()`` int32, the host call that produced this state; a step from any other is refused.
-    """
-
-    obs: jax.Array
-    reward: jax.Array
-    terminated: jax.Array
-    truncated: jax.Array
-    info: dict
-    tick: jax.Array
-
-
-@struct.dataclass
-class Trajectory:
-    """A collected rollout, time-major ``(T, N, ...)``: ``obs[t]`` is what ``action[t]`` was chosen on;
-    ``reward/terminated/truncated[t]`` its outcome; ``info`` the small per-step arrays
-    (``lives``, ``game_over``, ``episode_return``, ``episode_length``)."""
-
-    obs: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    terminated: jax.Array
-    truncated: jax.Array
-    info: dict
-
-
-_TRAJ_INFO = ("lives", "game_over", "episode_return", "episode_length")
-
-
-class HostBatchEnv:
-    """The JAX side of a host batch of environments (Atari here, Crafter in :mod:`jaxprior.envs.crafter`).
-
-    A subclass sets ``batch`` (the host batch: ``reset(seed)``, ``step(actions)``, ``current_info()``,
-    ``tick``, ``num_envs``), ``num_envs``, ``_result`` (the fixed result shapes of one callback) and the class
-    attributes below; it gets ``reset``/``step`` through one ordered ``io_callback`` each and the compiled
-    ``collect`` scan.
-    """
-
-    _state_cls: type = None  # the flax dataclass built from one callback result
-    _traj_info: tuple = ()  # info keys recorded in a collected Trajectory
-    _hosts: str = "environments"  # what lives on the host, for error messages
-
-    # ---------------------------------------------------------------- host callbacks
-
-    def _host_reset(self, words: np.ndarray) -> dict:
-        b = self.batch
-        obs = b.reset(seed=_words_to_seed(words))
-        n = b.num_envs
-        info = b.current_info()
-        info["final_obs"] = obs
-        return {
-            "obs": obs,
-            "reward": np.zeros((n,), np.float32),
-            "terminated": np.zeros((n,), np.bool_),
-            "truncated": np.zeros((n,), np.bool_),
-            "info": info,
-            "tick": np.int32(b.tick),
-        }
-
-    def _host_step(self, tick: np.ndarray, actions: np.ndarray) -> dict:
-        b = self.batch
-        if int(tick) != b.tick:
-            raise RuntimeError(
-                f"{type(self).__name__}.step: stale state (tick {int(tick)}, the host batch is at tick {b.tick}). "
-                f"The {self._hosts} live on the host and advance on every call: pass the state returned by the "
-                "latest reset/step; a state cannot be stepped twice, replayed or vmapped"
-            )
-        obs, reward, terminated, truncated, info = b.step(actions)
-        return {
-            "obs": obs,
-            "reward": reward,
-            "terminated": terminated,
-            "truncated": truncated,
-            "info": info,
-            "tick": np.int32(b.tick),
-        }
-
-    # ---------------------------------------------------------------- JAX API
-
-    def reset(self, key: jax.Array):
-        """Start new episodes everywhere, seeded from ``key``; traceable (one ordered host callback)."""
-        out = io_callback(self._host_reset, self._result, _key_words(key), ordered=True)
-        return self._state_cls(**out)
-
-    def step(self, state, actions: jax.Array):
-        """Step the batch with ``actions`` ``(N,)`` int (indices into the action set); traceable."""
-        name = type(self).__name__
-        actions = jnp.asarray(actions)
-        if actions.shape != (self.num_envs,):
-            raise ValueError(f"{name}.step: actions must have shape ({self.num_envs},), got {actions.shape}")
-        if not jnp.issubdtype(actions.dtype, jnp.integer):
-            raise TypeError(f"{name}.step: actions must be integers, got dtype {actions.dtype}")
-        out = io_callback(self._host_step, self._result, state.tick, actions.astype(jnp.int32), ordered=True)
-        return self._state_cls(**out)
-
-    def _make_collect(self, policy_fn: Callable, steps: int) -> Callable:
-        def run(params, key, state):
-            def body(carry, _):
-                st, k = carry
-                k, k_act = jax.random.split(k)
-                action = jnp.asarray(policy_fn(params, st.obs, k_act)).astype(jnp.int32)
-                nxt = self.step(st, action)
-                rec = Trajectory(
-                    obs=st.obs,
-                    action=action,
-                    reward=nxt.reward,
-                    terminated=nxt.terminated,
-                    truncated=nxt.truncated,
-                    info={name: nxt.info[name] for name in self._traj_info},
-                )
-                return (nxt, k), rec
-
-            (final, _), traj = jax.lax.scan(body, (state, key), None, length=steps)
-            return final, traj
-
-        return jax.jit(run)
-
-    def collect(
-        self,
-        policy_fn: Callable[[Any, jax.Array, jax.Array], jax.Array],
-        params: Any,
-        key: jax.Array,
-        steps: int,
-        state=None,
-    ) -> tuple[Any, Trajectory]:
-        """Run ``steps`` batched steps as one compiled ``lax.scan``; returns ``(final_state, trajectory)``.
-
-        ``policy_fn(params, obs, key) -> actions`` maps ``(N, S, S, 3)`` uint8 observations to ``(N,)``
-        integer actions and must be traceable. With ``state=None`` the batch is first reset:
-        ``k_reset, key = jax.random.split(key)`` and ``state = reset(k_reset)``; pass the returned
-        ``final_state`` back to continue the same episodes (e.g. IRIS' 200 steps per epoch). Each step
-        splits ``key, k_act = jax.random.split(key)`` and calls ``policy_fn(params, obs, k_act)``.
-        The compiled scan is cached per ``(policy_fn, steps)``.
-        """
-        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
-            raise ValueError(f"{type(self).__name__}.collect: steps must be a positive int, got {steps!r}")
-        if state is None:
-            k_reset, key = jax.random.split(key)
-            state = self.reset(k_reset)
-        fn = self._collect_fns.get((policy_fn, steps))
-        if fn is None:
-            fn = self._collect_fns[(policy_fn, steps)] = self._make_collect(policy_fn, steps)
-        return fn(params, key, state)
+class AtariState(HostBatchState):
+    """What the compiled side knows of an :class:`AtariBatch` after a reset/step (fields of
+    :class:`~jaxprior.envs.host_emulator.HostBatchState`; ``info`` holds the :data:`INFO_SPECS` arrays
+    and ``final_obs``)."""
 
 
 class AtariEnv(HostBatchEnv):
@@ -614,37 +391,30 @@ class AtariEnv(HostBatchEnv):
     Every call is one ``io_callback(ordered=True)`` for the whole batch, with fixed result shapes; the
     callback closes over the host batch. ``reset(key)`` re-seeds the batch from the key
     (:func:`key_to_seed`), so a given key gives the same episodes whatever ``config.seed`` is. Not
-    vmappable, not replayable from an old state (see the module docstring). It is batched already, so
-    it is *not* an :class:`~jaxprior.core.env.Env` for :func:`~jaxprior.core.env.vec_step` (which
-    vmaps a single-world env); it does its own auto-reset and reports ``truncated`` itself.
+    vmappable, not replayable from an old state (see :mod:`jaxprior.envs.host_emulator`). A collected
+    :class:`Trajectory` keeps the :data:`TRAJ_INFO` entries of ``info``.
     """
 
-    discrete = True
-
-    _state_cls = AtariState
-    _traj_info = _TRAJ_INFO
-    _hosts = "emulators"
+    config_cls = AtariConfig
+    batch_cls = AtariBatch
+    state_cls = AtariState
+    traj_info = TRAJ_INFO
+    hosts = "emulators"
 
     def __init__(self, config: AtariConfig | None = None, *, batch: AtariBatch | None = None):
-        if batch is None:
-            batch = AtariBatch(config if config is not None else AtariConfig())
-        elif config is not None and config != batch.config:
-            raise ValueError("AtariEnv: give either config or batch (or a batch built from that config)")
-        self.batch = batch
-        self.config = batch.config
-        self.num_envs = batch.num_envs
-        self.action_size = batch.num_actions
-        self.observation_shape = batch.observation_shape
-        n, s = self.num_envs, self.config.size
-        vec = lambda dt: jax.ShapeDtypeStruct((n,), dt)  # noqa: E731
-        info = {k: vec(dt) for k, dt in INFO_DTYPES.items()}
-        info["final_obs"] = jax.ShapeDtypeStruct((n, s, s, 3), np.uint8)
-        self._result = {
-            "obs": jax.ShapeDtypeStruct((n, s, s, 3), np.uint8),
-            "reward": vec(np.float32),
-            "terminated": vec(np.bool_),
-            "truncated": vec(np.bool_),
-            "info": info,
-            "tick": jax.ShapeDtypeStruct((), np.int32),
-        }
-        self._collect_fns: dict[tuple[Callable, int], Callable] = {}
+        super().__init__(config, batch=batch)
+
+
+# Transitional: names that moved to jaxprior.eval, still reachable here for callers not yet updated.
+# Delete this function once no caller imports them from this module (environments must not import
+# jaxprior.eval).
+_MOVED = {"ATARI_100K_GAMES": ("jaxprior.eval.atari_scores", "GAMES")}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+
+        module, attr = _MOVED[name]
+        return getattr(importlib.import_module(module), attr)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
