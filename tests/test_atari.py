@@ -258,7 +258,8 @@ def test_io_callback_collection_in_a_jitted_scan_equals_stepping_the_host_batch(
         assert np.array_equal(obs, np.asarray(nxt))
 
     # the rollout is one compiled scan with one io_callback inside
-    fn = env._collect_fns[(policy, steps)]
+    fn = env.collect_fn(policy, steps)
+    assert env.collect_fn(policy, steps) is fn  # cached per (policy_fn, steps)
     jaxpr = str(jax.make_jaxpr(fn)(env.action_size, key, final))
     assert "scan" in jaxpr and jaxpr.count("io_callback") == 1
 

@@ -269,7 +269,10 @@ class CrafterEnv(HostBatchEnv):
 # Transitional: names that moved to jaxprior.eval, still reachable here for callers not yet updated.
 # Delete this function once no caller imports them from this module (environments must not import
 # jaxprior.eval).
-_MOVED = {"ACHIEVEMENTS": ("jaxprior.eval.crafter_score", "ACHIEVEMENTS"), "crafter_score": ("jaxprior.eval.crafter_score", "crafter_score")}
+_MOVED = {
+    "ACHIEVEMENTS": ("jaxprior.eval.crafter_score", "ACHIEVEMENTS"),
+    "crafter_score": ("jaxprior.eval.crafter_score", "crafter_score"),
+}
 
 
 def __getattr__(name: str):

@@ -459,7 +459,15 @@ class HostBatchEnv:
         if state is None:
             k_reset, key = jax.random.split(key)
             state = self.reset(k_reset)
+        return self.collect_fn(policy_fn, steps)(params, key, state)
+
+    def collect_fn(self, policy_fn: Callable, steps: int) -> Callable:
+        """The compiled rollout :meth:`collect` runs, ``(params, key, state) -> (final_state, trajectory)``.
+
+        Built once per ``(policy_fn, steps)`` and cached; ``key`` is the key of the first step's split
+        (no reset happens inside).
+        """
         fn = self._collect_fns.get((policy_fn, steps))
         if fn is None:
             fn = self._collect_fns[(policy_fn, steps)] = self._make_collect(policy_fn, steps)
-        return fn(params, key, state)
+        return fn
