@@ -93,7 +93,11 @@ def run(argv=None) -> dict:
         raise SystemExit(f"dart_components: --steps and --fill-epochs must be >= 1, got {vars(args)}")
     from jaxprior.dart import world_model as wm
     from jaxprior.dart.agent import DartAgent
-    from jaxprior.dart.experiment import build_config
+    import experiments
+    from jaxprior.core.config import override
+
+    def build_config(preset, game, overrides):  # what `jaxprior dart train --preset P --game G` runs
+        return override(experiments.get("dart", preset), ([f"game={game}"] if game else []) + list(overrides))
 
     if not args.preset:
         args.preset = "cpu" if jax.devices()[0].platform == "cpu" else "paper"

@@ -76,7 +76,11 @@ def run_stride(args, out_dir: str) -> dict:
 
 def run_dart(args, out_dir: str) -> dict:
     from jaxprior.dart.agent import DartAgent
-    from jaxprior.dart.experiment import build_config
+    import experiments
+    from jaxprior.core.config import override
+
+    def build_config(preset, game, overrides):  # what `jaxprior dart train --preset P --game G` runs
+        return override(experiments.get("dart", preset), ([f"game={game}"] if game else []) + list(overrides))
 
     preset = args.preset or ("paper" if jax.devices()[0].platform != "cpu" else "cpu")
     agent = DartAgent(build_config(preset, args.game, args.dart_set))

@@ -1,11 +1,12 @@
 """Presets for thesis chapter 3, DART (``jaxprior dart train --preset NAME``, ``make train-dart``).
 
-* ``paper``: the IRIS/DART schedule (DESIGN.md; thesis Tables 3.6-3.8): 600 epochs of 200 collected steps
-  (collection for the first 500 epochs = 100k agent steps, ε = 0.01); tokenizer / world model / actor-critic train
-  200 steps each per epoch after epochs 5 / 25 / 50 with batches of 256 frames / 64 x 20 steps / 64 imagined
-  trajectories (burn-in 20, horizon 20); lr 1e-4 everywhere; test with temperature 0.5 over 100 episodes with the
-  108k-frame cap. Table 3.6 gives the tokenizer batch as 64; the IRIS schedule of DESIGN.md (which DART trains
-  with) uses 256 frames, so 256 here. IRIS caps *training* games at 20,000 frames; so does this preset.
+* ``paper``: the IRIS/DART schedule (Micheli et al. 2023; thesis Tables 3.6-3.8): 600 epochs of 200 collected
+  steps (collection for the first 500 epochs = 100k agent steps, ε = 0.01); tokenizer / world model /
+  actor-critic train 200 steps each per epoch after epochs 5 / 25 / 50 with batches of 256 frames / 64 x 20
+  steps / 64 imagined trajectories (burn-in 20, horizon 20); lr 1e-4 everywhere; test with temperature 0.5 over
+  100 episodes with the 108k-frame cap. Table 3.6 gives the tokenizer batch as 64; the IRIS schedule (which
+  DART trains with) uses 256 frames, so 256 here. IRIS caps *training* games at 20,000 frames; so does this
+  preset.
 * ``cpu``: every phase end to end on 2 CPU cores in minutes: the ``tiny`` component configs (tokenizer N = 32,
   d = 16, K = 16 of the 64x64 frames; 32-d transformers), 12 epochs of 250 steps (3,000 env steps), the
   components start after epochs 1 / 2 / 4 with 40 / 40 / 20 updates per epoch, 2 test episodes capped at 2,000
@@ -14,21 +15,97 @@
 Both take ``--game Crafter`` (Hafner 2021's 64x64 Crafter through the same host-batched env interface):
 episodes are capped at ``crafter_length`` steps (paper: Hafner's 10,000; cpu: 500), and the report adds
 the Crafter score of the test episodes (Eq. 1 of Hafner 2021) to their mean return.
+
+The component sizes the presets (and the tests) build on are functions here too: ``tokenizer_paper`` /
+``tokenizer_tiny``, ``world_model_paper`` / ``world_model_tiny``, ``policy_paper`` / ``policy_tiny``, and the
+thesis' two transformer stacks ``world_model_transformer`` (Table 3.7) and ``policy_transformer`` (Table 3.8).
 """
 
+from jaxprior.core.transformer import TransformerConfig
 from jaxprior.dart.agent import PLACEHOLDER_ACTIONS, DartConfig
 from jaxprior.dart.policy import PolicyConfig
 from jaxprior.dart.tokenizer import TokenizerConfig
 from jaxprior.dart.world_model import WorldModelConfig
 
+# ------------------------------------------------------------------------------------------- components
+
+
+def tokenizer_paper(**overrides) -> TokenizerConfig:
+    """Table 3.6 with IRIS' unprinted details (64 base channels, attention at 8 and 16): the config defaults."""
+    return TokenizerConfig(**overrides)
+
+
+def tokenizer_tiny(**overrides) -> TokenizerConfig:
+    """CPU/test size: 8 base channels, 1 res block per level, attention at 8×8 only, N = 32, d = 16.
+
+    Still 64×64 → 4×4 = 16 tokens, so shapes match the paper model. lr 1e-3 because the tiny model is trained
+    for few steps (Table 3.6's 1e-4 is the paper value).
+    """
+    values = dict(base_channels=8, num_res_blocks=1, attn_resolutions=(8,), norm_groups=4, codebook_size=32,
+                  embed_dim=16, learning_rate=1e-3, batch_size=16)
+    values.update(overrides)
+    return TokenizerConfig(**values)
+
+
+def world_model_paper(num_actions: int, **overrides) -> WorldModelConfig:
+    """Thesis Table 3.7 (with K = 16, N = 512 from Table 3.6): 256-d, 10 layers, 4 heads, 20 x 17 positions."""
+    return WorldModelConfig(num_actions=num_actions, **overrides)
+
+
+def world_model_tiny(num_actions: int, **overrides) -> WorldModelConfig:
+    """A CPU-test size: K = 4 tokens of N = 16, 6 steps of context, 32-d, 2 layers, 2 heads, no dropout, lr 3e-3
+    (a larger step so that a few hundred updates learn a toy process)."""
+    values = dict(num_actions=num_actions, tokens_per_frame=4, vocab_size=16, context_steps=6, embed_dim=32,
+                  num_layers=2, num_heads=2, embed_dropout=0.0, attention_dropout=0.0, residual_dropout=0.0,
+                  horizon=4, batch_size=16, learning_rate=3e-3)
+    values.update(overrides)
+    return WorldModelConfig(**values)
+
+
+def policy_paper(num_actions: int, **overrides) -> PolicyConfig:
+    """Thesis Table 3.8 with the IRIS schedule: N = 512, K = 16, 512-d, 6 layers, 8 heads, dropout 0.2,
+    γ = 0.995, λ = 0.95, η = 0.001, lr 1e-4, clip 10, H = 20, burn-in 20, batch 64, T = 1.0 / 0.5."""
+    return PolicyConfig(num_actions=num_actions, **overrides)
+
+
+def policy_tiny(num_actions: int, **overrides) -> PolicyConfig:
+    """A CPU-sized configuration for tests and smoke runs: N = 16, K = 4, 32-d, 2 layers, 2 heads."""
+    values = dict(vocab_size=16, tokens_per_obs=4, codebook_dim=32, embed_dim=32, num_layers=2, num_heads=2,
+                  mlp_ratio=2, dropout=0.0, horizon=5, burn_in=2, batch_size=8, learning_rate=1e-3)
+    values.update(overrides)
+    return PolicyConfig(num_actions=num_actions, **values)
+
+
+def world_model_transformer(**overrides) -> TransformerConfig:
+    """Thesis Table 3.7: GPT world model, 256-d, 10 layers, 4 heads, all dropouts 0.1, 20 x 17 positions."""
+    values = dict(embed_dim=256, num_layers=10, num_heads=4, dropout=0.1, attention_dropout=0.1,
+                  embed_dropout=0.1, max_len=20 * 17)
+    values.update(overrides)
+    return TransformerConfig(**values)
+
+
+def policy_transformer(**overrides) -> TransformerConfig:
+    """Thesis Table 3.8: ViT policy encoder, 512-d, 6 layers, 8 heads, dropout 0.2, 18 input tokens.
+
+    Table 3.8 gives one dropout value; it is used for the residual, attention and embedding dropout.
+    """
+    values = dict(embed_dim=512, num_layers=6, num_heads=8, dropout=0.2, attention_dropout=0.2,
+                  embed_dropout=0.2, max_len=18)
+    values.update(overrides)
+    return TransformerConfig(**values)
+
+
+# ------------------------------------------------------------------------------------------- run presets
+
 
 def paper() -> DartConfig:
+    """The IRIS/DART schedule of Tables 3.6-3.8: 600 epochs, 100k collected steps, 100 test episodes."""
     return DartConfig(
         game="Pong",
-        tokenizer=TokenizerConfig.paper(batch_size=256, learning_rate=1e-4),
-        world_model=WorldModelConfig.paper(PLACEHOLDER_ACTIONS, batch_size=64, context_steps=20, learning_rate=1e-4),
-        policy=PolicyConfig.paper(PLACEHOLDER_ACTIONS, batch_size=64, horizon=20, burn_in=20, learning_rate=1e-4,
-                                  epsilon=0.01, temperature_test=0.5),
+        tokenizer=tokenizer_paper(batch_size=256, learning_rate=1e-4),
+        world_model=world_model_paper(PLACEHOLDER_ACTIONS, batch_size=64, context_steps=20, learning_rate=1e-4),
+        policy=policy_paper(PLACEHOLDER_ACTIONS, batch_size=64, horizon=20, burn_in=20, learning_rate=1e-4,
+                            epsilon=0.01, temperature_test=0.5),
         epochs=600, collect_steps=200, collect_epochs=500,
         tokenizer_start=5, world_model_start=25, actor_critic_start=50,
         tokenizer_steps=200, world_model_steps=200, actor_critic_steps=200,
@@ -37,11 +114,12 @@ def paper() -> DartConfig:
 
 
 def cpu() -> DartConfig:
+    """Every phase end to end on 2 CPU cores in minutes: tiny components, 12 epochs of 250 steps, 2 test games."""
     return DartConfig(
         game="Pong",
-        tokenizer=TokenizerConfig.tiny(batch_size=16),
-        world_model=WorldModelConfig.tiny(PLACEHOLDER_ACTIONS, batch_size=8, context_steps=6),
-        policy=PolicyConfig.tiny(PLACEHOLDER_ACTIONS, batch_size=8, horizon=5, burn_in=3),
+        tokenizer=tokenizer_tiny(batch_size=16),
+        world_model=world_model_tiny(PLACEHOLDER_ACTIONS, batch_size=8, context_steps=6),
+        policy=policy_tiny(PLACEHOLDER_ACTIONS, batch_size=8, horizon=5, burn_in=3),
         epochs=12, collect_steps=250, collect_epochs=12,
         tokenizer_start=1, world_model_start=2, actor_critic_start=4,
         tokenizer_steps=40, world_model_steps=40, actor_critic_steps=20,

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from experiments import dart as D
 from jaxprior.core import config as cfglib
 from jaxprior.core import vq
 from jaxprior.dart import perceptual as perc
@@ -34,7 +35,7 @@ def _moving_squares(n: int, size: int, seed: int = 0) -> np.ndarray:
 @pytest.fixture(scope="module")
 def tiny():
     """The 64×64 tiny preset (16 tokens, N = 32, d = 16) and fresh weights."""
-    cfg = T.TokenizerConfig.tiny()
+    cfg = D.tokenizer_tiny()
     tok = T.Tokenizer(cfg)
     return tok, tok.init(jax.random.PRNGKey(0))
 
@@ -42,7 +43,7 @@ def tiny():
 @pytest.fixture(scope="module")
 def micro():
     """16×16 frames, two downsamplings → still a 4×4 grid of 16 tokens; cheap to compile."""
-    cfg = T.TokenizerConfig.tiny(
+    cfg = D.tokenizer_tiny(
         image_size=16, num_down=2, channel_mult=(1, 1, 1), base_channels=4, attn_resolutions=(), norm_groups=2
     )
     return cfg
@@ -53,7 +54,7 @@ def micro():
 
 
 def test_paper_config_matches_table_3_6():
-    cfg = T.TokenizerConfig.paper()
+    cfg = D.tokenizer_paper()
     assert cfg.image_size == 64 and cfg.channels == 3
     assert cfg.num_down == 4 and cfg.grid == 4 and cfg.tokens_per_frame == 16  # K = 16
     assert cfg.codebook_size == 512 and cfg.embed_dim == 512
@@ -68,9 +69,9 @@ def test_paper_config_matches_table_3_6():
 
 def test_config_rejects_inconsistent_levels():
     with pytest.raises(cfglib.ConfigError, match="channel_mult needs num_down"):
-        T.TokenizerConfig.tiny(num_down=3)
+        D.tokenizer_tiny(num_down=3)
     with pytest.raises(cfglib.ConfigError, match="divisible"):
-        T.TokenizerConfig.tiny(image_size=60)
+        D.tokenizer_tiny(image_size=60)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -114,7 +115,7 @@ def test_bad_input_rejected(tiny):
     with pytest.raises(ValueError, match=r"codebook.codes must have shape \(32, 16\)"):
         tok.encode(st.params, other, jnp.zeros((1, 64, 64, 3), jnp.uint8))
     with pytest.raises(ValueError, match="needs perceptual_params"):
-        T.Tokenizer(T.TokenizerConfig.tiny(perceptual=perc.PerceptualConfig(kind="learned")))
+        T.Tokenizer(D.tokenizer_tiny(perceptual=perc.PerceptualConfig(kind="learned")))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -127,7 +128,7 @@ def test_training_lowers_reconstruction_loss():
     Losses are the train-step metrics, computed on each batch before its update (no extra compile);
     step 0 is the untrained model, the last 10 steps average over batches the step did not fit yet.
     """
-    cfg = T.TokenizerConfig.tiny(image_size=32, num_down=3, channel_mult=(1, 1, 1, 1))
+    cfg = D.tokenizer_tiny(image_size=32, num_down=3, channel_mult=(1, 1, 1, 1))
     tok = T.Tokenizer(cfg)
     frames = jnp.asarray(_moving_squares(32, 32, seed=1))
     state = tok.init_train(jax.random.PRNGKey(1))

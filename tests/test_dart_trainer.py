@@ -1,5 +1,6 @@
-"""DART trainer (jaxprior.dart.replay / agent / experiment): replay segments, the full epoch loop with every phase,
-exact resume, eval.csv, the attention map and config errors. One tiny agent is compiled once per module."""
+"""DART trainer (jaxprior.dart.replay / agent / experiment / cli): replay segments, the full epoch loop with every
+phase, exact resume, run-dir refusals, eval.csv, the attention map and config errors. One tiny agent is compiled
+once per module."""
 
 import json
 
@@ -10,8 +11,9 @@ import pytest
 
 from experiments.dart import PRESETS
 from jaxprior.core.config import ConfigError, override
+from jaxprior.core.driver import RunDirError
 from jaxprior.core.reporting import read_metrics
-from jaxprior.dart import experiment
+from jaxprior.dart import cli, experiment
 from jaxprior.dart import replay as rb
 from jaxprior.dart.agent import DartAgent
 from jaxprior.eval.metrics import load_scores_csv
@@ -26,6 +28,11 @@ TEST_SETTINGS = [
     "tokenizer.perceptual_weight=0", "world_model.batch_size=4", "policy.batch_size=4",
     "world_model.num_layers=1", "policy.num_layers=1",
 ]
+
+
+def _config(game, overrides):
+    """The cpu preset with ``game`` (None: the preset's) and the overrides, as ``jaxprior dart train`` builds it."""
+    return override(PRESETS["cpu"](), ([f"game={game}"] if game else []) + list(overrides))
 
 
 def test_replay_add_and_sample_never_mix_episodes():
@@ -166,7 +173,7 @@ def test_token_cache_equals_encoding_on_the_fly(runs, agent):
     cache = agent.encode_replay(tok, rep)
     held = int(rb.size(rep))
     assert cache.shape == (agent.config.num_envs, agent.config.capacity, agent.config.world_model.tokens_per_frame)
-    direct = np.asarray(agent._tokens(tok, rep.frames[:, :held]))
+    direct = np.asarray(agent.tokens(tok, rep.frames[:, :held]))
     np.testing.assert_array_equal(np.asarray(cache[:, :held]), direct)
     assert not np.all(direct == direct.reshape(-1)[0])  # real tokens, not a constant
     with pytest.raises(ValueError, match="aligned with the replay"):
@@ -198,7 +205,7 @@ def test_token_cache_chunks_cover_a_wrapped_replay(cfg, runs):
         rep = rb.add(rep, frames, np.zeros((8, n), np.int32), np.zeros((8, n), np.float32), z, z)
     assert int(rep.count) == 24 and small.encode_chunk_size(cap) == 5
     tokens = small.encode_replay(tok, rep, jnp.full((n, cap, 16), -1, jnp.int32))
-    np.testing.assert_array_equal(np.asarray(tokens), np.asarray(small._tokens(tok, rep.frames)))
+    np.testing.assert_array_equal(np.asarray(tokens), np.asarray(small.tokens(tok, rep.frames)))
     assert small.encode_cost(13) == 15 * 2 and small.encode_cost(10) == 10 * 2
 
 
@@ -225,29 +232,51 @@ def test_attention_map_and_cli_json(runs, agent, tmp_path, capsys):
     assert m.shape == (k + 2, k + 2) and out["states"] == 20
     np.testing.assert_allclose(m.sum(axis=1), 1.0, atol=1e-5)  # rows are attention distributions
     assert 0.0 <= out["mem_share"] <= 1.0 and out["mem_share"] == pytest.approx(m[0, -1])
-    assert (tmp_path / "att.png").stat().st_size > 1000
+    assert (tmp_path / "att.png").stat().st_size > 1000 and out["png"] == str(tmp_path / "att.png")
+    # default PNG: inside the run directory, whether given the run dir or its checkpoints/
+    assert experiment.default_attention_png(full_dir / "checkpoints") == full_dir / "attention.png"
+    again = experiment.attention(full_dir, states=20, agent=agent)
+    assert again["png"] == str(full_dir / "attention.png") and (full_dir / "attention.png").stat().st_size > 1000
+    assert again["map"] == out["map"]
+
+
+def test_run_dir_refusals(runs, cfg, agent, tmp_path):
+    """A started run without resume, and resume with nothing to resume, are refused before any work."""
+    with pytest.raises(RunDirError, match="already holds a started run"):
+        experiment.train(cfg, runs[0], agent=agent, show_progress=False)
+    with pytest.raises(RunDirError, match="nothing to resume"):
+        experiment.train(cfg, tmp_path / "empty", resume=True, agent=agent, show_progress=False)
 
 
 def test_bad_set_key_gives_a_clear_error(tmp_path, capsys):
-    rc = experiment.main(["train", "--preset", "cpu", "--run-dir", str(tmp_path), "--set", "policy.memmory=masked"])
+    rc = cli.main(["train", "--preset", "cpu", "--run-dir", str(tmp_path), "--set", "policy.memmory=masked"], PRESETS)
     err = capsys.readouterr().err
     assert rc == 2 and "policy.memmory" in err and "memory" in err
-    rc = experiment.main(["train", "--preset", "cpu", "--run-dir", str(tmp_path), "--set", "policy.memory=off"])
+    rc = cli.main(["train", "--preset", "cpu", "--run-dir", str(tmp_path), "policy.memory=off"], PRESETS)
     err = capsys.readouterr().err
     assert rc == 2 and "masked" in err
+    # --help-config needs no --run-dir and shows the overrides, given either way
+    rc = cli.main(["train", "--game", "Breakout", "--help-config", "policy.memory=masked", "--set", "epochs=3"],
+                  PRESETS)
+    out = capsys.readouterr().out
+    assert rc == 0 and "'Breakout'" in out and "'masked'" in out
+    rc = cli.main(["train", "--preset", "cpu"], PRESETS)
+    assert rc == 2 and "--run-dir is required" in capsys.readouterr().err
+    assert cli.main(["presets"], PRESETS) == 0 and "paper" in capsys.readouterr().out
+    assert set(cli.VERBS) == {"train", "attention", "random-baseline", "presets"}
     # the Table 3.2 ablations are reachable from --set
-    c = experiment.build_config("cpu", "Breakout", ["policy.positional_encoding=false", "policy.epsilon=0",
-                                                    "policy.memory=masked", "policy.obs_mask_ratio=0.5"])
+    c = _config("Breakout", ["policy.positional_encoding=false", "policy.epsilon=0", "policy.memory=masked",
+                             "policy.obs_mask_ratio=0.5"])
     assert c.game == "Breakout" and not c.policy.positional_encoding and c.policy.memory == "masked"
     with pytest.raises(ConfigError):
-        experiment.build_config("cpu", None, ["epochs=-1"])
+        _config(None, ["epochs=-1"])
     assert json.dumps(experiment.RESUME_IGNORE)
 
 
 def test_crafter_collects_and_scores():
     """DART on Crafter: the host-batched Crafter env inside the compiled collection and evaluation scans,
     17 actions, and the Crafter score of what the test episodes unlocked."""
-    cfg = experiment.build_config("cpu", "Crafter", TEST_SETTINGS + [
+    cfg = _config("Crafter", TEST_SETTINGS + [
         "crafter_area=16", "crafter_length=30", "collect_steps=40", "eval_chunk=16"])
     agent = DartAgent(cfg)
     assert agent.num_actions == 17 and agent.config.policy.num_actions == 17

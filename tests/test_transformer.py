@@ -359,11 +359,6 @@ def test_config_validation_messages():
         _config(num_layers=0)
     with pytest.raises(TypeError):
         TransformerConfig(32, 2, 4, 12)  # keyword-only
-    wm, pol = TransformerConfig.dart_world_model(), TransformerConfig.dart_policy()
-    assert (wm.embed_dim, wm.num_layers, wm.num_heads, wm.max_len, wm.dropout, wm.attention_dropout) == (
-        256, 10, 4, 340, 0.1, 0.1)
-    assert (pol.embed_dim, pol.num_layers, pol.num_heads, pol.max_len, pol.dropout) == (512, 6, 8, 18, 0.2)
-    assert pol.head_dim == 64 and hash(pol) == hash(TransformerConfig.dart_policy())
 
 
 def test_shape_errors_raise_clear_value_errors(causal, encoder):

@@ -56,7 +56,6 @@ class TransformerConfig:
     """Hyper-parameters of one transformer stack (thesis Tables 3.7 and 3.8).
 
     Keyword-only; frozen and hashable, so it can be a static attribute of a jit-compiled Flax module.
-    ``dart_world_model()`` and ``dart_policy()`` return the thesis' values.
     """
 
     embed_dim: int
@@ -107,25 +106,6 @@ class TransformerConfig:
     def compute_dtype(self):
         """The jnp dtype named by ``dtype``."""
         return _DTYPES[self.dtype]
-
-    @classmethod
-    def dart_world_model(cls, **overrides) -> "TransformerConfig":
-        """Thesis Table 3.7: GPT world model, 256-d, 10 layers, 4 heads, all dropouts 0.1, 20 x 17 positions."""
-        values = dict(embed_dim=256, num_layers=10, num_heads=4, dropout=0.1, attention_dropout=0.1,
-                      embed_dropout=0.1, max_len=20 * 17)
-        values.update(overrides)
-        return cls(**values)
-
-    @classmethod
-    def dart_policy(cls, **overrides) -> "TransformerConfig":
-        """Thesis Table 3.8: ViT policy encoder, 512-d, 6 layers, 8 heads, dropout 0.2, 18 input tokens.
-
-        Table 3.8 gives one dropout value; it is used for the residual, attention and embedding dropout.
-        """
-        values = dict(embed_dim=512, num_layers=6, num_heads=8, dropout=0.2, attention_dropout=0.2,
-                      embed_dropout=0.2, max_len=18)
-        values.update(overrides)
-        return cls(**values)
 
 
 @struct.dataclass

@@ -1,7 +1,7 @@
 """The DART agent: configuration, the three compiled training steps, collection and evaluation (thesis ch. 3).
 
 DART (thesis §3.3, Fig. 3.1) learns in three parts that train in turn every epoch, on the IRIS schedule
-(Micheli et al. 2023; DESIGN.md "Atari 100k protocol"):
+(Micheli et al. 2023, the Atari 100k protocol of Kaiser et al. 2020):
 
 1. **collect** real experience with the current policy (tokenize the frame with the VQ-VAE, one policy step with
    the MEM token carried along, ε-greedy) into the replay (:mod:`jaxprior.dart.replay`);
@@ -40,10 +40,10 @@ Choices and deviations, each named:
 * **ε** lives in ``PolicyConfig.epsilon`` (Table 3.8); it applies to real collection only, and ``epsilon=0`` is
   Table 3.2's "no ε exploration". Collection runs for the first ``collect_epochs`` epochs (IRIS: 500 x 200 =
   100k steps).
-* **Evaluation** (test mode, DESIGN.md): no life-loss termination, temperature ``policy.temperature_test`` (0.5),
-  ε = 0, ``eval_episodes`` episodes each on its own emulator (the first episode of every env counts, so short
-  episodes are not over-represented); the frame cap ``eval_max_frames`` is 108k in the paper preset and lower
-  in the CPU preset (documented there).
+* **Evaluation** (test mode of the Atari 100k protocol): no life-loss termination, temperature
+  ``policy.temperature_test`` (0.5), ε = 0, ``eval_episodes`` episodes each on its own emulator (the first
+  episode of every env counts, so short episodes are not over-represented); the frame cap ``eval_max_frames``
+  is 108k in the paper preset and lower in the CPU preset (documented there).
 * **Compile options.** ``xla_fast_compile=True`` compiles every agent function at XLA's CPU backend optimisation
   level 0 (about half the compile time, slower steps); the tests use it, the presets do not. Results are
   deterministic either way, but not bit-identical between the two settings.
@@ -83,7 +83,8 @@ PLACEHOLDER_ACTIONS = 18
 
 @dataclasses.dataclass(frozen=True)
 class DartConfig:
-    """A DART run (thesis ch. 3; defaults: the IRIS/DART schedule of DESIGN.md with Tables 3.6-3.8).
+    """A DART run (thesis ch. 3; defaults: the IRIS/DART schedule, Micheli et al. 2023, with
+    Tables 3.6-3.8).
 
     Batch sizes, horizon and burn-in live in the component configs: ``tokenizer.batch_size`` (frames),
     ``world_model.batch_size`` x ``world_model.context_steps`` (segments), ``policy.batch_size``,
@@ -98,12 +99,12 @@ class DartConfig:
     crafter_length: int = field(10_000, doc="Crafter only: step limit of an episode, training and test (Hafner: "
                                             "10,000).", low=1)
     num_envs: int = field(1, doc="Emulators collecting in parallel (IRIS: 1).", low=1)
-    tokenizer: TokenizerConfig = field(factory=TokenizerConfig.paper, doc="VQ-VAE tokenizer (Table 3.6).")
+    tokenizer: TokenizerConfig = field(factory=TokenizerConfig, doc="VQ-VAE tokenizer (Table 3.6).")
     world_model: wm.WorldModelConfig = field(
-        factory=lambda: wm.WorldModelConfig.paper(PLACEHOLDER_ACTIONS),
+        factory=lambda: wm.WorldModelConfig(num_actions=PLACEHOLDER_ACTIONS),
         doc="World model (Table 3.7); num_actions/tokens_per_frame/vocab_size are derived (resolved()).")
     policy: PolicyConfig = field(
-        factory=lambda: PolicyConfig.paper(PLACEHOLDER_ACTIONS),
+        factory=lambda: PolicyConfig(num_actions=PLACEHOLDER_ACTIONS),
         doc="Policy and actor-critic (Table 3.8); num_actions/vocab_size/tokens_per_obs/codebook_dim are derived.")
     epochs: int = field(600, doc="Training epochs (IRIS: 600).", low=1)
     collect_steps: int = field(200, doc="Agent steps collected per env and epoch (IRIS: 200).", low=1)
@@ -233,7 +234,7 @@ class DartAgent:
         self._build_jit = self.jit(self._build)
         self._add = self.jit(self._add_impl)
         self._eval_reset = None
-        self._attention_fn = None  # jitted attention map, built by experiment.attention on first use
+        self._attention_map = None  # jitted, built by attention_map on first use
 
     @property
     def eval_env(self) -> AtariEnv:
@@ -273,13 +274,14 @@ class DartAgent:
 
     # ------------------------------------------------------------------ acting
 
-    def _tokens(self, tok_state, frames):
-        """Tokens (..., K) of uint8 frames (..., 64, 64, 3) under the current tokenizer (no gradient)."""
+    def tokens(self, tok_state, frames):
+        """Tokens (..., K) of uint8 frames (..., 64, 64, 3) under the current tokenizer (no gradient; traceable,
+        for use inside the agent's compiled functions or a caller's jit)."""
         x = frames.astype(jnp.float32) / 255.0
-        return jax.lax.stop_gradient(self.tokenizer._encode_impl(tok_state.params, tok_state.codebook, x))
+        return jax.lax.stop_gradient(self.tokenizer.encode_inline(tok_state.params, tok_state.codebook, x))
 
     def _act(self, tok_state, pol_params, mem, obs, key, temperature, epsilon):
-        tokens = self._tokens(tok_state, obs)
+        tokens = self.tokens(tok_state, obs)
         fn = self.policy.policy_fn(pol_params, temperature, train=False, epsilon=epsilon)
         action, new_mem, _ = fn(mem, tokens, key)
         return action, new_mem
@@ -323,13 +325,13 @@ class DartAgent:
     def _tokenizer_step(self, tok_state, replay, key):
         k_s, k_t = jax.random.split(key)
         frames = rb.sample_frames(replay, k_s, self.config.tokenizer.batch_size)
-        return self.tokenizer._train_step_impl(tok_state, frames.astype(jnp.float32) / 255.0, k_t)
+        return self.tokenizer.train_step_inline(tok_state, frames.astype(jnp.float32) / 255.0, k_t)
 
     def _world_model_step(self, wm_state, tok_state, replay, key, token_cache=None):
         cfg = self.config.world_model
         k_s, k_t = jax.random.split(key)
         seg = rb.sample_segments(replay, k_s, cfg.batch_size, cfg.context_steps, tokens=token_cache)
-        tokens = seg.frames if token_cache is not None else self._tokens(tok_state, seg.frames)
+        tokens = seg.frames if token_cache is not None else self.tokens(tok_state, seg.frames)
         batch = wm.WorldModelBatch(tokens=tokens, actions=seg.actions,
                                    rewards=seg.rewards, dones=seg.terminated, mask=seg.mask)
         return wm.train_step(wm_state, batch, k_t)
@@ -358,7 +360,7 @@ class DartAgent:
     def _encode_chunk_impl(self, tok_state, replay, tokens, start):
         c = self.encode_chunk_size(replay.capacity)
         frames = jax.lax.dynamic_slice_in_dim(replay.frames, start, c, axis=1)  # (N, c, H, W, 3)
-        new = self._tokens(tok_state, frames).astype(tokens.dtype)
+        new = self.tokens(tok_state, frames).astype(tokens.dtype)
         return jax.lax.dynamic_update_slice_in_dim(tokens, new, start, axis=1)  # start <= cap - c (encode_replay)
 
     def empty_token_cache(self) -> jax.Array:
@@ -390,9 +392,9 @@ class DartAgent:
         k_s, k_i = jax.random.split(key)
         ctx = rb.sample_context(replay, k_s, pc.batch_size, pc.burn_in + 1, tokens=token_cache)
         with jax.named_scope("context_tokens"):
-            tokens = ctx.frames if token_cache is not None else self._tokens(tok_state, ctx.frames)
+            tokens = ctx.frames if token_cache is not None else self.tokens(tok_state, ctx.frames)
         with jax.named_scope("burn_in"):  # scopes only label ops (benchmarks/profile_trace.py)
-            mem = self.policy._burn_in(pol_params, tokens[:, :-1], mask=ctx.mask[:, :-1])
+            mem = self.policy.burn_in_inline(pol_params, tokens[:, :-1], mask=ctx.mask[:, :-1])
         fn = self.policy.policy_fn(pol_params, pc.temperature_train)
         with jax.named_scope("imagine"):
             roll = wm.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32),
@@ -403,7 +405,7 @@ class DartAgent:
     def _actor_critic_step(self, pol_state, wm_params, tok_state, replay, key, token_cache=None):
         k_i, k_t = jax.random.split(key)
         rollout = self.imagine(pol_state.params, wm_params, tok_state, replay, k_i, token_cache)
-        return self.policy._train_step(pol_state, rollout, k_t)
+        return self.policy.train_step_inline(pol_state, rollout, k_t)
 
     def _actor_critic_step_cached(self, pol_state, wm_params, token_cache, replay, key):
         return self._actor_critic_step(pol_state, wm_params, None, replay, key, token_cache)
@@ -512,6 +514,31 @@ class DartAgent:
         rates = 100.0 * (ach > 0).mean(axis=0)
         return {"crafter_score": float(crafter_score(rates)),
                 "success_rates": {a: float(r) for a, r in zip(ACHIEVEMENTS, rates)}}
+
+    # ------------------------------------------------------------------ analysis
+
+    def attention_map(self, pol_params, tok_state, frames: jax.Array, ends: jax.Array):
+        """Fig. 3.3: the policy's attention over ``n`` consecutive real steps, averaged over layers, heads and
+        the steps: ``((K+2, K+2) map over [CLS, z^1..z^K, MEM], MEM share = map[0, -1])``.
+
+        ``frames`` (n, 64, 64, 3) uint8 and ``ends`` (n,) bool (an episode ended at that step) are one stream's
+        steps in order (e.g. :func:`jaxprior.dart.replay.stored_steps`); each step sees the MEM of the step
+        before it, zeros at the start and after an episode end (as in collection). Compiled on first use.
+        """
+        if self._attention_map is None:
+            policy = self.policy
+
+            def run(params, tok, frames, ends):
+                tokens = self.tokens(tok, frames)  # (n, K)
+                # MEM entering step t: MEM_{t-1}, zeros at the start and after an episode end (as in collection)
+                _, _, mems, _ = policy.unroll_inline(params, policy.initial_memory(1), tokens[None], None, False,
+                                                     mask=~ends[None])
+                prev = jnp.concatenate([policy.initial_memory(1), mems[0, :-1]], axis=0)
+                prev = jnp.where(jnp.concatenate([jnp.zeros((1,), bool), ends[:-1]])[:, None], 0.0, prev)
+                return policy.attention_map(params, prev, tokens)
+
+            self._attention_map = self.jit(run)
+        return self._attention_map(pol_params, tok_state, frames, ends)
 
     # ------------------------------------------------------------------ host snapshot
 

@@ -1,7 +1,9 @@
 """DART end to end: training with checkpoints and exact resume, evaluation, report, attention map (thesis ch. 3).
 
 ``train(cfg, run_dir)`` runs the IRIS/DART epoch loop of :class:`jaxprior.dart.agent.DartAgent` (collect, then
-tokenizer / world model / actor-critic updates from their start epochs on) and writes into ``run_dir``:
+tokenizer / world model / actor-critic updates from their start epochs on) through the run driver
+(:func:`jaxprior.core.driver.drive`, one epoch per chunk: NaN/Inf guard, checkpoint cadence, progress bar,
+Ctrl-C) and writes into ``run_dir``:
 
 * ``metrics.jsonl`` / ``metrics.csv`` / ``tb/``: one row per epoch (:class:`jaxprior.core.reporting.MetricsLogger`):
   mean losses of each component over the epoch's updates (``tokenizer/total``, ``world_model/loss``,
@@ -19,20 +21,15 @@ tokenizer / world model / actor-critic updates from their start epochs on) and w
 ``attention(checkpoint_dir, out_png)`` draws Fig. 3.3: the policy's attention averaged over layers, heads and ~20
 consecutive replayed states, over [CLS, z^1..z^K, MEM], with the MEM token's share (the weight CLS gives MEM).
 
-CLI (wired by the lead into ``jaxprior dart``): :func:`main` with ``train --game G --preset cpu|paper --run-dir DIR
-[--resume] [--set key=value ...]`` and ``attention CHECKPOINT_DIR --out PNG [--json]``.
+The command line over these functions is :mod:`jaxprior.dart.cli`.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
-import json
 import math
 import pathlib
-import sys
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -41,11 +38,12 @@ import numpy as np
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.checkpoint import DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, check_config
-from jaxprior.core.reporting import MetricsLogger, format_metrics, plot_metrics, progress, read_metrics
+from jaxprior.core.driver import drive, open_run
+from jaxprior.core.reporting import MetricsLogger, plot_metrics, progress, read_metrics
 from jaxprior.dart import replay as rb
 from jaxprior.dart.agent import DartAgent, DartConfig
 
-__all__ = ["train", "attention", "load_checkpoint", "main", "RESUME_IGNORE"]
+__all__ = ["train", "attention", "load_checkpoint", "default_attention_png", "RESUME_IGNORE", "AGENT_IGNORE"]
 
 #: Config keys that may change when resuming (besides DEFAULT_CONFIG_IGNORE): the run length, cadences and the
 #: token cache's settings (which change how tokens are computed, not which).
@@ -67,6 +65,13 @@ def _target(agent: DartAgent, host_len: int) -> dict:
     return {"train": agent.abstract_state(), "host": jax.ShapeDtypeStruct((host_len,), jnp.uint8)}
 
 
+def _restore(ckpt: Checkpointer, agent: DartAgent, meta: dict):
+    """The newest checkpoint's train state; the agent's host emulators are restored in place."""
+    restored, meta = ckpt.restore(_target(agent, int(meta["host_len"])))
+    agent.restore_host(np.asarray(restored["host"]))
+    return restored["train"], meta
+
+
 def load_checkpoint(checkpoint_dir: str | pathlib.Path, agent: DartAgent | None = None, *,
                     config: DartConfig | None = None):
     """Restore the newest checkpoint under ``checkpoint_dir`` (a run dir or its ``checkpoints/``).
@@ -79,9 +84,8 @@ def load_checkpoint(checkpoint_dir: str | pathlib.Path, agent: DartAgent | None 
             saved = cfglib.from_dict(DartConfig, meta["config"]) if config is None else config
             agent = DartAgent(saved)
         check_config(meta, cfglib.to_dict(agent.config), ignore=RESUME_IGNORE)
-        restored, meta = ckpt.restore(_target(agent, int(meta["host_len"])))
-    agent.restore_host(np.asarray(restored["host"]))
-    return agent, restored["train"], meta
+        state, meta = _restore(ckpt, agent, meta)
+    return agent, state, meta
 
 
 def _save(ckpt: Checkpointer, agent: DartAgent, state, epoch: int) -> None:
@@ -96,6 +100,9 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
 
     ``agent`` may be a :class:`DartAgent` built from a config that differs from ``cfg`` at most in the
     :data:`AGENT_IGNORE` keys (the run length, cadences); its compiled functions are reused (e.g. in tests).
+    Raises :class:`~jaxprior.core.driver.RunDirError` for a run dir that holds a started run without ``resume``,
+    ``resume`` with no checkpoint, or a resume under another config (keys outside :data:`RESUME_IGNORE`), and
+    :class:`~jaxprior.core.driver.NonFiniteError` when a metric of an epoch is NaN/Inf (that epoch is not saved).
     """
     if agent is None:
         agent = DartAgent(cfg)
@@ -105,53 +112,60 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
     except CheckpointError as e:
         raise ValueError(f"dart.train: the agent was built from another config than cfg: {e}") from None
     run_dir = pathlib.Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.max_to_keep)
+    ckpt, meta = open_run(run_dir, resume=resume, config_dict=cfglib.to_dict(agent.config), ignore=RESUME_IGNORE,
+                          max_to_keep=cfg.max_to_keep)
+    eval_key = jax.random.PRNGKey(cfg.seed + 1_000_003)
+    order: list[str] = []  # the last epoch's metric names in the order it produced them
+
+    def advance(state, n):
+        """One epoch (``n`` is always 1): collection while ``epoch <= collect_epochs``, the component updates and
+        the periodic evaluation; every metric as a length-1 array."""
+        epoch = int(state.epoch) + 1
+        row: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if epoch <= cfg.collect_epochs:
+            state, m = agent.collect_epoch(state)
+            row.update(m)
+        t1 = time.perf_counter()
+        state, m = agent.train_epoch(state)
+        row.update(m)
+        row["env_steps"] = float(state.env_steps)
+        t2 = time.perf_counter()
+        row["time/collect_s"], row["time/train_s"] = t1 - t0, t2 - t1
+        if cfg.eval_every and epoch % cfg.eval_every == 0 and epoch != cfg.epochs:
+            scores = agent.evaluate(state, jax.random.fold_in(eval_key, epoch))
+            row["eval/return"] = float(scores.mean())
+            if cfg.game == "Crafter":
+                row["eval/crafter_score"] = agent.crafter_metrics()["crafter_score"]
+        order[:] = list(row)
+        return state, {k: np.asarray([v], np.float64) for k, v in row.items()}
+
+    def rows(start, metrics, n):
+        """The epoch's one logged row, its columns in the order ``advance`` made them (the driver's
+        ``jax.device_get`` returns the metrics dict with sorted keys)."""
+        return [(start + 1, {k: float(np.asarray(metrics[k])[0]) for k in order})]
+
     try:
-        latest = ckpt.latest_step()
-        if latest is not None and not resume:
-            raise CheckpointError(f"dart.train: {run_dir} already holds checkpoints (latest epoch {latest}); pass "
-                                  "--resume to continue it or choose a new --run-dir")
-        if latest is not None:
-            _, state, _ = load_checkpoint(run_dir, agent)
-            start = int(state.epoch)
+        if meta is not None:
+            state, _ = _restore(ckpt, agent, meta)
         else:
             state = agent.init(jax.random.PRNGKey(cfg.seed))
-            start = 0
+        start = int(state.epoch)
         cfglib.save_json(cfg, run_dir / "config.json")
-        logger = MetricsLogger(run_dir, tensorboard=cfg.tensorboard, resume_step=start if latest is not None else None)
+        logger = MetricsLogger(run_dir, tensorboard=cfg.tensorboard, resume_step=start if meta is not None else None)
         bar = progress(cfg.epochs, desc=f"DART {cfg.game}", unit="epoch", initial=start,
                        disable=None if show_progress else True)
-        eval_key = jax.random.PRNGKey(cfg.seed + 1_000_003)
         try:
-            for epoch in range(start + 1, cfg.epochs + 1):
-                row: dict[str, float] = {}
-                t0 = time.perf_counter()
-                if epoch <= cfg.collect_epochs:
-                    state, m = agent.collect_epoch(state)
-                    row.update(m)
-                t1 = time.perf_counter()
-                state, m = agent.train_epoch(state)
-                row.update(m)
-                row["env_steps"] = float(state.env_steps)
-                t2 = time.perf_counter()
-                row["time/collect_s"], row["time/train_s"] = t1 - t0, t2 - t1
-                if cfg.eval_every and epoch % cfg.eval_every == 0 and epoch != cfg.epochs:
-                    scores = agent.evaluate(state, jax.random.fold_in(eval_key, epoch))
-                    row["eval/return"] = float(scores.mean())
-                    if cfg.game == "Crafter":
-                        row["eval/crafter_score"] = agent.crafter_metrics()["crafter_score"]
-                logger.log(epoch, row)
-                if epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs:
-                    _save(ckpt, agent, state, epoch)
-                bar.update(1)
-                bar.set_postfix_str(format_metrics(row, [k for k in _LOSS_KEYS if k in row]))
+            result = drive(state, advance=advance, done=start, total=cfg.epochs, chunk=1, checkpointer=ckpt,
+                           save=lambda c, epoch, s: _save(c, agent, s, epoch), logger=logger, rows=rows,
+                           checkpoint_every=cfg.checkpoint_every, bar=bar, postfix=_LOSS_KEYS, what="DART epoch")
         finally:
             bar.close()
             logger.close()
     finally:
         ckpt.close()
+    state = result.state
     t_train = time.perf_counter()
     scores = agent.evaluate(state, jax.random.fold_in(eval_key, cfg.epochs))
     t_eval = time.perf_counter()
@@ -209,45 +223,36 @@ def _write_report(run_dir: pathlib.Path, cfg: DartConfig, summary: dict) -> None
 # --------------------------------------------------------------------------------------------------
 
 
-def attention(checkpoint_dir: str | pathlib.Path, out_png: str | pathlib.Path, *, states: int = 20,
+def default_attention_png(checkpoint_dir: str | pathlib.Path) -> pathlib.Path:
+    """Where :func:`attention` writes by default: ``attention.png`` in the run directory of ``checkpoint_dir``
+    (a run dir or its ``checkpoints/``)."""
+    return _checkpoint_dir(checkpoint_dir).parent / "attention.png"
+
+
+def attention(checkpoint_dir: str | pathlib.Path, out_png: str | pathlib.Path | None = None, *, states: int = 20,
               agent: DartAgent | None = None) -> dict[str, Any]:
     """Layer-, head- and state-averaged attention of the policy over ``states`` consecutive replayed steps.
 
     The states are the newest ``states`` steps of the first env's replay, run through the policy in order (its
-    MEM carried and reset at episode starts, as in collection). Writes the heat map PNG and returns
-    ``{"map": (K+2, K+2) list, "labels": [...], "states": n, "mem_share": float}``.
+    MEM carried and reset at episode starts, as in collection; :meth:`DartAgent.attention_map`). Writes the heat
+    map PNG to ``out_png`` (default :func:`default_attention_png`) and returns ``{"map": (K+2, K+2) list,
+    "labels": [...], "states": n, "epoch": ..., "mem_share": float, "png": path}``.
     """
+    if states < 1:
+        raise ValueError(f"dart.attention: states must be >= 1, got {states}")
+    out_png = pathlib.Path(default_attention_png(checkpoint_dir) if out_png is None else out_png)
     agent, state, meta = load_checkpoint(checkpoint_dir, agent)
     steps = rb.stored_steps(state.replay, 0, states)
     n = int(steps["frames"].shape[0])
     if n == 0:
         raise ValueError(f"dart.attention: the replay of {checkpoint_dir} is empty; train for at least one epoch")
-    avg, share = _attention_jit(agent)(state.policy.params, state.tokenizer, steps["frames"], steps["ends"])
+    avg, share = agent.attention_map(state.policy.params, state.tokenizer, steps["frames"], steps["ends"])
     avg = np.asarray(avg)
     k = agent.config.policy.tokens_per_obs
     labels = ["CLS"] + [f"z{i + 1}" for i in range(k)] + ["MEM"]
     _plot_attention(avg, labels, float(share), n, out_png, meta.get("epoch"))
-    return {"map": avg.tolist(), "labels": labels, "states": n, "epoch": meta.get("epoch"), "mem_share": float(share)}
-
-
-def _attention_jit(agent: DartAgent):
-    """Jitted (params, tokenizer state, frames (n, 64, 64, 3), ends (n,)) -> attention_map over the n states,
-    each with its MEM_{t-1}."""
-    fn = agent._attention_fn
-    if fn is None:
-        policy = agent.policy
-
-        def run(params, tok_state, frames, ends):
-            tokens = agent._tokens(tok_state, frames)  # (n, K)
-            # MEM entering step t: MEM_{t-1}, zeros at the start and after an episode end (as in collection)
-            _, _, mems, _ = policy._unroll(params, policy.initial_memory(1), tokens[None], None, False,
-                                           mask=~ends[None])
-            prev = jnp.concatenate([policy.initial_memory(1), mems[0, :-1]], axis=0)
-            prev = jnp.where(jnp.concatenate([jnp.zeros((1,), bool), ends[:-1]])[:, None], 0.0, prev)
-            return policy.attention_map(params, prev, tokens)
-
-        fn = agent._attention_fn = agent.jit(run)
-    return fn
+    return {"map": avg.tolist(), "labels": labels, "states": n, "epoch": meta.get("epoch"),
+            "mem_share": float(share), "png": str(out_png)}
 
 
 def _plot_attention(avg: np.ndarray, labels: list[str], share: float, n: int, out_png, epoch) -> None:
@@ -268,78 +273,3 @@ def _plot_attention(avg: np.ndarray, labels: list[str], share: float, n: int, ou
     out = pathlib.Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110, format="png")
-
-
-# --------------------------------------------------------------------------------------------------
-# CLI
-# --------------------------------------------------------------------------------------------------
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxprior dart", description="DART (thesis ch. 3) on Atari 100k.")
-    sub = p.add_subparsers(dest="verb", required=True)
-    t = sub.add_parser("train", help="train DART on one game (collect, tokenizer, world model, actor-critic)")
-    t.add_argument("--game", default=None, help="Atari 100k game (ALE name); default: the preset's")
-    t.add_argument("--preset", default="cpu", choices=("cpu", "paper"), help="experiments/dart.py preset")
-    t.add_argument("--run-dir", required=True, help="output directory (metrics, checkpoints, eval.csv, report.md)")
-    t.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --run-dir")
-    t.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="key=value",
-                   help="config overrides, e.g. policy.memory=masked policy.epsilon=0")
-    t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    t.add_argument("--help-config", action="store_true", help="print every config key with its doc and exit")
-    t.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
-    a = sub.add_parser("attention", help="Fig. 3.3 attention heat map of a checkpoint's policy")
-    a.add_argument("checkpoint_dir", help="run directory or its checkpoints/ directory")
-    a.add_argument("--out", required=True, help="PNG path of the heat map")
-    a.add_argument("--states", type=int, default=20, help="replayed states to average over")
-    a.add_argument("--json", action="store_true", help="print the map as JSON (mem_share last)")
-    return p
-
-
-def build_config(preset: str, game: str | None, overrides: Sequence[str]) -> DartConfig:
-    """The preset's config with ``game`` and the ``key=value`` overrides applied (ConfigError on a bad key)."""
-    from experiments.dart import PRESETS
-
-    if preset not in PRESETS:
-        raise cfglib.ConfigError(f"dart: unknown preset {preset!r}; expected one of {sorted(PRESETS)}")
-    cfg = PRESETS[preset]()
-    items = ([f"game={game}"] if game else []) + list(overrides)
-    return cfglib.override(cfg, items)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``jaxprior dart train ...`` / ``jaxprior dart attention ...``; returns the exit status."""
-    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    if args.verb == "train":
-        try:
-            cfg = build_config(args.preset, args.game, args.overrides)
-        except cfglib.ConfigError as e:
-            print(f"jaxprior dart train: {e}", file=sys.stderr)
-            return 2
-        if args.help_config:
-            print(cfglib.describe(cfg))
-            return 0
-        try:
-            summary = train(cfg, args.run_dir, resume=args.resume, show_progress=not args.no_progress)
-        except (CheckpointError, cfglib.ConfigError) as e:
-            print(f"jaxprior dart train: {e}", file=sys.stderr)
-            return 2
-        summary.pop("state")
-        print(f"DART {cfg.game}: eval mean return {summary['eval_mean']:.2f} after {summary['env_steps']} env steps "
-              f"({summary['timings']['total_s']:.0f} s); report in {pathlib.Path(args.run_dir) / 'report.md'}")
-        if args.json:
-            print(json.dumps(summary))
-        return 0
-    try:
-        out = attention(args.checkpoint_dir, args.out, states=args.states)
-    except (CheckpointError, ValueError) as e:
-        print(f"jaxprior dart attention: {e}", file=sys.stderr)
-        return 2
-    print(f"attention map of {out['states']} states written to {args.out}; MEM share {out['mem_share']:.4f}")
-    if args.json:
-        print(json.dumps(out))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -23,7 +23,7 @@ sequence from the initial memory (so gradients flow through the MEM chain) to ge
     L_π   = -mean_t log π(a_t|h_t) · sg(G_t - v_t)  -  η · mean_t H[π(·|h_t)]     η = 0.001
     L     = L_π + L_V
 
-The optimiser is Adam (lr 1e-4) after global-norm clipping at 10 (IRIS schedule, DESIGN.md).
+The optimiser is Adam (lr 1e-4) after global-norm clipping at 10 (the IRIS schedule, Micheli et al. 2023).
 
 Deviations and choices (the thesis leaves these open or we had to pick):
 
@@ -159,20 +159,6 @@ class PolicyConfig:
             embed_dropout=self.dropout, max_len=self.sequence_length, dtype=self.dtype,
         )
 
-    @classmethod
-    def paper(cls, num_actions: int, **overrides: Any) -> "PolicyConfig":
-        """Thesis Table 3.8 with the IRIS schedule: N = 512, K = 16, 512-d, 6 layers, 8 heads, dropout 0.2,
-        γ = 0.995, λ = 0.95, η = 0.001, lr 1e-4, clip 10, H = 20, burn-in 20, batch 64, T = 1.0 / 0.5."""
-        return cls(num_actions=num_actions, **overrides)
-
-    @classmethod
-    def tiny(cls, num_actions: int, **overrides: Any) -> "PolicyConfig":
-        """A CPU-sized configuration for tests and smoke runs: N = 16, K = 4, 32-d, 2 layers, 2 heads."""
-        values = dict(vocab_size=16, tokens_per_obs=4, codebook_dim=32, embed_dim=32, num_layers=2, num_heads=2,
-                      mlp_ratio=2, dropout=0.0, horizon=5, burn_in=2, batch_size=8, learning_rate=1e-3)
-        values.update(overrides)
-        return cls(num_actions=num_actions, **values)
-
 
 # ----------------------------------------------------------------------------------------------------
 # Network
@@ -271,8 +257,9 @@ class DartPolicy:
     """Pure functions of the DART policy for one :class:`PolicyConfig` (the object only holds the config).
 
     Public entry points, all pure and jit/vmap-able. ``unroll``, ``burn_in``, ``actor_critic_loss`` and
-    ``train_step`` (the ``lax.scan`` based ones) are jit-compiled per instance (the un-jitted bodies are the same
-    names with a leading underscore, for use inside an outer jit); ``step``, ``encode`` and ``attention_map``
+    ``train_step`` (the ``lax.scan`` based ones) are jit-compiled per instance (the un-jitted bodies of
+    ``unroll``, ``burn_in`` and ``train_step`` are ``unroll_inline``, ``burn_in_inline`` and
+    ``train_step_inline``, for use inside an outer jit); ``step``, ``encode`` and ``attention_map``
     are plain functions (the caller jits them, e.g. the world model's imagination loop):
 
     * ``init(key, codebook=None) -> params`` and ``init_train_state(key, codebook=None) -> ActorCriticState``
@@ -295,10 +282,10 @@ class DartPolicy:
         self.net = PolicyNet(config)
         self.optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip), optax.adam(config.learning_rate))
         # jit-compiled entry points (cached per instance; also callable inside an outer jit).
-        self.unroll = jax.jit(self._unroll, static_argnames=("train",))
-        self.burn_in = jax.jit(self._burn_in)
+        self.unroll = jax.jit(self.unroll_inline, static_argnames=("train",))
+        self.burn_in = jax.jit(self.burn_in_inline)
         self.actor_critic_loss = jax.jit(self._actor_critic_loss)
-        self.train_step = jax.jit(self._train_step)
+        self.train_step = jax.jit(self.train_step_inline)
 
     # ---------------------------------------------------------------- parameters and memory
 
@@ -393,8 +380,10 @@ class DartPolicy:
         rngs = {"dropout": k_drop} if train and self.config.dropout > 0 else None
         return self.net.apply(params, tokens, mem, token_mask, deterministic=not train, rngs=rngs)[3]
 
-    def _unroll(self, params, mem, tokens, key, train: bool, mask=None):
+    def unroll_inline(self, params, mem, tokens, key, train: bool, mask=None):
         """Run the policy over a sequence with ``lax.scan``, carrying MEM (differentiable through the chain).
+
+        The body of :attr:`unroll` without its jit, for use inside an outer jit.
 
         tokens (B, T, K) int, mem (B, D); mask (B, T) bool or None: where False the step is skipped as a
         non-frame (the memory entering the next step is reset to :meth:`initial_memory`; its outputs are
@@ -421,8 +410,8 @@ class DartPolicy:
         last, (logits, values, mems) = jax.lax.scan(body, mem.astype(jnp.float32), xs)
         return jnp.swapaxes(logits, 0, 1), jnp.swapaxes(values, 0, 1), jnp.swapaxes(mems, 0, 1), last
 
-    def _burn_in(self, params, tokens, mask=None, mem=None):
-        """MEM after running the policy (train=False) over real context frames tokens (B, C, K), from
+    def burn_in_inline(self, params, tokens, mask=None, mem=None):
+        """The body of :attr:`burn_in` without its jit, for use inside an outer jit: MEM after running the policy (train=False) over real context frames tokens (B, C, K), from
         ``mem`` (default :meth:`initial_memory`). ``mask`` (B, C) bool marks real frames (False: padding or a
         frame before an episode start; the memory restarts from zeros after it). C = 0 returns ``mem``."""
         self._check_tokens("burn_in", tokens, 3, "(B, C, K)")
@@ -430,7 +419,7 @@ class DartPolicy:
         mem = self.initial_memory(b) if mem is None else mem
         if tokens.shape[1] == 0:
             return mem
-        return self._unroll(params, mem, tokens, None, False, mask=mask)[3]
+        return self.unroll_inline(params, mem, tokens, None, False, mask=mask)[3]
 
     # ---------------------------------------------------------------- acting
 
@@ -479,7 +468,7 @@ class DartPolicy:
         mem0 = jax.lax.stop_gradient(jnp.asarray(rollout.mem, jnp.float32))
         self._check_mem("actor_critic_loss", mem0, b)
 
-        logits, values, _, _ = self._unroll(params, mem0, tokens, key, True)
+        logits, values, _, _ = self.unroll_inline(params, mem0, tokens, key, True)
         logits = logits[:, :h] / c.temperature_train
         rewards = jnp.asarray(rollout.rewards, jnp.float32)
         dones = jnp.asarray(rollout.dones).astype(jnp.float32)
@@ -515,7 +504,10 @@ class DartPolicy:
         params = self.init(key, codebook)
         return ActorCriticState(params=params, opt_state=self.optimizer.init(params), step=jnp.zeros((), jnp.int32))
 
-    def _train_step(self, state: ActorCriticState, rollout: ImaginedRollout, key: jax.Array):
+    def train_step_inline(self, state: ActorCriticState, rollout: ImaginedRollout, key: jax.Array):
+        """One Adam step (after global-norm clipping) on the actor-critic loss of an imagined ``rollout`` ->
+        ``(state, metrics)`` with ``grad_norm`` added; the body of :attr:`train_step` without its jit, for use
+        inside an outer jit."""
         with jax.named_scope("ac_loss"):  # scopes only label ops (benchmarks/profile_trace.py)
             (_, metrics), grads = jax.value_and_grad(self._actor_critic_loss, has_aux=True)(state.params, rollout, key)
         with jax.named_scope("ac_optimizer"):

@@ -83,7 +83,8 @@ _ACTIVATIONS = {"swish": nn.swish, "relu": nn.relu, "gelu": nn.gelu}
 
 @dataclasses.dataclass(frozen=True)
 class TokenizerConfig:
-    """VQ-VAE tokenizer hyper-parameters; defaults are the paper values (Table 3.6 + IRIS), see :meth:`tiny`."""
+    """VQ-VAE tokenizer hyper-parameters; defaults are the paper values (Table 3.6 + IRIS). The CPU size of the
+    presets and tests is :func:`experiments.dart.tokenizer_tiny`."""
 
     image_size: int = field(64, doc="Input frame side H = W (Table 3.6: 64x64).", low=1)
     channels: int = field(3, doc="Image channels (Table 3.6: 3, RGB).", low=1)
@@ -150,31 +151,6 @@ class TokenizerConfig:
     @property
     def frame_shape(self) -> tuple[int, int, int]:
         return (self.image_size, self.image_size, self.channels)
-
-    @classmethod
-    def paper(cls, **overrides: Any) -> "TokenizerConfig":
-        """Table 3.6 with IRIS' unprinted details (64 base channels, attention at 8 and 16)."""
-        return cls(**overrides)
-
-    @classmethod
-    def tiny(cls, **overrides: Any) -> "TokenizerConfig":
-        """CPU/test size: 8 base channels, 1 res block per level, attention at 8×8 only, N = 32, d = 16.
-
-        Still 64×64 → 4×4 = 16 tokens, so shapes match the paper model. lr 1e-3 because the tiny model
-        is trained for few steps (Table 3.6's 1e-4 is the paper value).
-        """
-        values = dict(
-            base_channels=8,
-            num_res_blocks=1,
-            attn_resolutions=(8,),
-            norm_groups=4,
-            codebook_size=32,
-            embed_dim=16,
-            learning_rate=1e-3,
-            batch_size=16,
-        )
-        values.update(overrides)
-        return cls(**values)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -347,12 +323,12 @@ class Tokenizer:
             perceptual_params = perc.init_params(pc, cfg.frame_shape) if pc.kind == "random" else {}
         self.perceptual_params = perceptual_params
         self.optimizer = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.learning_rate))
-        self._encode = jax.jit(self._encode_impl)
+        self._encode = jax.jit(self.encode_inline)
         self._encode_latents = jax.jit(lambda p, x: self._latents(p, x, False, None))
         self._decode = jax.jit(self._decode_impl)
         self._decode_latents = jax.jit(lambda p, z: jnp.clip((self._decode_raw(p, z, False, None) + 1.0) / 2.0, 0.0, 1.0))
         self._loss = jax.jit(self._loss_impl)
-        self._train_step = jax.jit(self._train_step_impl)
+        self._train_step = jax.jit(self.train_step_inline)
 
     # -- input checks -------------------------------------------------------------------------
 
@@ -438,7 +414,9 @@ class Tokenizer:
         x = self._frames_to_unit(frames, "encode")
         return self._encode(params, codebook, x)
 
-    def _encode_impl(self, params, codebook, x01):
+    def encode_inline(self, params: Any, codebook: vq.Codebook, x01: jax.Array) -> jax.Array:
+        """:meth:`encode` without its input checks and its own jit, for use inside an outer jit: token ids
+        ``(..., K)`` of float frames ``x01`` ``(..., H, W, C)`` already scaled to [0, 1]."""
         z = self._latents(params, x01, False, None)
         idx = vq.quantize(codebook, z).indices
         return idx.reshape(idx.shape[:-2] + (self.cfg.tokens_per_frame,))
@@ -537,7 +515,11 @@ class Tokenizer:
         x = self._frames_to_unit(frames, "train_step")
         return self._train_step(state, x, key)
 
-    def _train_step_impl(self, state, x01, key):
+    def train_step_inline(self, state: TokenizerTrainState, x01: jax.Array, key: jax.Array
+                          ) -> tuple[TokenizerTrainState, dict]:
+        """:meth:`train_step` without its input checks and its own jit, for use inside an outer jit (e.g. one
+        compiled function that samples the batch from a replay and updates): frames ``x01`` already in [0, 1]."""
+
         def objective(trainable):
             cb = state.codebook
             if "codes" in trainable:
@@ -575,7 +557,7 @@ class Tokenizer:
         x = jnp.zeros((1, *self.cfg.frame_shape), jnp.float32)
         t = jnp.zeros((1, self.cfg.tokens_per_frame), jnp.int32)
         out = {}
-        for name, fn, arg in (("encode", self._encode_impl, x), ("decode", self._decode_impl, t)):
+        for name, fn, arg in (("encode", self.encode_inline, x), ("decode", self._decode_impl, t)):
             cost = jax.jit(fn).lower(params, codebook, arg).compile().cost_analysis()
             if isinstance(cost, (list, tuple)):
                 cost = cost[0]

@@ -21,10 +21,9 @@ This is the factorisation ``z_t^k ~ p(z_t^k | z_<t, a_<t, z_t^<k)``, ``r_t ~ p(r
 ``d_t ~ p(d_t | z_<=t, a_<=t)`` of Sec. 3.3.2 with ``z_ct`` the transformer state.
 
 Deviation from the thesis text: Sec. 3.3.2 says the reward is trained with mean squared error. Here, as in
-IRIS, in the task's issue and in the Atari 100k protocol of DESIGN.md ("reward targets in the world model are
-sign(r)"), the reward is a 3-class cross-entropy over ``sign(r)``: rewards of Atari are clipped to their sign
-anyway and a classifier cannot blur +1 and -1 into 0. Every loss is a cross-entropy, summed with weight 1
-(IRIS).
+IRIS (whose world model predicts sign(r)), the reward is a 3-class cross-entropy over ``sign(r)``: rewards of
+Atari are clipped to their sign anyway and a classifier cannot blur +1 and -1 into 0. Every loss is a
+cross-entropy, summed with weight 1 (IRIS).
 
 Training (:func:`loss`, :func:`train_step`): AdamW (Loshchilov & Hutter 2019) with lr 1e-4, weight decay 0.01
 and global-norm gradient clipping at 10 (Table 3.7; IRIS). Weight decay is applied to Dense kernels only, not
@@ -146,26 +145,12 @@ class WorldModelConfig:
 
     @property
     def transformer(self) -> TransformerConfig:
-        """The :class:`TransformerConfig` of the decoder (``TransformerConfig.dart_world_model()`` at paper size)."""
+        """The :class:`TransformerConfig` of the decoder (at the default, paper size: Table 3.7, 256-d, 10 layers,
+        4 heads, all dropouts 0.1, 20 x 17 positions)."""
         return TransformerConfig(embed_dim=self.embed_dim, num_layers=self.num_layers, num_heads=self.num_heads,
                                  mlp_ratio=self.mlp_ratio, dropout=self.residual_dropout,
                                  attention_dropout=self.attention_dropout, embed_dropout=self.embed_dropout,
                                  max_len=self.max_len, dtype=self.dtype)
-
-    @classmethod
-    def paper(cls, num_actions: int, **overrides) -> "WorldModelConfig":
-        """Thesis Table 3.7 (with K = 16, N = 512 from Table 3.6): 256-d, 10 layers, 4 heads, 20 x 17 positions."""
-        return cls(num_actions=num_actions, **overrides)
-
-    @classmethod
-    def tiny(cls, num_actions: int, **overrides) -> "WorldModelConfig":
-        """A CPU-test size: K = 4 tokens of N = 16, 6 steps of context, 32-d, 2 layers, 2 heads, no dropout,
-        lr 3e-3 (a larger step so that a few hundred updates learn a toy process)."""
-        values = dict(num_actions=num_actions, tokens_per_frame=4, vocab_size=16, context_steps=6, embed_dim=32,
-                      num_layers=2, num_heads=2, embed_dropout=0.0, attention_dropout=0.0, residual_dropout=0.0,
-                      horizon=4, batch_size=16, learning_rate=3e-3)
-        values.update(overrides)
-        return cls(**values)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -648,8 +633,8 @@ def imagine(params, policy_fn: Callable, policy_carry, context_tokens, context_a
       context_tokens: (B, C, K) int real frames z_1..z_C, 1 <= C <= context_steps - 1 (C = 1 when K = 1 is also
         allowed). The rollout starts from z_C.
       context_actions: (B, C-1) int, the real actions a_1..a_{C-1} taken between the context frames (the
-        action at z_C is the policy's first choice). Deviation from the brief's ``(B, C)``: an action taken at
-        z_C would contradict the policy's own first action, so it is not asked for.
+        action at z_C is the policy's first choice). Not ``(B, C)``: an action taken at z_C would contradict
+        the policy's own first action, so it is not asked for.
       horizon: H, the number of imagined steps (static).
       key: randomness of the policy, the tokens, the rewards and the dones.
       temperature: of the observation-token sampling; <= 0 picks the most likely token (greedy).

@@ -1,0 +1,86 @@
+"""``jaxprior dart VERB ...``: the command line of thesis chapter 3 (DART on Atari 100k and Crafter).
+
+Verbs (:data:`VERBS`), each with the grammar of :mod:`jaxprior.core.commands`:
+
+* ``train --game G [--preset cpu|paper] --run-dir DIR [--resume] [key=value ...] [--set key=value ...]``:
+  :func:`jaxprior.dart.experiment.train`; ``--help-config`` lists every key of the (overridden) preset;
+* ``attention RUN_OR_CHECKPOINT_DIR [--out PNG] [--states N] [--json]``: the Fig. 3.3 heat map
+  (:func:`jaxprior.dart.experiment.attention`; default PNG: ``attention.png`` in the run directory);
+* ``random-baseline ...``: the uniform-random policy's test-mode returns (:mod:`jaxprior.dart.random_baseline`,
+  which parses its own arguments);
+* ``presets``: the named presets, one line each.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from typing import Any, Callable, Mapping, Sequence
+
+from jaxprior.core import commands
+
+PROG = "jaxprior dart"
+
+#: verb -> one-line help.
+VERBS: dict[str, str] = {
+    "train": "train DART on one game (collect, tokenizer, world model, actor-critic), then evaluate and report",
+    "attention": "Fig. 3.3 attention heat map of a checkpoint's policy",
+    "random-baseline": "test-mode returns of the uniform-random policy on one game",
+    "presets": "list the DART presets",
+}
+
+
+def _parser(presets: commands.Presets):
+    parser, sub = commands.verb_parser(PROG, "DART (thesis ch. 3) on Atari 100k and Crafter.", VERBS)
+    t = sub.add_parser("train", help=VERBS["train"], description=VERBS["train"])
+    t.add_argument("--game", default=None, help="Atari 100k game (ALE name) or Crafter; default: the preset's")
+    commands.add_run_args(t, presets)
+    a = sub.add_parser("attention", help=VERBS["attention"], description=VERBS["attention"])
+    a.add_argument("checkpoint_dir", help="run directory or its checkpoints/ directory")
+    a.add_argument("--out", default=None, help="PNG path of the heat map (default: attention.png in the run directory)")
+    a.add_argument("--states", type=int, default=20, help="replayed states to average over")
+    a.add_argument("--json", action="store_true", help="print the map as JSON (mem_share last)")
+    sub.add_parser("random-baseline", help=VERBS["random-baseline"], add_help=False)
+    sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
+    return parser
+
+
+def _train(args, presets: commands.Presets) -> int:
+    from jaxprior.dart import experiment
+
+    cfg = commands.load_config(args, presets, extra=[f"game={args.game}"] if args.game else [])
+    if commands.help_config(args, cfg):
+        return 0
+    run_dir = commands.require_run_dir(args)
+    summary = experiment.train(cfg, run_dir, resume=args.resume, show_progress=not args.no_progress)
+    summary.pop("state")
+    print(f"DART {cfg.game}: eval mean return {summary['eval_mean']:.2f} after {summary['env_steps']} env steps "
+          f"({summary['timings']['total_s']:.0f} s); report in {pathlib.Path(run_dir) / 'report.md'}")
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def _attention(args) -> int:
+    from jaxprior.dart import experiment
+
+    out = experiment.attention(args.checkpoint_dir, args.out, states=args.states)
+    print(f"attention map of {out['states']} states written to {out['png']}; MEM share {out['mem_share']:.4f}")
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+def main(argv: Sequence[str], presets: Mapping[str, Callable[[], Any]]) -> int:
+    """Run one ``jaxprior dart`` verb; returns the exit status (2 for bad input, 3 diverged, 130 Ctrl-C)."""
+    argv = list(argv)
+    if argv[:1] == ["random-baseline"]:  # its own parser and error lines
+        from jaxprior.dart import random_baseline
+
+        return random_baseline.main(argv[1:])
+    args = _parser(presets).parse_args(argv)
+    if args.verb == "presets":
+        return commands.list_presets(presets)
+    if args.verb == "train":
+        return commands.run_verb(f"{PROG} train", lambda: _train(args, presets))
+    return commands.run_verb(f"{PROG} attention", lambda: _attention(args))
