@@ -68,8 +68,10 @@ from jaxprior.dart import replay as rb
 from jaxprior.dart import world_model as wm
 from jaxprior.dart.policy import DartPolicy, ImaginedRollout, PolicyConfig
 from jaxprior.dart.tokenizer import Tokenizer, TokenizerConfig
-from jaxprior.envs.atari import ATARI_100K_GAMES, AtariConfig, AtariEnv, AtariState
-from jaxprior.envs.crafter import ACHIEVEMENTS, CrafterConfig, CrafterEnv, crafter_score
+from jaxprior.envs.atari import AtariConfig, AtariEnv, AtariState
+from jaxprior.envs.crafter import CrafterConfig, CrafterEnv
+from jaxprior.eval.atari_scores import GAMES as ATARI_100K_GAMES
+from jaxprior.eval.crafter_score import ACHIEVEMENTS, crafter_score
 
 #: Games :class:`DartConfig` accepts: the 26 Atari 100k games and Crafter (Hafner 2021; thesis §3.4).
 GAMES: tuple[str, ...] = tuple(ATARI_100K_GAMES) + ("Crafter",)
@@ -266,7 +268,7 @@ class DartAgent:
     def abstract_state(self) -> TrainState:
         """Shapes/dtypes of :meth:`init`'s state without resetting the emulators (a restore target)."""
         tok, wms, pol, rep = jax.eval_shape(self._build, jax.random.PRNGKey(0))
-        env = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), self.env._result)
+        env = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), self.env.result_shapes)
         return TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=AtariState(**env),
                           mem=jax.ShapeDtypeStruct((self.config.num_envs, self.config.policy.embed_dim), jnp.float32),
                           key=jax.ShapeDtypeStruct((2,), jnp.uint32), epoch=jax.ShapeDtypeStruct((), jnp.int32),

@@ -264,21 +264,3 @@ class CrafterEnv(HostBatchEnv):
 
     def __init__(self, config: CrafterConfig | None = None, *, batch: CrafterBatch | None = None):
         super().__init__(config, batch=batch)
-
-
-# Transitional: names that moved to jaxprior.eval, still reachable here for callers not yet updated.
-# Delete this function once no caller imports them from this module (environments must not import
-# jaxprior.eval).
-_MOVED = {
-    "ACHIEVEMENTS": ("jaxprior.eval.crafter_score", "ACHIEVEMENTS"),
-    "crafter_score": ("jaxprior.eval.crafter_score", "crafter_score"),
-}
-
-
-def __getattr__(name: str):
-    if name in _MOVED:
-        import importlib
-
-        module, attr = _MOVED[name]
-        return getattr(importlib.import_module(module), attr)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -357,11 +357,6 @@ class HostBatchEnv:
         }
         self._collect_fns: dict[tuple[Callable, int], Callable] = {}
 
-    @property
-    def _result(self) -> dict:
-        """Former name of :attr:`result_shapes`, kept while callers move to the public name."""
-        return self.result_shapes
-
     # ---------------------------------------------------------------- host callbacks
 
     def _host_reset(self, words: np.ndarray) -> dict:
