@@ -453,15 +453,15 @@ class ExcavatorEnv:
         d_obj_last, d_ground_last, d_self_last = last
         cfg = self.config
 
-        def events(ongoing, d_min, d_last):
+        def contact_events(ongoing, d_min, d_last):
             on = d_min < 0.0
             released = d_last > cfg.touch_release
             now = jnp.where(on, 1.0, jnp.where(released, 0.0, ongoing))
             return now, jnp.maximum(now - ongoing, 0.0)
 
-        touching, rise_obj = events(s.touching, d_obj_min, d_obj_last)
-        ground, rise_ground = events(s.ground_contact, d_ground_min, d_ground_last)
-        selfc, rise_self = events(s.self_contact, d_self_min, d_self_last)
+        touching, rise_obj = contact_events(s.touching, d_obj_min, d_obj_last)
+        ground, rise_ground = contact_events(s.ground_contact, d_ground_min, d_ground_last)
+        selfc, rise_self = contact_events(s.self_contact, d_self_min, d_self_last)
 
         # tip-over of poles and barrels, balls off their poles (latched)
         qpos = data.qpos
