@@ -15,6 +15,7 @@ from jaxprior.reward.experiment import RewardExperimentConfig
 
 
 def cpu() -> RewardExperimentConfig:
+    """Whole pipeline in minutes on 2 CPU cores: 40 operators, 20 prior epochs, 4 settings x 2 seeds of short PPO."""
     return RewardExperimentConfig(
         operators=40,
         prior_epochs=20,
@@ -28,6 +29,7 @@ def cpu() -> RewardExperimentConfig:
 
 
 def paper() -> RewardExperimentConfig:
+    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds and 20M env steps per PPO run."""
     return RewardExperimentConfig(
         operators=40,
         prior_epochs=1000,

@@ -9,9 +9,11 @@ import numpy as np
 import jax
 import pytest
 
+import experiments
+from jaxprior.reward import cli
 from jaxprior.reward import dataset as ds
 from jaxprior.reward import operators as op
-from jaxprior.envs.excavator import events as scoring
+from jaxprior.envs.excavator import events
 
 N_OPS = 6
 MAX_STEPS = 400
@@ -20,7 +22,7 @@ SKILLS = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
 
 def _totals(runs, i):
     length = runs["length"][i]
-    return {c: int(runs[c][i, :length].sum()) for c in scoring.COUNTERS}
+    return {c: int(runs[c][i, :length].sum()) for c in events.COUNTERS}
 
 
 @pytest.fixture(scope="module")
@@ -52,12 +54,12 @@ def test_sample_population_monotone_and_seeded():
 
 def test_skill_orders_scores_and_infractions(runs):
     _, r = runs
-    scores = np.array([scoring.score(_totals(r, i)) for i in range(N_OPS)])
+    scores = np.array([events.score(_totals(r, i)) for i in range(N_OPS)])
     skilled, unskilled = scores[:3], scores[3:]
     assert skilled.mean() >= unskilled.mean() + 10.0, scores
     # expert-level operators: no or few infractions, and they reach the goal
     for i in range(3):
-        assert scoring.is_expert(scores[i]), (i, _totals(r, i))
+        assert events.is_expert(scores[i]), (i, _totals(r, i))
         last = r["length"][i] - 1
         assert r["success"][i, last] == 1.0
     # low-clearance operators hit something on the course
@@ -96,9 +98,9 @@ def test_reproducible_under_seed(runs):
 
 def test_make_dataset_files_load_and_agree(tmp_path, capsys):
     out = tmp_path / "sessions"
-    # through the CLI entry point (make_dataset underneath), which prints the summary
-    rc = op.main(["--out", str(out), "--operators", str(N_OPS), "--seed", "11",
-                  "--max-steps", str(MAX_STEPS), "--no-progress"])
+    # through the `reward make-dataset` verb (make_dataset underneath), which prints the summary
+    rc = cli.main(["make-dataset", "--out", str(out), "--operators", str(N_OPS), "--seed", "11",
+                   "--max-steps", str(MAX_STEPS), "--no-progress"], experiments.presets("reward"))
     assert rc == 0
     text = capsys.readouterr().out
     assert f"{N_OPS} sessions" in text and "experts" in text
@@ -109,9 +111,9 @@ def test_make_dataset_files_load_and_agree(tmp_path, capsys):
     for sid, row in index.items():
         session = ds.load_session(out / f"{sid}.csv")
         assert row.steps == session.steps
-        for c in scoring.COUNTERS:
+        for c in events.COUNTERS:
             assert row.counts[c] == int(session[c].sum())
-        assert row.score == pytest.approx(scoring.score(session.counter_totals()))
+        assert row.score == pytest.approx(events.score(session.counter_totals()))
         # the instantaneous power column carries the env's engine_power_kw, a positive power
         assert np.all(session["current_power_kw"] > 0)
         assert np.all(np.diff(session["fuel_used_l"]) >= 0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxprior.reward import dataset as D
-from jaxprior.envs.excavator import events as scoring
+from jaxprior.envs.excavator import events
 
 
 def _columns(steps=60, seed=0, counts=None):
@@ -16,7 +16,7 @@ def _columns(steps=60, seed=0, counts=None):
     rng = np.random.default_rng(seed)
     cols = {name: rng.uniform(0.0, 50.0, steps) for name in D.FEATURE_COLUMNS}
     cols["bucket_goal_distance"] = np.linspace(10.2, 0.3, steps)
-    for name in scoring.COUNTERS:
+    for name in events.COUNTERS:
         inc = np.zeros(steps, np.int64)
         inc[: (counts or {}).get(name, 0)] = 1
         cols[name] = inc
@@ -71,7 +71,7 @@ def test_session_round_trip_is_exact(tmp_path):
     np.testing.assert_array_equal(s["time_s"], np.arange(123) / 60.0)
     for name, values in cols.items():
         np.testing.assert_array_equal(s[name], values)  # bit-exact floats, integer counters
-        assert s[name].dtype == (np.int64 if name in scoring.COUNTERS else np.float64)
+        assert s[name].dtype == (np.int64 if name in events.COUNTERS else np.float64)
     assert s.counter_totals()["poles_touched"] == 2
     assert s.features().shape == (123, 3)
     with pytest.raises(D.DatasetError, match="no_such_column"):
@@ -250,8 +250,8 @@ def test_split_experts_follows_the_thesis_protocol(tmp_path):
 def test_synthetic_operators_differ_as_intended(tmp_path):
     ds = D.write_synthetic_dataset(tmp_path, n_expert=3, n_novice=3, steps=(300, 400), seed=5)
     for sid in ds.expert_ids:
-        assert ds.index[sid].score > scoring.EXPERT_THRESHOLD
+        assert ds.index[sid].score > events.EXPERT_THRESHOLD
     for sid in ds.novice_ids:
-        assert ds.index[sid].score <= scoring.EXPERT_THRESHOLD
+        assert ds.index[sid].score <= events.EXPERT_THRESHOLD
     power = {sid: ds[sid]["engine_avg_power_pct"][-1] for sid in ds.ids}
     assert max(power[s] for s in ds.expert_ids) < min(power[s] for s in ds.novice_ids)

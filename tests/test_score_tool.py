@@ -6,9 +6,14 @@ import jax
 import numpy as np
 import pytest
 
-from jaxprior.reward import kl_reward
+import experiments
+from jaxprior.reward import cli, kl_reward
 from jaxprior.reward.dataset import split_experts, write_synthetic_dataset
-from jaxprior.reward.score_tool import low_segments, main
+from jaxprior.reward.score_tool import low_segments
+
+
+def main(argv):
+    return cli.main(["score", *argv], experiments.presets("reward"))
 
 
 def test_low_segments():

@@ -69,7 +69,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from jaxprior.envs.excavator import events as scoring
+from jaxprior.envs.excavator import events
 
 __all__ = [
     "DatasetError",
@@ -133,13 +133,13 @@ DYNAMIC_FEATURES = ("engine_avg_power_pct", "engine_torque_avg_pct", "fuel_rate_
 fuel-consumption rate. The rate in L/h is the Table 2.1 feature; ``fuel_rate_avg_pct`` is the same
 quantity in the unit of Table 2.6, so either serves (the prior standardises its inputs anyway)."""
 
-SESSION_COLUMNS = ("step", "time_s", *FEATURE_COLUMNS, *scoring.COUNTERS, "bucket_goal_distance")
+SESSION_COLUMNS = ("step", "time_s", *FEATURE_COLUMNS, *events.COUNTERS, "bucket_goal_distance")
 """Columns every session file must have."""
 
-INDEX_COLUMNS = ("session_id", "score", "expert", "steps", *scoring.COUNTERS)
+INDEX_COLUMNS = ("session_id", "score", "expert", "steps", *events.COUNTERS)
 """The exact column set of ``index.csv``."""
 
-_INT_COLUMNS = frozenset(("step", *scoring.COUNTERS))
+_INT_COLUMNS = frozenset(("step", *events.COUNTERS))
 _ID_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _SCORE_TOL = 1e-6
 
@@ -187,12 +187,12 @@ class Session:
         """``(steps, len(names))`` float64 matrix of the named columns."""
         return np.stack([np.asarray(self[n], np.float64) for n in names], axis=-1)
 
-    def counter_increments(self, names: Sequence[str] = scoring.COUNTERS) -> np.ndarray:
+    def counter_increments(self, names: Sequence[str] = events.COUNTERS) -> np.ndarray:
         """``(steps, len(names))`` int64 matrix of per-step counter increments."""
         return np.stack([np.asarray(self[n], np.int64) for n in names], axis=-1)
 
     def counter_totals(self) -> dict[str, int]:
-        return {name: int(self[name].sum()) for name in scoring.COUNTERS}
+        return {name: int(self[name].sum()) for name in events.COUNTERS}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,20 +211,20 @@ class IndexRow:
             "score": self.score,
             "expert": self.expert,
             "steps": self.steps,
-            **{k: int(self.counts[k]) for k in scoring.COUNTERS},
+            **{k: int(self.counts[k]) for k in events.COUNTERS},
         }
 
 
 def summarize(session_id: str, columns: Mapping[str, np.ndarray] | Session) -> IndexRow:
     """The index row of a session: counter totals, Table 2.2 score, expert flag (score > -25), steps."""
     cols = columns.columns if isinstance(columns, Session) else columns
-    missing = [c for c in scoring.COUNTERS if c not in cols]
+    missing = [c for c in events.COUNTERS if c not in cols]
     if missing:
-        raise DatasetError(f"session {session_id!r}: column {missing[0]!r} missing; counters needed: {scoring.COUNTERS}")
-    counts = {c: int(np.asarray(cols[c]).sum()) for c in scoring.COUNTERS}
-    sc = scoring.score(counts)
-    steps = len(np.asarray(cols[scoring.COUNTERS[0]]))
-    return IndexRow(session_id, sc, scoring.is_expert(sc), steps, counts)
+        raise DatasetError(f"session {session_id!r}: column {missing[0]!r} missing; counters needed: {events.COUNTERS}")
+    counts = {c: int(np.asarray(cols[c]).sum()) for c in events.COUNTERS}
+    sc = events.score(counts)
+    steps = len(np.asarray(cols[events.COUNTERS[0]]))
+    return IndexRow(session_id, sc, events.is_expert(sc), steps, counts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -328,7 +328,7 @@ def _check_columns(columns: Mapping[str, np.ndarray], where: str) -> dict[str, n
         raise DatasetError(
             f"{where}: column 'time_s' row {r}: {out['time_s'][r]} does not increase (previous {out['time_s'][r - 1]})"
         )
-    for name in scoring.COUNTERS:
+    for name in events.COUNTERS:
         neg = np.flatnonzero(out[name] < 0)
         if neg.size:
             raise DatasetError(
@@ -433,7 +433,7 @@ def _row_from(entry: IndexRow | Mapping[str, Any], where: str) -> IndexRow:
         d = dict(entry)
     else:
         raise DatasetError(f"{where}: an index row must be an IndexRow or a mapping, got {type(entry).__name__}")
-    needed = ("session_id", "steps", *scoring.COUNTERS)
+    needed = ("session_id", "steps", *events.COUNTERS)
     for column in needed:
         if column not in d:
             raise DatasetError(f"{where}: column {column!r} is missing from row {d.get('session_id', '?')!r}")
@@ -442,14 +442,14 @@ def _row_from(entry: IndexRow | Mapping[str, Any], where: str) -> IndexRow:
         raise DatasetError(f"{where}: column {extra[0]!r} is not an index column; expected {list(INDEX_COLUMNS)}")
     sid = _check_session_id(d["session_id"], where)
     counts = {}
-    for column in (*scoring.COUNTERS, "steps"):
+    for column in (*events.COUNTERS, "steps"):
         value = d[column]
         if isinstance(value, bool) or not float(value).is_integer() or float(value) < 0:
             raise DatasetError(f"{where}: column {column!r} of session {sid!r}: {value!r} is not a non-negative integer")
         counts[column] = int(value)
     steps = counts.pop("steps")
-    sc = scoring.score(counts)
-    expert = scoring.is_expert(sc)
+    sc = events.score(counts)
+    expert = events.is_expert(sc)
     if "score" in d and abs(float(d["score"]) - sc) > _SCORE_TOL:
         raise DatasetError(
             f"{where}: column 'score' of session {sid!r}: {d['score']} but its counters give {sc} (Table 2.2)"
@@ -478,7 +478,7 @@ def write_index(directory: str | Path, rows: Iterable[IndexRow | Mapping[str, An
         [repr(float(r.score)) for r in checked],
         [str(int(r.expert)) for r in checked],
         [str(r.steps) for r in checked],
-        *[[str(int(r.counts[c])) for r in checked] for c in scoring.COUNTERS],
+        *[[str(int(r.counts[c])) for r in checked] for c in events.COUNTERS],
     ]
     _write_csv(path, INDEX_COLUMNS, columns)
     return path
@@ -532,7 +532,7 @@ def load_index(path: str | Path) -> dict[str, IndexRow]:
         if sid in rows:
             raise DatasetError(f"{path}: column 'session_id' row {i}: {sid!r} appears more than once")
         ints = {}
-        for name in ("steps", *scoring.COUNTERS):
+        for name in ("steps", *events.COUNTERS):
             value = _parse_number(cells[col[name]], path, name, i)
             if value < 0 or not value.is_integer():
                 raise DatasetError(f"{path}: column {name!r} row {i} ({sid}): {value} is not a non-negative integer")
@@ -569,22 +569,22 @@ def load_dataset(directory: str | Path) -> Dataset:
                 f"{index_path}: column 'steps' of {sid!r}: {row.steps}, but {session_path} has {session.steps} rows"
             )
         totals = session.counter_totals()
-        for name in scoring.COUNTERS:
+        for name in events.COUNTERS:
             if totals[name] != row.counts[name]:
                 raise DatasetError(
                     f"{index_path}: column {name!r} of {sid!r}: {row.counts[name]}, but the increments in "
                     f"{session_path} (column {name!r}) sum to {totals[name]}"
                 )
-        expected = scoring.score(totals)
+        expected = events.score(totals)
         if abs(row.score - expected) > _SCORE_TOL:
             raise DatasetError(
                 f"{index_path}: column 'score' of {sid!r}: {row.score}, but the totals of {session_path} give "
                 f"{expected} (Table 2.2 penalties, floor -100)"
             )
-        if row.expert != scoring.is_expert(expected):
+        if row.expert != events.is_expert(expected):
             raise DatasetError(
                 f"{index_path}: column 'expert' of {sid!r}: {int(row.expert)}, but score {expected} gives "
-                f"{int(scoring.is_expert(expected))} (expert = score > {scoring.EXPERT_THRESHOLD})"
+                f"{int(events.is_expert(expected))} (expert = score > {events.EXPERT_THRESHOLD})"
             )
         sessions[sid] = session
     unlisted = sorted(p for p in directory.glob("*.csv") if p.name != INDEX_FILE and p.stem not in index)
@@ -677,11 +677,11 @@ def synthetic_session(rng: np.random.Generator, operator: str, steps: int) -> di
     expert = operator == "expert"
     for _ in range(1000):
         counts = {c: int(rng.poisson(infractions * share)) for c, share in _SYNTH_INFRACTION_SHARE.items()}
-        if scoring.is_expert(scoring.score(counts)) == expert:
+        if events.is_expert(events.score(counts)) == expert:
             break
     else:  # pragma: no cover - the rates above make this practically impossible
         raise RuntimeError(f"synthetic_session: no {operator} counter draw in 1000 tries")
-    for c in scoring.COUNTERS:
+    for c in events.COUNTERS:
         inc = np.zeros(steps, np.int64)
         np.add.at(inc, rng.integers(0, steps, counts[c]), 1)
         cols[c] = inc

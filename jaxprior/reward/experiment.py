@@ -2,20 +2,23 @@
 
 ``run(config, out_dir)`` does, writing everything under ``out_dir`` (``make train-reward``: runs/reward/):
 
+0. ``config.json``: the config; a directory holding a started run is continued only with ``resume``, under
+   the same config (:func:`open_experiment`);
 1. ``dataset/``: the simulated operator population on the MJX excavator (:mod:`jaxprior.reward.operators`),
    one CSV per session plus ``index.csv``;
 2. ``prior.npz``: the dynamics LSTM-VAE and the infraction VAE trained on 5 expert sessions (§2.2.5), with
    held-out losses and the expert/novice separation (ROC AUC) on the other sessions in ``prior.json``;
-3. ``ppo/<setting>/seed<k>/``: PPO runs (the core trainer: metrics, TensorBoard, checkpoints, resume) for
-   each reward setting of Table 2.6 — Task, Task+Dynamic, Task+Safety, Task+Dynamic+Safety — and seed;
+3. ``ppo/<setting>/seed<k>/``: PPO runs (:func:`jaxprior.core.driver.run_ppo`: metrics, TensorBoard,
+   checkpoints, resume) for each reward setting of Table 2.6 — Task, Task+Dynamic, Task+Safety,
+   Task+Dynamic+Safety — and seed;
 4. ``table_2_6.csv|md``: the final policies' average torque %, power %, fuel-consumption %, total
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
    ``fig_2_12.png``: goal error, dynamic reward and safety reward over training (mean and range over seeds);
    ``report.md``.
 
 The final-policy numbers of Table 2.6 come from a deterministic evaluation episode per world of the trained
-policy: the Table 2.1 running averages at the end of the episode (they are averages since the start, as
-the thesis' simulator reports them) and the total infractions of the episode.
+policy (:class:`Evaluator`): the Table 2.1 running averages at the end of the episode (they are averages
+since the start, as the thesis' simulator reports them) and the total infractions of the episode.
 """
 
 from __future__ import annotations
@@ -23,18 +26,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+import shutil
 import time
-from typing import Optional
+from typing import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxprior.core.config import field, to_dict
 from jaxprior.core.ppo import PPOConfig, make_train
-from jaxprior.core.env import vec_reset, vec_step
-from jaxprior.reward.hook import SETTINGS, RewardPriorHook
+from jaxprior.core.rollout import policy_rollout
 from jaxprior.envs.excavator.events import COUNTERS
+from jaxprior.reward.hook import SETTINGS, RewardPriorHook
 
 #: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode).
 TABLE_ROWS = {
@@ -78,43 +81,42 @@ class RewardExperimentConfig:
             raise ValueError(f"RewardExperimentConfig.settings: unknown {bad}; expected a subset of {sorted(SETTINGS)}")
 
 
-def evaluate_policy(ppo, state, key, num_envs: int) -> dict:
-    """Deterministic episode per world; Table 2.1 averages and infraction totals at each world's first episode end.
+#: Env info entries the evaluation records at each world's first episode end.
+EVAL_INFO = (*TABLE_ROWS.values(), *(f"total_{c}" for c in COUNTERS), "bucket_goal_distance", "success")
 
-    The jitted evaluation is cached on the PPO object per ``num_envs`` (and freed with it), so evaluating
-    several seeds or settings that share one PPO object compiles it once.
+
+class Evaluator:
+    """The Table 2.6 evaluation of the policies of one PPO object: a deterministic episode per world.
+
+    Holds one jitted :func:`~jaxprior.core.rollout.policy_rollout` per world count, so evaluating several
+    seeds or settings that share the PPO object compiles it once.
     """
-    cache = ppo.__dict__.setdefault("_reward_eval_fns", {})
-    if num_envs not in cache:
-        cache[num_envs] = _make_eval(ppo, num_envs)
-    final = jax.device_get(cache[num_envs](state.params, state.obs_stats, key))
-    result = {k: float(np.mean(final[k])) for k in TABLE_ROWS.values()}
-    result["total_infractions"] = float(np.mean(sum(final[f"total_{c}"] for c in COUNTERS)))
-    result["final_goal_distance"] = float(np.mean(final["bucket_goal_distance"]))
-    result["success_rate"] = float(np.mean(final["success"]))
-    return result
 
+    def __init__(self, ppo):
+        self.ppo = ppo
+        self.compiled: dict[int, Callable] = {}
 
-def _make_eval(ppo, num_envs: int):
-    keys = list(TABLE_ROWS.values()) + [f"total_{c}" for c in COUNTERS] + ["bucket_goal_distance", "success"]
+    def rollout_fn(self, num_envs: int) -> Callable:
+        """``(params, obs_stats, reset_key) -> {info key: (num_envs,)}`` at each world's first episode end."""
+        if num_envs not in self.compiled:
+            ppo, length = self.ppo, self.ppo.config.episode_length
 
-    @jax.jit
-    def run(params, stats, key):
-        worlds = vec_reset(ppo.env, key, num_envs)
+            def final_info(params, stats, key):
+                act = lambda obs, _key: ppo.act(params, stats, obs)  # noqa: E731  (the policy's mode)
+                return policy_rollout(act, ppo.env, key, num_envs=num_envs, steps=length, episode_length=length,
+                                      final_info=EVAL_INFO)["final"]
 
-        def body(carry, _):
-            worlds, alive, final = carry
-            out = ppo.network.apply(params, ppo._norm(stats, worlds.obs))
-            worlds, so = vec_step(ppo.env, worlds, out.dist.postprocess(out.dist.mode()), episode_length=ppo.config.episode_length)
-            ending = alive * so.done
-            final = {k: jnp.where(ending > 0, so.info[k].astype(jnp.float32), final[k]) for k in keys}
-            return (worlds, alive * (1.0 - so.done), final), None
+            self.compiled[num_envs] = jax.jit(final_info)
+        return self.compiled[num_envs]
 
-        init = {k: jnp.zeros((num_envs,), jnp.float32) for k in keys}
-        (_, _, final), _ = jax.lax.scan(body, (worlds, jnp.ones((num_envs,)), init), None, length=ppo.config.episode_length)
-        return final
-
-    return run
+    def evaluate(self, state, key, num_envs: int) -> dict:
+        """Table 2.1 averages and infraction totals at each world's first episode end, averaged over worlds."""
+        final = jax.device_get(self.rollout_fn(num_envs)(state.params, state.obs_stats, key))
+        result = {k: float(np.mean(final[k])) for k in TABLE_ROWS.values()}
+        result["total_infractions"] = float(np.mean(sum(final[f"total_{c}"] for c in COUNTERS)))
+        result["final_goal_distance"] = float(np.mean(final["bucket_goal_distance"]))
+        result["success_rate"] = float(np.mean(final["success"]))
+        return result
 
 
 def expert_ranges(dataset, ids) -> dict:
@@ -179,17 +181,67 @@ def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progress: bool = True,
+#: What a started chapter run leaves in its directory (any one of them makes ``resume`` necessary).
+RUN_CONFIG = "config.json"
+STARTED_MARKS = (RUN_CONFIG, "dataset", "prior.npz", "ppo")
+
+
+def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *, resume: bool) -> pathlib.Path:
+    """Check ``out_dir`` for :func:`run` (the rule of :func:`jaxprior.core.driver.open_run`, for the whole chapter).
+
+    A directory holding a started run (any of :data:`STARTED_MARKS`) needs ``resume``; ``resume`` needs one;
+    a resumed run's ``config.json`` must hold ``cfg``. Each violation, and a path that is a file, raises
+    :class:`~jaxprior.core.driver.RunDirError`. Writes ``config.json`` and returns the directory.
+    """
+    from jaxprior.core.checkpoint import ConfigMismatchError, check_config
+    from jaxprior.core.driver import RunDirError
+
+    out = pathlib.Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"run directory {out} is a file; expected a directory (or a path that does not exist)")
+    started = [name for name in STARTED_MARKS if (out / name).exists()]
+    if started and not resume:
+        raise RunDirError(f"{out} already holds a started run ({', '.join(started)}); pass --resume to continue it, "
+                          "or choose another --run-dir")
+    if resume and not started:
+        raise RunDirError(f"nothing to resume: {out} holds no started run; start the run without --resume")
+    config = to_dict(cfg)
+    if resume and (out / RUN_CONFIG).exists():
+        try:
+            check_config({"config": json.loads((out / RUN_CONFIG).read_text())}, config)
+        except ConfigMismatchError as err:
+            raise RunDirError(f"cannot resume {out} under another config: {err}; resume with the run's own config, "
+                              "or choose another --run-dir") from None
+    out.mkdir(parents=True, exist_ok=True)
+    (out / RUN_CONFIG).write_text(json.dumps(config, indent=2) + "\n")
+    return out
+
+
+def has_checkpoint(run_dir: pathlib.Path) -> bool:
+    """Whether a PPO sub-run directory holds a checkpoint to resume from (else it starts fresh)."""
+    from jaxprior.core.checkpoint import Checkpointer
+
+    if not (run_dir / "checkpoints").is_dir():
+        return False
+    with Checkpointer(run_dir / "checkpoints", create=False) as ckpt:
+        return ckpt.latest_step() is not None
+
+
+def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
         env_config=None) -> dict:
-    """The whole chapter; returns the summary that ``report.md`` is written from."""
-    from jaxprior.core.reporting import read_metrics
+    """The whole chapter; returns the summary that ``report.md`` is written from.
+
+    ``out_dir`` must not hold a started run unless ``resume`` (:func:`open_experiment`). Resuming reuses the
+    dataset and the priors when they were written, resumes every PPO sub-run from its newest checkpoint (a
+    finished one is only evaluated again) and starts those that had none.
+    """
+    out = open_experiment(out_dir, cfg, resume=resume)
     from jaxprior.core.driver import run_ppo
+    from jaxprior.core.reporting import read_metrics
     from jaxprior.envs.excavator.env import ExcavatorEnv
     from jaxprior.reward import kl_reward, operators
     from jaxprior.reward.dataset import load_dataset, split_experts
 
-    out = pathlib.Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     timings = {}
 
@@ -200,7 +252,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progre
         dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress)
     timings["dataset_s"] = time.perf_counter() - t0
     if len(dataset.expert_ids) < cfg.n_train_experts + 1:
-        raise RuntimeError(
+        raise ValueError(
             f"the dataset in {data_dir} has {len(dataset.expert_ids)} expert sessions (score > -25); "
             f"{cfg.n_train_experts} are needed for training and at least one more for evaluation"
         )
@@ -208,13 +260,12 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progre
 
     t1 = time.perf_counter()
     prior_path = out / "prior.npz"
-    if prior_path.exists():
+    if prior_path.exists() and (out / "prior.json").exists():
         prior = kl_reward.load_prior(prior_path)
         prior_info = json.loads((out / "prior.json").read_text())
     else:
         prior, hist = kl_reward.fit_expert_prior(dataset, split, key=jax.random.PRNGKey(cfg.dataset_seed), epochs=cfg.prior_epochs,
                                                  batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride)
-        kl_reward.save_prior(prior_path, prior)
         sep = kl_reward.evaluate_separation(prior, dataset, split.evaluation)
         prior_info = {
             "train_experts": list(split.train),
@@ -225,6 +276,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progre
                              for name, h in hist.items()},
         }
         (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
+        kl_reward.save_prior(prior_path, prior)  # last: a prior.npz means both files are complete
     timings["prior_s"] = time.perf_counter() - t1
 
     env = ExcavatorEnv(env_config) if env_config is not None else ExcavatorEnv()
@@ -235,17 +287,20 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, show_progre
     # compiled PPO iteration (and the evaluation) is built once, not once per run.
     hook = RewardPriorHook(prior, cfg.settings[0])
     ppo = make_train(cfg.ppo, env, hooks=[hook])
+    evaluator = Evaluator(ppo)
     init = jax.jit(ppo.init)
     for setting in cfg.settings:
         for seed in cfg.seeds:
             run_dir = out / "ppo" / setting / f"seed{seed}"
-            fresh = init(jax.random.PRNGKey(seed))
-            fresh = fresh.replace(hook_states=(hook.state_for(setting),))
-            resume = (run_dir / "checkpoints").exists() and any((run_dir / "checkpoints").iterdir())
+            sub_resume = resume and has_checkpoint(run_dir)
+            fresh = None
+            if not sub_resume:
+                if run_dir.exists():  # stopped before its first checkpoint: its rows would be logged again
+                    shutil.rmtree(run_dir)
+                fresh = init(jax.random.PRNGKey(seed)).replace(hook_states=(hook.state_for(setting),))
             summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": to_dict(cfg.ppo)},
-                              resume=resume, show_progress=show_progress, evaluate=False,
-                              initial_state=None if resume else fresh)
-            finals[setting].append(evaluate_policy(ppo, summary["state"], jax.random.PRNGKey(1000 + seed), cfg.eval_envs))
+                              resume=sub_resume, show_progress=show_progress, evaluate=False, initial_state=fresh)
+            finals[setting].append(evaluator.evaluate(summary["state"], jax.random.PRNGKey(1000 + seed), cfg.eval_envs))
             rows = read_metrics(run_dir / "metrics.jsonl")
             curves[setting].append({k: [r[k] for r in rows] for k in ("env_steps", "prior/goal_distance",
                                                                         "prior/dynamic_reward", "prior/safety_reward")})

@@ -98,7 +98,7 @@ import optax
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.config import field
-from jaxprior.envs.excavator import events as scoring
+from jaxprior.envs.excavator import events
 from jaxprior.reward.dataset import DYNAMIC_FEATURES, Session
 
 __all__ = [
@@ -163,7 +163,7 @@ class DynamicsVAEConfig:
 class InfractionVAEConfig:
     """Dense VAE of the expert infractions (Fig. 2.9, Eq. 2.4)."""
 
-    inputs: tuple[str, ...] = field(scoring.SAFETY_INPUTS, doc="Counters forming K_t (Table 2.3 safety column).")
+    inputs: tuple[str, ...] = field(events.SAFETY_INPUTS, doc="Counters forming K_t (Table 2.3 safety column).")
     hidden: tuple[int, ...] = field((8, 8), doc="Dense ELU layers of the encoder (two of 8 units, §2.2.4).", low=1)
     latent_dim: int = field(2, doc="Dimension of z (2-d, §2.2.1).", low=1)
     head_hidden: int = field(8, doc="ELU units of the S_t prediction head before its linear output.", low=1)
@@ -347,7 +347,7 @@ def safety_inputs(
     mode: str = "window",
     window: int = 32,
     *,
-    inputs: Sequence[str] = scoring.SAFETY_INPUTS,
+    inputs: Sequence[str] = events.SAFETY_INPUTS,
 ) -> np.ndarray:
     """K_t of Eq. 2.3 at every step: ``(steps, 5)`` float32 (see the module docstring for the modes).
 

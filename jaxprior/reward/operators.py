@@ -62,13 +62,12 @@ command), so ``time_s = (t + 1) · dt``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import sys
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -79,7 +78,7 @@ from jaxprior.core.env import EnvState
 from jaxprior.envs.excavator import kinematics as kin
 from jaxprior.envs.excavator import spec
 from jaxprior.reward import dataset as ds
-from jaxprior.envs.excavator import events as scoring
+from jaxprior.envs.excavator import events
 
 __all__ = [
     "OperatorParams",
@@ -95,7 +94,6 @@ __all__ = [
     "make_dataset",
     "drive_from_commands",
     "parse_commands",
-    "main",
 ]
 
 #: Top of the highest obstacle on the swing path: a tennis ball resting on its pole (m).
@@ -437,7 +435,7 @@ def session_columns(runs: Mapping[str, np.ndarray], i: int) -> dict[str, np.ndar
     """
     n_steps = int(runs["length"][i])
     cols: dict[str, np.ndarray] = {"step": np.arange(n_steps), "time_s": (np.arange(n_steps) + 1) * float(runs["dt"])}
-    for name in (*ds.FEATURE_COLUMNS, *scoring.COUNTERS, "bucket_goal_distance"):
+    for name in (*ds.FEATURE_COLUMNS, *events.COUNTERS, "bucket_goal_distance"):
         src = _COLUMN_FROM_INFO.get(name, name)
         if src not in runs:
             raise KeyError(
@@ -445,7 +443,7 @@ def session_columns(runs: Mapping[str, np.ndarray], i: int) -> dict[str, np.ndar
                 f"provide (it has {sorted(k for k in runs if np.ndim(runs[k]) == 2)})"
             )
         cols[name] = runs[src][i, :n_steps]
-    for name in scoring.COUNTERS:
+    for name in events.COUNTERS:
         cols[name] = np.rint(cols[name]).astype(np.int64)
     for name in _EXTRA_INFO_COLUMNS:
         if name in runs:
@@ -644,36 +642,3 @@ def drive_from_commands(path_or_lines, out_dir, session_id: str, *, env_config=N
     cols = session_columns(runs, 0)
     path = ds.write_session(out_dir, session_id, cols)
     return ds.load_session(path)
-
-
-# --------------------------------------------------------------------------------------------------
-# CLI verb: jaxprior reward make-dataset
-# --------------------------------------------------------------------------------------------------
-
-
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``jaxprior reward make-dataset --out DIR [--operators 40] [--seed S] [--max-steps 2000]``."""
-    ap = argparse.ArgumentParser(prog="jaxprior reward make-dataset", description=main.__doc__)
-    ap.add_argument("--out", required=True, help="dataset directory to write")
-    ap.add_argument("--operators", type=int, default=40, help="number of simulated operators (thesis: 40)")
-    ap.add_argument("--seed", type=int, default=0, help="population and simulation seed")
-    ap.add_argument("--max-steps", type=int, default=ds.MAX_STEPS, help="longest session (48..2000)")
-    ap.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    args = ap.parse_args(argv)
-    if args.operators < 1:
-        ap.error(f"--operators must be >= 1, got {args.operators}")
-    if not ds.MIN_STEPS <= args.max_steps <= ds.MAX_STEPS:
-        ap.error(f"--max-steps must be in [{ds.MIN_STEPS}, {ds.MAX_STEPS}], got {args.max_steps}")
-    data = make_dataset(args.out, operators=args.operators, seed=args.seed, progress=not args.no_progress,
-                        max_steps=args.max_steps)
-    s = dataset_summary(data)
-    print(
-        f"{args.out}: {s['sessions']} sessions, {s['experts']} experts (score > {scoring.EXPERT_THRESHOLD:g}), "
-        f"score {s['score_min']:g} .. {s['score_max']:g} (mean {s['score_mean']:.1f}), "
-        f"steps {s['min_steps']} .. {s['max_steps']} (mean {s['mean_steps']:.0f})"
-    )
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

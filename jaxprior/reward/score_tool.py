@@ -1,5 +1,6 @@
 """Trainee feedback (thesis §2.2.1: "a real-time feedback mechanism for excavator operators that predicts
-their scores"): ``jaxprior reward score SESSION_FILE [--prior PATH] [--json] [--plot PNG]``.
+their scores"), behind ``jaxprior reward score SESSION_FILE [--prior PATH] [--json] [--plot PNG]``
+(:mod:`jaxprior.reward.cli`).
 
 For a recorded session (our dataset format, :mod:`jaxprior.reward.dataset`; real simulator logs in the
 same format work too) it prints the per-step dynamic and safety reward terms of the frozen expert prior,
@@ -12,10 +13,7 @@ with those moments shaded is written next to the session file (or to ``--plot``)
 
 from __future__ import annotations
 
-import argparse
-import json
 import pathlib
-import sys
 
 import numpy as np
 
@@ -91,29 +89,3 @@ def plot_feedback(fb: dict, path: pathlib.Path) -> pathlib.Path:
     plt.close(fig)
     return path
 
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="jaxprior reward score", description=__doc__.split("\n")[0])
-    p.add_argument("session", help="a session CSV in the jaxprior dataset format")
-    p.add_argument("--prior", default="runs/reward/prior.npz", help="frozen expert prior (from `make train-reward`)")
-    p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
-    p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
-    args = p.parse_args(argv)
-    try:
-        fb = feedback(args.session, args.prior)
-    except (ValueError, FileNotFoundError, OSError) as e:
-        print(f"jaxprior reward score: error: {e}", file=sys.stderr)
-        return 2
-    png = plot_feedback(fb, pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png"))
-    print(f"session {fb['session']}: {fb['steps']} steps, learned score {fb['learned_score']:.3f} "
-          f"(mean R_D {fb['mean_dynamic_reward']}, mean R_S {fb['mean_safety_reward']:.3f})"
-          + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else ""))
-    for m in fb["mistakes"]:
-        what = ", ".join(f"{k} {v}" for k, v in m["infractions"].items()) or "no recorded infraction"
-        print(f"  steps {m['start_step']}-{m['end_step']}: {m['term']} reward fell to {m['min_reward']:.2f} ({what})")
-    if not fb["mistakes"]:
-        print("  no step left the expert range")
-    print(f"plot: {png}")
-    if args.json:
-        print(json.dumps(fb))
-    return 0

@@ -1,0 +1,131 @@
+"""``jaxprior reward VERB``: the command line of thesis chapter 2 (the reward prior from expert demonstrations).
+
+Verbs (:data:`VERBS`): ``make-dataset`` simulates the operator population (:mod:`jaxprior.reward.operators`),
+``train`` runs the whole chapter (:func:`jaxprior.reward.experiment.run`), ``score`` gives a recorded session
+the trainee feedback of :mod:`jaxprior.reward.score_tool`, ``presets`` lists the named configs. The grammar and
+the error path are those of :mod:`jaxprior.core.commands`: a bad input prints one line and exits with 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+from typing import Any, Callable, Mapping, Sequence
+
+from jaxprior.core import commands
+
+PROG = "jaxprior reward"
+
+#: verb -> one-line help.
+VERBS: dict[str, str] = {
+    "make-dataset": "simulate the operator population and write its sessions as a dataset directory",
+    "train": "dataset -> expert priors -> PPO with the four reward settings -> Table 2.6, Fig. 2.12, report",
+    "score": "trainee feedback for one recorded session: per-step reward terms, learned score, mistakes, plot",
+    "presets": "list the named presets of `reward train`",
+}
+
+
+def _make_dataset_args(p: argparse.ArgumentParser) -> None:
+    from jaxprior.reward.dataset import MAX_STEPS
+
+    p.add_argument("--out", required=True, help="dataset directory to write")
+    p.add_argument("--operators", type=int, default=40, help="number of simulated operators (thesis: 40)")
+    p.add_argument("--seed", type=int, default=0, help="population and simulation seed")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="longest session (48..2000)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _score_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("session", help="a session CSV in the jaxprior dataset format")
+    p.add_argument("--prior", default="runs/reward/prior.npz", help="frozen expert prior (from `make train-reward`)")
+    p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
+    p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
+
+
+def make_dataset(args: argparse.Namespace) -> int:
+    """``reward make-dataset --out DIR [--operators 40] [--seed S] [--max-steps 2000]``: prints a one-line summary."""
+    from jaxprior.envs.excavator import events
+    from jaxprior.reward import dataset as ds
+    from jaxprior.reward import operators
+
+    if args.operators < 1:
+        raise commands.UsageError(f"--operators must be >= 1, got {args.operators}")
+    if not ds.MIN_STEPS <= args.max_steps <= ds.MAX_STEPS:
+        raise commands.UsageError(f"--max-steps must be in [{ds.MIN_STEPS}, {ds.MAX_STEPS}], got {args.max_steps}")
+    data = operators.make_dataset(args.out, operators=args.operators, seed=args.seed, progress=not args.no_progress,
+                                  max_steps=args.max_steps)
+    s = operators.dataset_summary(data)
+    print(
+        f"{args.out}: {s['sessions']} sessions, {s['experts']} experts (score > {events.EXPERT_THRESHOLD:g}), "
+        f"score {s['score_min']:g} .. {s['score_max']:g} (mean {s['score_mean']:.1f}), "
+        f"steps {s['min_steps']} .. {s['max_steps']} (mean {s['mean_steps']:.0f})"
+    )
+    return 0
+
+
+def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
+    """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``."""
+    cfg = commands.load_config(args, presets)
+    if commands.help_config(args, cfg):
+        return 0
+    run_dir = commands.require_run_dir(args)
+    from jaxprior.reward.experiment import run
+
+    summary = run(cfg, run_dir, resume=args.resume, show_progress=not args.no_progress)
+    print(f"reward prior: report in {pathlib.Path(run_dir) / 'report.md'} ({summary['timings']['total_s']:.0f} s)")
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=float))
+    return 0
+
+
+def score(args: argparse.Namespace) -> int:
+    """``reward score SESSION [--prior PATH] [--plot PNG] [--json]``: prints the feedback, writes the plot."""
+    from jaxprior.reward.score_tool import feedback, plot_feedback
+
+    try:
+        fb = feedback(args.session, args.prior)
+    except OSError as e:  # those run_verb does not list (e.g. a device error) are still the input's
+        if isinstance(e, commands.INPUT_ERRORS):
+            raise
+        raise commands.UsageError(str(e)) from None
+    png = plot_feedback(fb, pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png"))
+    print(f"session {fb['session']}: {fb['steps']} steps, learned score {fb['learned_score']:.3f} "
+          f"(mean R_D {fb['mean_dynamic_reward']}, mean R_S {fb['mean_safety_reward']:.3f})"
+          + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else ""))
+    for m in fb["mistakes"]:
+        what = ", ".join(f"{k} {v}" for k, v in m["infractions"].items()) or "no recorded infraction"
+        print(f"  steps {m['start_step']}-{m['end_step']}: {m['term']} reward fell to {m['min_reward']:.2f} ({what})")
+    if not fb["mistakes"]:
+        print("  no step left the expert range")
+    print(f"plot: {png}")
+    if args.json:
+        print(json.dumps(fb))
+    return 0
+
+
+def build_parser(presets: Mapping[str, Callable[[], Any]]) -> argparse.ArgumentParser:
+    """The parser of every ``jaxprior reward`` verb."""
+    parser, sub = commands.verb_parser(PROG, "Thesis chapter 2: reward prior from expert demonstrations.", VERBS)
+    _make_dataset_args(sub.add_parser("make-dataset", help=VERBS["make-dataset"], description=VERBS["make-dataset"]))
+    commands.add_run_args(sub.add_parser("train", help=VERBS["train"], description=VERBS["train"]), presets,
+                          default_preset="cpu", default_run_dir="runs/reward")
+    _score_args(sub.add_parser("score", help=VERBS["score"], description=VERBS["score"]))
+    sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
+    return parser
+
+
+def main(argv: Sequence[str], presets: Mapping[str, Callable[[], Any]]) -> int:
+    """Run one ``jaxprior reward`` verb; returns the exit status (2 for bad input, with one line on stderr)."""
+    try:
+        args = build_parser(presets).parse_args(list(argv))
+    except SystemExit as e:  # argparse: --help (0) or a malformed command line (2, usage on stderr)
+        return e.code if isinstance(e.code, int) else 2
+    prog = f"{PROG} {args.verb}"
+    if args.verb == "make-dataset":
+        return commands.run_verb(prog, lambda: make_dataset(args))
+    if args.verb == "train":
+        return commands.run_verb(prog, lambda: train(args, presets))
+    if args.verb == "score":
+        return commands.run_verb(prog, lambda: score(args))
+    return commands.run_verb(prog, lambda: commands.list_presets(presets))

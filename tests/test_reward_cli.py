@@ -1,0 +1,128 @@
+"""`jaxprior reward VERB` (grammar, one-line errors, the run-dir rule) and the Table 2.6 evaluation rollout."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import experiments
+from jaxprior.core.driver import RunDirError
+from jaxprior.core.env import EnvState
+from jaxprior.core.ppo import PPOConfig, make_train
+from jaxprior.envs.excavator.events import COUNTERS
+from jaxprior.reward import cli
+from jaxprior.reward.experiment import EVAL_INFO, Evaluator, RewardExperimentConfig, has_checkpoint, open_experiment
+
+PRESETS = experiments.presets("reward")
+
+
+def reward(*argv):
+    return cli.main(list(argv), PRESETS)
+
+
+def test_verbs_presets_and_help_config(capsys):
+    assert set(cli.VERBS) == {"make-dataset", "train", "score", "presets"}
+    assert reward("presets") == 0
+    out = capsys.readouterr().out
+    assert "cpu" in out and "paper" in out and "Whole pipeline" in out
+    assert reward("train", "--help-config") == 0
+    assert "prior_epochs" in capsys.readouterr().out
+    assert reward("train", "--preset", "paper", "--set", "prior_epochs=3", "--help-config") == 0
+    assert reward("fly") == 2
+    assert "score" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (("make-dataset", "--out", "X", "--operators", "0"), "--operators must be >= 1"),
+    (("make-dataset", "--out", "X", "--max-steps", "10"), "--max-steps must be in"),
+    (("train", "--preset", "gpu"), "unknown preset"),
+    (("train", "settings=(task,both)"), "dynamic_safety"),
+])
+def test_bad_input_is_one_line(argv, words, capsys):
+    assert reward(*argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0] and "Traceback" not in err[0]
+
+
+def test_train_run_dir_rule(tmp_path, capsys):
+    started = tmp_path / "started"
+    (started / "dataset").mkdir(parents=True)
+    assert reward("train", "--run-dir", str(started), "--no-progress") == 2
+    assert "--resume" in capsys.readouterr().err
+    assert reward("train", "--run-dir", str(tmp_path / "empty"), "--resume", "--no-progress") == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    (tmp_path / "file").write_text("x")
+    assert reward("train", "--run-dir", str(tmp_path / "file"), "--no-progress") == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def test_open_experiment_resumes_only_its_own_config(tmp_path):
+    cfg = RewardExperimentConfig(operators=12)
+    out = open_experiment(tmp_path / "run", cfg, resume=False)
+    assert json.loads((out / "config.json").read_text())["operators"] == 12
+    with pytest.raises(RunDirError, match="already holds a started run"):
+        open_experiment(out, cfg, resume=False)
+    assert open_experiment(out, cfg, resume=True) == out
+    with pytest.raises(RunDirError, match="operators"):
+        open_experiment(out, RewardExperimentConfig(operators=13), resume=True)
+    assert not has_checkpoint(out / "ppo" / "task" / "seed0")
+
+
+class EventEnv:
+    """1-D walk carrying the info entries of the Table 2.6 evaluation; it ends when ``|x| > 1``."""
+
+    observation_size = 1
+    action_size = 1
+    discrete = False
+
+    def _state(self, x, t, total, done):
+        info = {k: 10.0 * x + t for k in EVAL_INFO}
+        for c in COUNTERS:
+            info[f"total_{c}"] = total
+        return EnvState(inner=(x, t, total), obs=x[None], reward=-jnp.abs(x), terminated=done, info=info)
+
+    def reset(self, key):
+        x = jax.random.uniform(key, (), minval=-0.5, maxval=0.5)
+        return self._state(x, jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
+
+    def step(self, state, action):
+        x, t, total = state.inner
+        x = x + 0.3 * jnp.clip(action[0], -1, 1)
+        total = total + (jnp.abs(x) > 0.8)
+        return self._state(x, t + 1, total, (jnp.abs(x) > 1.0).astype(jnp.float32))
+
+
+def test_evaluator_is_the_first_episode_of_the_mode_policy_and_compiles_once():
+    cfg = PPOConfig(num_envs=4, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=12,
+                    total_env_steps=4 * 8, updates_per_chunk=1)
+    env = EventEnv()
+    ppo = make_train(cfg, env)
+    state = jax.jit(ppo.init)(jax.random.PRNGKey(0))
+    state = state.replace(params=jax.tree.map(lambda p: p + 0.5, state.params))  # a policy that walks off
+    evaluator = Evaluator(ppo)
+    key = jax.random.PRNGKey(3)
+    got = evaluator.evaluate(state, key, 5)
+    assert evaluator.evaluate(state, key, 5) == got
+    assert list(evaluator.compiled) == [5] and evaluator.compiled[5]._cache_size() == 1
+
+    # the same episodes stepped one world at a time on the host (the worlds' keys as vec_reset splits them)
+    act = jax.jit(lambda obs: ppo.act(state.params, state.obs_stats, obs[None])[0])
+    step = jax.jit(env.step)
+    finals, lengths = [], []
+    for world_key in jax.random.split(jax.random.split(key)[0], 5):
+        s = env.reset(world_key)
+        for t in range(cfg.episode_length):
+            s = step(s, act(s.obs))
+            if s.terminated > 0 or t == cfg.episode_length - 1:
+                break
+        finals.append(s.info)
+        lengths.append(t + 1)
+    assert min(lengths) < cfg.episode_length  # some worlds end early: their first episode end is recorded
+    mean = lambda k: float(np.mean([f[k] for f in finals]))  # noqa: E731
+    np.testing.assert_allclose(got["engine_torque_avg_pct"], mean("engine_torque_avg_pct"),
+                               rtol=1e-5)
+    np.testing.assert_allclose(got["total_infractions"], len(COUNTERS) * mean("total_balls_knocked"), rtol=1e-5)
+    np.testing.assert_allclose(got["final_goal_distance"], mean("bucket_goal_distance"), rtol=1e-5)
+    assert got["success_rate"] == pytest.approx(mean("success"), rel=1e-5)
