@@ -48,7 +48,7 @@ def test_bad_input_is_one_line(argv, words, capsys):
 
 def test_train_run_dir_rule(tmp_path, capsys):
     started = tmp_path / "started"
-    (started / "dataset").mkdir(parents=True)
+    (started / "ppo").mkdir(parents=True)
     assert reward("train", "--run-dir", str(started), "--no-progress") == 2
     assert "--resume" in capsys.readouterr().err
     assert reward("train", "--run-dir", str(tmp_path / "empty"), "--resume", "--no-progress") == 2
@@ -60,6 +60,7 @@ def test_train_run_dir_rule(tmp_path, capsys):
 
 def test_open_experiment_resumes_only_its_own_config(tmp_path):
     cfg = RewardExperimentConfig(operators=12)
+    (tmp_path / "run" / "dataset").mkdir(parents=True)  # a dataset of `reward make-dataset` is input, not a run
     out = open_experiment(tmp_path / "run", cfg, resume=False)
     assert json.loads((out / "config.json").read_text())["operators"] == 12
     with pytest.raises(RunDirError, match="already holds a started run"):

@@ -181,9 +181,10 @@ def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-#: What a started chapter run leaves in its directory (any one of them makes ``resume`` necessary).
+#: What a started chapter run leaves in its directory (any one of them makes ``resume`` necessary). A
+#: ``dataset/`` alone is not one: a dataset written there by ``jaxprior reward make-dataset`` is the run's input.
 RUN_CONFIG = "config.json"
-STARTED_MARKS = (RUN_CONFIG, "dataset", "prior.npz", "ppo")
+STARTED_MARKS = (RUN_CONFIG, "prior.npz", "ppo")
 
 
 def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *, resume: bool) -> pathlib.Path:
@@ -231,9 +232,9 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
         env_config=None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
 
-    ``out_dir`` must not hold a started run unless ``resume`` (:func:`open_experiment`). Resuming reuses the
-    dataset and the priors when they were written, resumes every PPO sub-run from its newest checkpoint (a
-    finished one is only evaluated again) and starts those that had none.
+    ``out_dir`` must not hold a started run unless ``resume`` (:func:`open_experiment`). A complete dataset in
+    ``out_dir/dataset`` is used as it is. Resuming also reuses the priors when they were written, resumes every
+    PPO sub-run from its newest checkpoint (a finished one is only evaluated again) and starts those that had none.
     """
     out = open_experiment(out_dir, cfg, resume=resume)
     from jaxprior.core.driver import run_ppo
