@@ -209,10 +209,10 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
     config = to_dict(cfg)
     if resume and (out / RUN_CONFIG).exists():
         try:
-            check_config({"config": json.loads((out / RUN_CONFIG).read_text())}, config)
+            check_config({"config": json.loads((out / RUN_CONFIG).read_text()), "checkpoint_path": str(out / RUN_CONFIG)},
+                         config)
         except ConfigMismatchError as err:
-            raise RunDirError(f"cannot resume {out} under another config: {err}; resume with the run's own config, "
-                              "or choose another --run-dir") from None
+            raise RunDirError(f"cannot resume {out} under another config: {err}") from None
     out.mkdir(parents=True, exist_ok=True)
     (out / RUN_CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     return out
