@@ -36,7 +36,7 @@ import numpy as np
 from jaxprior.core import config as cfglib
 from jaxprior.core.reporting import read_metrics
 from jaxprior.stride import curriculum as C
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import motions as M
 
 #: Table 4.2's base task and the two adaptation targets (our behaviour names).
 BASE: str = "Run"

@@ -2,8 +2,8 @@
 
 STRIDE's style reward "follow[s] the process outlined in Xu et al. (2023a) to train the discriminator and
 compute the reward" (§4.4.1.3), which is AMP's: a discriminator ``D`` scores short windows of consecutive
-character states (:mod:`jaxprior.stride.amp_obs`, ``amp_frames * 62`` features), real ones from reference
-clips (:class:`~jaxprior.stride.amp_obs.ReferenceSampler`) and fake ones from the policy; the policy is
+character states (:mod:`jaxprior.stride.motion.amp_obs`, ``amp_frames * 62`` features), real ones from reference
+clips (:class:`~jaxprior.stride.motion.amp_obs.ReferenceSampler`) and fake ones from the policy; the policy is
 rewarded for windows that ``D`` takes for real.
 
 Objective (``l(x)`` = the MLP's logit, ``D(x) = sigmoid(l(x))``, inputs normalised, see below)::
@@ -72,7 +72,7 @@ from jaxprior.core.config import field
 from jaxprior.core import rl
 from jaxprior.core.networks import ACTIVATIONS
 from jaxprior.core.ppo import Hook, StepData
-from jaxprior.stride.amp_obs import ReferenceSampler
+from jaxprior.stride.motion.amp_obs import ReferenceSampler
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +173,7 @@ class AMPHook(Hook):
     """AMP style reward and discriminator learner inside the compiled PPO loop.
 
     Args:
-      reference: an :class:`~jaxprior.stride.amp_obs.ReferenceSampler` of reference windows (e.g.
+      reference: an :class:`~jaxprior.stride.motion.amp_obs.ReferenceSampler` of reference windows (e.g.
         ``amp_obs.reference_sampler(motions.library(2.0, H.CONTROL_FPS), n=2)``).
       config: an :class:`AMPConfig`.
     """

@@ -12,7 +12,7 @@ behaviour (Table 4.1 hyper-parameters in the ``paper`` preset), and records what
 * ``finetune``: one continuous-latent (plain MLP) policy carried over from behaviour to behaviour and
   fine-tuned on each (the "no discrete skills" ablation; it shows forgetting).
 
-Per behaviour: a reference sampler from that behaviour's clip (:mod:`jaxprior.stride.amp_obs`), PPO with
+Per behaviour: a reference sampler from that behaviour's clip (:mod:`jaxprior.stride.motion.amp_obs`), PPO with
 :class:`~jaxprior.stride.amp.AMPHook`, trained until the success threshold or the cap, in segments of
 ``ppo.updates_per_chunk`` iterations through :func:`jaxprior.core.driver.run_ppo` (its checkpoints,
 NaN guard, metrics and resume); then a policy checkpoint (``policy/``: params + observation normaliser,
@@ -81,9 +81,9 @@ from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.driver import run_ppo
 from jaxprior.core.env import EnvState, vec_reset, vec_step
 from jaxprior.stride import analysis
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import motions as M
 from jaxprior.stride.amp import AMPConfig, AMPHook
-from jaxprior.stride.amp_obs import ReferenceSampler
+from jaxprior.stride.motion.amp_obs import ReferenceSampler
 from jaxprior.stride.policy import StrideConfig, StridePolicy, codebook_from_params
 from jaxprior.stride.task_env import TaskEnvConfig
 
@@ -103,7 +103,7 @@ __all__ = [
     "POLICY_KIND",
 ]
 
-#: §4.5.1, root Run (= :data:`jaxprior.stride.motions.BEHAVIOURS`).
+#: §4.5.1, root Run (= :data:`jaxprior.stride.motion.motions.BEHAVIOURS`).
 ORDER_1: tuple[str, ...] = tuple(M.BEHAVIOURS)
 #: Our reading of §4.6.1.1's Order 2 (root Walk); see the module docstring.
 ORDER_2: tuple[str, ...] = (
@@ -374,7 +374,7 @@ class _Setup:
                 self._refs[behaviour] = toy_reference(behaviour, c.task_env.amp_frames, seed=c.seed)
             else:
                 from jaxprior.envs import humanoid as H
-                from jaxprior.stride import amp_obs
+                from jaxprior.stride.motion import amp_obs
 
                 clip = M.generate(behaviour, c.clip_seconds, H.CONTROL_FPS)
                 self._refs[behaviour] = amp_obs.reference_sampler([clip], n=c.task_env.amp_frames)

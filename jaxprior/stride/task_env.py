@@ -16,7 +16,7 @@ window_frames=config.window_frames)`` matches (:meth:`HumanoidTaskEnv.stride_siz
 The window lives in the env state; after a reset it holds the reset frame ``window_frames`` times.
 
 Goals ``g_t`` are written in the character's *heading frame* (world frame turned by the torso's yaw,
-as :mod:`jaxprior.stride.amp_obs` uses), so the same goal reads the same wherever the character stands
+as :mod:`jaxprior.stride.motion.amp_obs` uses), so the same goal reads the same wherever the character stands
 and whichever way it faces.  Per task (``goal_size`` in brackets):
 
 =================  ===  ===============================================================================
@@ -44,7 +44,7 @@ state initialisation", Peng et al. 2018/2021), moved to the origin and turned to
 Brax's default (standing at 1.4 m, ±0.01 uniform noise on ``qpos``/``qvel``).
 
 AMP features: every state carries the discriminator window ``info["amp_obs"]`` (``amp_frames * 62``,
-oldest first, the layout of :func:`jaxprior.stride.amp_obs.amp_observation`) ending at the newest state,
+oldest first, the layout of :func:`jaxprior.stride.motion.amp_obs.amp_observation`) ending at the newest state,
 and ``info["amp_features"]`` (62) of that state, so the AMP hook reads them from ``StepData.info`` of
 the pre-reset transition with no recomputation.  After a reference-state reset the older frames of the
 window are the clip's preceding frames; after a default reset they repeat the reset frame.
@@ -53,9 +53,9 @@ Deviations and choices (none of these numbers is given in the thesis, whose char
 IsaacGym humanoid with tasks described only in its supplement):
 
 * **AMP features from the tree walk by default.**  ``amp_feature_source='tree'`` computes the features
-  with :func:`jaxprior.stride.amp_obs.amp_features` (forward kinematics of the new ``qpos``), exactly as
+  with :func:`jaxprior.stride.motion.amp_obs.amp_features` (forward kinematics of the new ``qpos``), exactly as
   the reference clips are featurised.  ``'data'`` reads MJX's ``geom_xpos`` with
-  :func:`~jaxprior.stride.amp_obs.amp_features_from_data` (no extra kinematics), but after ``mjx.step``
+  :func:`~jaxprior.stride.motion.amp_obs.amp_features_from_data` (no extra kinematics), but after ``mjx.step``
   those positions belong to the state before the last physics sub-step (see ``amp_obs``), so
   simulated and reference windows would differ slightly.
 * **Centre-of-mass velocity** is the finite difference of MJX's ``subtree_com`` of the torso over the
@@ -64,7 +64,7 @@ IsaacGym humanoid with tasks described only in its supplement):
   target; with the Brax humanoid's 2-DoF shoulders we use a torso-facing target instead (the facing
   reward of ASE/AMP-style heading tasks).
 * Target speeds ``speed_range`` default to 0.5-2.0 m/s, the span of the procedural gait library
-  (:mod:`jaxprior.stride.motions`: 0.5 m/s limp to 2.1 m/s run).
+  (:mod:`jaxprior.stride.motion.motions`: 0.5 m/s limp to 2.1 m/s run).
 """
 
 from __future__ import annotations
@@ -84,8 +84,8 @@ from jaxprior.core import config as cfglib
 from jaxprior.core.config import field
 from jaxprior.envs import humanoid as H
 from jaxprior.core.env import EnvState
-from jaxprior.stride import amp_obs
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import amp_obs
+from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
 
 TASKS = ("heading", "location", "heading_aim", "location_aim")
@@ -221,7 +221,7 @@ class HumanoidTaskEnv:
     Args:
       config: a :class:`TaskEnvConfig`.
       clips: reference clips for reference-state init (required when ``config.reference_init_prob > 0``),
-        a sequence or a name → clip mapping such as :func:`jaxprior.stride.motions.library`.
+        a sequence or a name → clip mapping such as :func:`jaxprior.stride.motion.motions.library`.
     """
 
     discrete = False
@@ -439,7 +439,7 @@ class HumanoidTaskEnv:
 
 def make_task_env(config: Optional[TaskEnvConfig] = None, *, clip_seconds: float = 2.0, behaviours=None) -> HumanoidTaskEnv:
     """A :class:`HumanoidTaskEnv` whose reference-state init (if enabled) uses procedural clips of
-    ``behaviours`` (default: all of :data:`jaxprior.stride.motions.BEHAVIOURS`) at the control rate."""
+    ``behaviours`` (default: all of :data:`jaxprior.stride.motion.motions.BEHAVIOURS`) at the control rate."""
     config = config or TaskEnvConfig()
     clips = None
     if config.reference_init_prob > 0:

@@ -3,7 +3,7 @@
 The thesis retargets 1–3 s LAFAN1 clips (Harvey et al. 2020) onto its character for the style
 discriminators (§4.5.1).  This module does the same for the 17-hinge Brax humanoid
 (:mod:`jaxprior.envs.humanoid`), so that a downloaded LAFAN1 ``.bvh`` becomes a
-:class:`~jaxprior.stride.motions.MotionClip` just like the procedural clips.
+:class:`~jaxprior.stride.motion.motions.MotionClip` just like the procedural clips.
 
 **BVH reading.**  ``HIERARCHY`` with one ``ROOT``, nested ``JOINT`` / ``End Site`` blocks, ``OFFSET x y z``
 and ``CHANNELS n ...`` with any order of ``X/Y/Zposition`` and ``X/Y/Zrotation``; ``MOTION`` with
@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxprior.envs import humanoid as H
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -344,7 +344,7 @@ def format_bvh(motion: BVHMotion, precision: int = 6) -> str:
 
 
 def write_bvh(obj, path: str | Path, **clip_options) -> Path:
-    """Write a :class:`BVHMotion`, or a :class:`~jaxprior.stride.motions.MotionClip` (converted by
+    """Write a :class:`BVHMotion`, or a :class:`~jaxprior.stride.motion.motions.MotionClip` (converted by
     :func:`clip_to_bvh` with ``clip_options``), to ``path``."""
     if isinstance(obj, M.MotionClip):
         obj = clip_to_bvh(obj, **clip_options)
@@ -803,7 +803,7 @@ def retarget(motion: BVHMotion, config: RetargetConfig | None = None, *, name: s
         q_shin = rot.quat_to_mat(np.asarray(H.MJ_MODEL.body_quat[H.body_index(f"{side}_shin") + 1], np.float64))
         joints[:, knee.index] = rot.twist_angle(q_shin.T @ np.swapaxes(r_thigh, -1, -2) @ r_shin, knee.axis)
 
-        arm = M._ARMS[side]
+        arm = M.ARMS[side]
         upper = np.einsum("fba,fb->fa", r_tor, p[f"{side}_fore_arm"] - p[f"{side}_arm"])  # torso frame
         q1, q2 = arm.shoulder(upper)
         joints[:, H.JOINT_INDEX[arm.names[0]]] = q1

@@ -5,7 +5,7 @@ Stoop-Walk, Joyful-Walk, Walk} — against style discriminators fed with 1–3 s
 LAFAN1 mocap set (Harvey et al. 2020).  LAFAN1 cannot be downloaded here, so this module *synthesises*
 kinematic reference clips for the Brax humanoid (:mod:`jaxprior.envs.humanoid`) from a small set of
 interpretable gait parameters (:class:`GaitParams`, one preset per behaviour in :data:`PRESETS`).
-Real mocap can replace them through :func:`jaxprior.stride.bvh.retarget`, which yields the same
+Real mocap can replace them through :func:`jaxprior.stride.motion.bvh.retarget`, which yields the same
 :class:`MotionClip`.  This is a deviation from the thesis' data, named here and in the report.
 
 How a clip is built (all in the world frame, walking along ``+x``, Z up):
@@ -545,7 +545,7 @@ def _leg_ik(leg: _Leg, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 @dataclasses.dataclass(frozen=True)
-class _Arm:
+class ArmSolver:
     """Closed-form pointing of one upper arm with the two shoulder hinges (axes ``u1``, ``u2``).
 
     The upper arm's rest direction ``a`` (shoulder → elbow) is ⟂ both axes in this model, so with
@@ -574,7 +574,7 @@ class _Arm:
         return self.elbow_sign * (np.asarray(flexion) - self.flex0)
 
 
-def _arm(side: str) -> _Arm:
+def _arm(side: str) -> ArmSolver:
     s1, s2, el = (H.joint(f"{side}_{n}") for n in ("shoulder1", "shoulder2", "elbow"))
     for b in (f"{side}_upper_arm", f"{side}_lower_arm"):
         if not np.allclose(_body_quat(b), (1, 0, 0, 0)):
@@ -587,7 +587,7 @@ def _arm(side: str) -> _Arm:
     if max(abs(u1 @ u2), abs(u1 @ a), abs(u2 @ a), abs(e @ a), abs(e @ f)) > 1e-6:
         raise ValueError(f"{H.HUMANOID_XML}: the arm solver expects orthogonal {side} shoulder axes and arm")
     signed = math.atan2(float(e @ np.cross(a, f)), float(a @ f))
-    return _Arm(
+    return ArmSolver(
         side,
         u1,
         u2,
@@ -599,7 +599,9 @@ def _arm(side: str) -> _Arm:
     )
 
 
-_ARMS = {"right": _arm("right"), "left": _arm("left")}
+#: Per side (``"right"``, ``"left"``), the :class:`ArmSolver` of that arm; used by the
+#: procedural gaits here and by :func:`jaxprior.stride.motion.bvh.retarget` to solve the elbow.
+ARMS = {"right": _arm("right"), "left": _arm("left")}
 
 
 def _axis_rot(axis: str, angle: np.ndarray) -> np.ndarray:
@@ -689,7 +691,7 @@ def _upper_body(p: GaitParams, ph: np.ndarray):
     joints[:, H.JOINT_INDEX["abdomen_z"]] = p.pelvis_twist * np.cos(2 * np.pi * ph)
     joints[:, H.JOINT_INDEX["abdomen_y"]] = -(p.torso_pitch - p.pelvis_pitch)
     joints[:, H.JOINT_INDEX["abdomen_x"]] = -roll  # keep the pelvis level
-    for side, arm in _ARMS.items():
+    for side, arm in ARMS.items():
         # Each arm swings forward while the opposite leg leads: right arm peaks at the left touch-down.
         lead = 0.5 if side == "right" else 0.0
         swing = p.arm_forward + p.arm_swing * np.cos(2 * np.pi * (ph - lead))

@@ -46,7 +46,7 @@ import numpy as np
 from flax import struct
 
 from jaxprior.envs import humanoid as H
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
 
 _SIZES = (
@@ -172,7 +172,7 @@ def reference_sampler(
 ) -> ReferenceSampler:
     """Preprocess reference clips into a :class:`ReferenceSampler` of ``n``-frame AMP windows.
 
-    ``clips`` is a sequence or a name → clip mapping (e.g. :func:`jaxprior.stride.motions.library`);
+    ``clips`` is a sequence or a name → clip mapping (e.g. :func:`jaxprior.stride.motion.motions.library`);
     with ``fps`` every clip is first resampled to that rate (use the env's control rate).
     """
     items = list(clips.values()) if isinstance(clips, Mapping) else list(clips)
