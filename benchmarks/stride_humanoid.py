@@ -113,7 +113,7 @@ def model_fingerprint(brax_env) -> dict:
 
 def _bench_config(args, base):
     """The preset with the benchmark's PPO sizes (one behaviour; ``max_updates`` = the run's updates)."""
-    from jaxprior.stride import motions as M
+    from jaxprior.stride.motion import motions as M
 
     ppo = dataclasses.replace(
         base.ppo,
@@ -374,7 +374,7 @@ class _Watcher:
 
 def run_base(args) -> tuple[dict, dict]:
     from jaxprior.stride import curriculum as C
-    from jaxprior.stride import motions as M
+    from jaxprior.stride.motion import motions as M
 
     base = _preset(args.preset)
     name = M.canonical_behaviour(args.behaviour or base.behaviours[0])

@@ -38,18 +38,70 @@
   ≤ 0.034 (docs/results/ch4_cpu.md): D no longer separates agent from reference on barely-moving
   features alone, but the style reward still falls as D trains, so the balance criterion stays.
 * ``paper``: the eight behaviours of §4.5.1 with Table 4.1 (H = 8, N_env = 512, B = 256, E = 5, lr 1e-4,
-  α_D = 1e-5, γ = λ = 0.95, 2500 epochs, d_c = 128, r_min = -1) and Alg. 4.1 sizes (StrideConfig.paper),
-  for a GPU. ``--order 2`` (experiment.main) switches to curriculum.ORDER_2.
+  α_D = 1e-5, γ = λ = 0.95, 2500 epochs, d_c = 128, r_min = -1) and Alg. 4.1 sizes (:func:`paper_stride_config`),
+  for a GPU. ``--order 2`` (``jaxprior stride train``, :mod:`jaxprior.stride.cli`) switches to curriculum.ORDER_2.
+
+The Table 4.1 / Alg. 4.1 values per component are the functions :func:`paper_ppo_config`,
+:func:`paper_amp_config`, :func:`paper_stride_config` and :func:`paper_task_env_config` (each takes overrides).
 """
+
+from typing import Any
 
 from jaxprior.core.ppo import PPOConfig
 from jaxprior.stride.amp import AMPConfig
 from jaxprior.stride.curriculum import ORDER_1, CurriculumConfig
-from jaxprior.stride.policy import StrideConfig, paper_ppo_config
+from jaxprior.stride.policy import StrideConfig
 from jaxprior.stride.task_env import FRAME_SIZE, TaskEnvConfig
 
 
+def paper_ppo_config(**overrides: Any) -> PPOConfig:
+    """PPO hyper-parameters of Table 4.1.
+
+    H = 8 steps × N_env = 512 worlds = 4096 transitions per iteration, mini-batches of B = 256
+    (16 per epoch), E = 5 epochs, actor/critic learning rate 1e-4, γ = 0.95, λ = 0.95, and 2500 "max
+    training epochs" read as 2500 PPO iterations (total 2500 × 4096 env steps). The discriminator
+    learning rate (1e-5) and the termination reward (−1) of the same table belong to the AMP hook and
+    the environment (:func:`paper_amp_config`, :func:`paper_task_env_config`), not to PPO.
+    """
+    values = dict(num_envs=512, rollout_length=8, num_minibatches=16, update_epochs=5, learning_rate=1e-4,
+                  gamma=0.95, gae_lambda=0.95, total_env_steps=2500 * 512 * 8)
+    values.update(overrides)
+    return PPOConfig(**values)
+
+
+def paper_amp_config(**overrides: Any) -> AMPConfig:
+    """Table 4.1 (α_D = 1e-5, B = 256, 5 epochs × 16 minibatches = 80 steps) and AMP's network, penalty,
+    weights, buffer and running input normalisation (Peng et al. 2021)."""
+    values = dict(hidden=(1024, 512), activation="relu", loss="bce", gradient_penalty=10.0, learning_rate=1e-5,
+                  batch_size=256, disc_steps=80, buffer_size=100_000, replay_fraction=0.5, task_weight=0.5,
+                  style_weight=0.5, normalizer="running")
+    values.update(overrides)
+    return AMPConfig(**values)
+
+
+def paper_stride_config(frame_size: int, goal_size: int, action_size: int, **overrides: Any) -> StrideConfig:
+    """Alg. 4.1 / Table 4.1 sizes: h ∈ R^256, z_state, z_task ∈ R^128, d_c = 128, 16 codes per behaviour,
+    8 behaviour slots, union query. MLP widths, activation, β, EMA decay and the window length n + 1 are not
+    given in the thesis: the values here are ours (window 4 frames, decoder and critic 512-256, encoders and
+    composer one hidden layer of 256 / 128 / 128)."""
+    values = dict(frame_size=frame_size, goal_size=goal_size, action_size=action_size, window_frames=4,
+                  gru_width=256, state_hidden=(256,), state_latent=128, task_hidden=(128,), task_latent=128,
+                  codeword_dim=128, codes_per_behaviour=16, max_behaviours=8, composer_hidden=(128,),
+                  decoder_hidden=(512, 256), critic_hidden=(512, 256), query="union")
+    values.update(overrides)
+    return StrideConfig(**values)
+
+
+def paper_task_env_config(**overrides: Any) -> TaskEnvConfig:
+    """Table 4.1's termination reward r_min = -1 and reference-state init (AMP's practice, half of the
+    resets); the remaining numbers are AMP's (App. A) or ours, as documented per field."""
+    values = dict(termination_reward=-1.0, reference_init_prob=0.5, task="heading", resample_every=200)
+    values.update(overrides)
+    return TaskEnvConfig(**values)
+
+
 def cpu() -> CurriculumConfig:
+    """Run then Walk on the MJX humanoid, all three methods, balance criterion; minutes on 2 CPU cores."""
     return CurriculumConfig(
         behaviours=("Run", "Walk"),
         env="humanoid",
@@ -76,6 +128,7 @@ def cpu() -> CurriculumConfig:
 
 
 def paper() -> CurriculumConfig:
+    """The eight behaviours of §4.5.1 with Table 4.1 / Alg. 4.1 settings (a GPU run)."""
     return CurriculumConfig(
         behaviours=ORDER_1,
         env="humanoid",
@@ -87,9 +140,9 @@ def paper() -> CurriculumConfig:
         trace_steps=300,
         ppo=paper_ppo_config(episode_length=300, updates_per_chunk=25, distribution="clipped_gaussian",
                              policy_hidden=(512, 256), value_hidden=(512, 256), activation="elu"),
-        amp=AMPConfig.paper(),
-        stride=StrideConfig.paper(FRAME_SIZE, 3, 17),
-        task_env=TaskEnvConfig.paper(),
+        amp=paper_amp_config(),
+        stride=paper_stride_config(FRAME_SIZE, 3, 17),
+        task_env=paper_task_env_config(),
     )
 
 

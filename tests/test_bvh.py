@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from jaxprior.envs import humanoid as H
-from jaxprior.stride import bvh as B
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import bvh as B
+from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxprior.envs import humanoid as H
-from jaxprior.stride import amp_obs as A
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import amp_obs as A
+from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
 
 FRAMES_PER_CYCLE = 36  # even, so half a cycle is a whole number of frames

@@ -16,8 +16,8 @@ from jaxprior.core.config import ConfigError
 from jaxprior.core.ppo import PPOConfig, StepData, make_train
 from jaxprior.envs import humanoid as H
 from jaxprior.core.env import EnvState
-from jaxprior.stride import amp_obs
-from jaxprior.stride import motions as M
+from jaxprior.stride.motion import amp_obs
+from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
 from jaxprior.stride import task_env as T
 from jaxprior.stride.amp import AMPConfig, AMPHook

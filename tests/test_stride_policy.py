@@ -11,11 +11,11 @@ from jaxprior.core.config import ConfigError
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.env import EnvState
 from jaxprior.envs.toy import PointEnv
+from experiments.stride import paper_ppo_config, paper_stride_config
 from jaxprior.stride.policy import (
     StrideConfig,
     StridePolicy,
     codebook_from_params,
-    paper_ppo_config,
     set_code_enabled,
 )
 
@@ -78,7 +78,7 @@ def _brute_best(cb, z_code, allowed):
 
 
 def test_config_paper_preset_and_validation():
-    p = StrideConfig.paper(frame_size=10, goal_size=3, action_size=28)
+    p = paper_stride_config(frame_size=10, goal_size=3, action_size=28)
     assert (p.gru_width, p.state_latent, p.task_latent, p.codeword_dim) == (256, 128, 128, 128)
     assert (p.codes_per_behaviour, p.max_behaviours, p.query) == (16, 8, "union")
     assert p.observation_size == 4 * 10 + 3 and p.capacity == 128

@@ -32,7 +32,7 @@ Until the buffer holds data, all agent windows are fresh.  After the steps the r
 
 Choices and deviations (named; none of them is fixed by the thesis):
 
-* **BCE by default** (the issue asks for it; AMP itself uses the least-squares loss, available as
+* **BCE by default** (our choice; AMP itself uses the least-squares loss, available as
   ``loss='lsgan'``).  With BCE the reward ``-log(1 - D)`` is unbounded as ``D → 1``; we clip ``1 - D`` at
   ``min_prob`` (reward ≤ -log(min_prob) ≈ 9.2 for 1e-4), computed stably as ``min(softplus(l), -log
   min_prob)``.
@@ -50,7 +50,7 @@ Choices and deviations (named; none of them is fixed by the thesis):
   so the scale of each feature covers where the agent actually is; it is updated after each
   iteration's discriminator steps.
 * ``disc_steps`` per iteration: Table 4.1 gives B = 256 and E = 5 over H × N_env = 4096 transitions,
-  i.e. 5 × 16 = 80 minibatch steps per iteration; the ``paper`` preset runs 80 discriminator steps of
+  i.e. 5 × 16 = 80 minibatch steps per iteration; the ``paper`` preset (``experiments/stride.py``) runs 80 discriminator steps of
   B = 256 at the discriminator learning rate α_D = 1e-5 (Table 4.1).  Widths (1024, 512), ReLU,
   w_gp = 10, w_task = w_style = 0.5 and a 100k-window buffer are AMP's values (Peng et al. 2021).
 """
@@ -77,7 +77,7 @@ from jaxprior.stride.motion.amp_obs import ReferenceSampler
 
 @dataclasses.dataclass(frozen=True)
 class AMPConfig:
-    """Hyper-parameters of :class:`AMPHook` (defaults: CPU-sized; :meth:`paper` for Table 4.1 / AMP)."""
+    """Hyper-parameters of :class:`AMPHook` (defaults: CPU-sized; Table 4.1 / AMP values: :func:`experiments.stride.paper_amp_config`)."""
 
     hidden: tuple[int, ...] = field((256, 256), doc="Hidden widths of the discriminator MLP (AMP: 1024, 512).", low=1)
     activation: Literal["relu", "tanh", "swish", "elu"] = field("relu", doc="Hidden activation of D (AMP: ReLU).")
@@ -102,27 +102,6 @@ class AMPConfig:
         cfglib.validate(self)
         if not self.obs_key:
             raise cfglib.ConfigError("AMPConfig.obs_key: expected a non-empty info key, got ''")
-
-    @classmethod
-    def paper(cls, **overrides: Any) -> "AMPConfig":
-        """Table 4.1 (α_D = 1e-5, B = 256, 5 epochs × 16 minibatches = 80 steps) and AMP's network,
-        penalty, weights, buffer and running input normalisation (Peng et al. 2021)."""
-        values = dict(
-            hidden=(1024, 512),
-            activation="relu",
-            loss="bce",
-            gradient_penalty=10.0,
-            learning_rate=1e-5,
-            batch_size=256,
-            disc_steps=80,
-            buffer_size=100_000,
-            replay_fraction=0.5,
-            task_weight=0.5,
-            style_weight=0.5,
-            normalizer="running",
-        )
-        values.update(overrides)
-        return cls(**values)
 
 
 class Discriminator(nn.Module):

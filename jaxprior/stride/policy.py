@@ -104,7 +104,6 @@ __all__ = [
     "codebook_from_params",
     "codebook_to_params",
     "set_code_enabled",
-    "paper_ppo_config",
 ]
 
 _CODEBOOK_FLOAT_FIELDS = ("codes", "ema_count", "ema_sum")
@@ -120,7 +119,7 @@ _COPIED_ON_GROW = ("state", "task", "proj", "composer", "critic")
 
 @dataclasses.dataclass(frozen=True)
 class StrideConfig:
-    """Sizes and options of :class:`StridePolicy` (defaults: CPU-sized; :meth:`paper` for Alg. 4.1)."""
+    """Sizes and options of :class:`StridePolicy` (defaults: CPU-sized; Alg. 4.1 sizes: :func:`experiments.stride.paper_stride_config`)."""
 
     frame_size: int = field(doc="d_x: size of one proprioceptive frame X_t (Eq. 4.4).", low=1)
     goal_size: int = field(doc="d_g: size of the task goal g_t (Alg. 4.1 input).", low=1)
@@ -197,58 +196,6 @@ class StrideConfig:
     def capacity(self) -> int:
         """Codebook rows preallocated: ``codes_per_behaviour * max_behaviours``."""
         return self.codes_per_behaviour * self.max_behaviours
-
-    @classmethod
-    def paper(cls, frame_size: int, goal_size: int, action_size: int, **overrides: Any) -> "StrideConfig":
-        """Alg. 4.1 / Table 4.1 sizes: h ∈ R^256, z_state, z_task ∈ R^128, d_c = 128, 16 codes per
-        behaviour, 8 behaviour slots, union query. MLP widths, activation, β, EMA decay and the window
-        length n + 1 are not given in the thesis: the values here are ours (window 4 frames, decoder and
-        critic 512-256, encoders and composer one hidden layer of 256 / 128 / 128)."""
-        values = dict(
-            frame_size=frame_size,
-            goal_size=goal_size,
-            action_size=action_size,
-            window_frames=4,
-            gru_width=256,
-            state_hidden=(256,),
-            state_latent=128,
-            task_hidden=(128,),
-            task_latent=128,
-            codeword_dim=128,
-            codes_per_behaviour=16,
-            max_behaviours=8,
-            composer_hidden=(128,),
-            decoder_hidden=(512, 256),
-            critic_hidden=(512, 256),
-            query="union",
-        )
-        values.update(overrides)
-        return cls(**values)
-
-
-def paper_ppo_config(**overrides: Any):
-    """PPO hyper-parameters of Table 4.1 as a :class:`jaxprior.core.ppo.PPOConfig`.
-
-    H = 8 steps × N_env = 512 worlds = 4096 transitions per iteration, mini-batches of B = 256
-    (16 per epoch), E = 5 epochs, actor/critic learning rate 1e-4, γ = 0.95, λ = 0.95, and 2500 "max
-    training epochs" read as 2500 PPO iterations (total 2500 × 4096 env steps). The discriminator
-    learning rate (1e-5) and the termination reward (−1) of the same table belong to the AMP hook and
-    the environment, not to PPO.
-    """
-    from jaxprior.core.ppo import PPOConfig
-
-    values = dict(
-        num_envs=512,
-        rollout_length=8,
-        num_minibatches=16,
-        update_epochs=5,
-        learning_rate=1e-4,
-        gamma=0.95,
-        gae_lambda=0.95,
-        total_env_steps=2500 * 512 * 8,
-    )
-    values.update(overrides)
-    return PPOConfig(**values)
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -97,7 +97,7 @@ FRAME_SIZE = 244
 
 @dataclasses.dataclass(frozen=True)
 class TaskEnvConfig:
-    """Options of :class:`HumanoidTaskEnv` (defaults: the settings we train with; :meth:`paper` for Table 4.1)."""
+    """Options of :class:`HumanoidTaskEnv` (defaults: the settings we train with; Table 4.1 values: :func:`experiments.stride.paper_task_env_config`)."""
 
     task: Literal["heading", "location", "heading_aim", "location_aim"] = field(
         "heading", doc="Goal type g_t (module docstring): target heading+speed, target location, or either plus facing."
@@ -137,13 +137,6 @@ class TaskEnvConfig:
     def goal_size(self) -> int:
         return GOAL_SIZES[self.task]
 
-    @classmethod
-    def paper(cls, **overrides: Any) -> "TaskEnvConfig":
-        """Table 4.1's termination reward r_min = -1 and reference-state init (AMP's practice, half of the
-        resets); the remaining numbers are AMP's (App. A) or ours, as documented per field."""
-        values = dict(termination_reward=-1.0, reference_init_prob=0.5, task="heading", resample_every=200)
-        values.update(overrides)
-        return cls(**values)
 
 
 @struct.dataclass
