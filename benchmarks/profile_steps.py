@@ -40,13 +40,13 @@ def run_stride(args, out_dir: str) -> dict:
     from jaxprior.core.ppo import make_train
     from jaxprior.stride import curriculum as C
 
-    base = SH._preset(args.preset or ("paper" if jax.devices()[0].platform != "cpu" else "cpu"))
+    base = SH.preset(args.preset or ("paper" if jax.devices()[0].platform != "cpu" else "cpu"))
     ns = argparse.Namespace(num_envs=args.num_envs, unroll=base.ppo.rollout_length,
                             minibatches=base.ppo.num_minibatches, epochs=base.ppo.update_epochs,
                             hidden=list(base.ppo.policy_hidden), updates_per_chunk=args.updates,
                             episode_length=base.ppo.episode_length, behaviour=base.behaviours[0], updates=args.updates)
-    cfg = SH._bench_config(ns, base)
-    setup = C._Setup(cfg)
+    cfg = SH.bench_config(ns, base)
+    setup = C.CurriculumSetup(cfg)
     name = cfg.behaviours[0]
     out = {"num_envs": args.num_envs, "updates_per_call": args.updates,
            "env_steps_per_call": args.updates * cfg.ppo.num_envs * cfg.ppo.rollout_length}
@@ -59,7 +59,7 @@ def run_stride(args, out_dir: str) -> dict:
             ppo = make_train(setup.ppo_config, setup.env(name))
         state = jax.block_until_ready(jax.jit(ppo.init)(jax.random.PRNGKey(0)))
         t = time.perf_counter()
-        compiled = jax.jit(lambda s, ppo=ppo: ppo._scan_updates(s, args.updates)).lower(state).compile()
+        compiled = jax.jit(lambda s, ppo=ppo: ppo.chunk(s, args.updates)).lower(state).compile()
         compile_s = time.perf_counter() - t
         _log(f"stride/{trainer}: compiled in {compile_s:.1f} s")
 

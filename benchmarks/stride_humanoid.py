@@ -9,7 +9,7 @@ unroll, minibatching, epochs and MLP widths:
 * ``ours_amp``: :func:`jaxprior.core.ppo.make_train` on :class:`~jaxprior.stride.task_env.HumanoidTaskEnv`
   with the :class:`~jaxprior.stride.amp.AMPHook` (style reward and discriminator update inside the
   compiled iteration) and the STRIDE network of behaviour 1 (:class:`~jaxprior.stride.policy.StridePolicy`
-  ``(k=1)``) — the very PPO object ``curriculum._Setup.ppo("stride", 0, behaviour)`` builds for
+  ``(k=1)``) — the very PPO object ``CurriculumSetup.ppo("stride", 0, behaviour)`` builds for
   :func:`~jaxprior.stride.curriculum.run_curriculum`;
 * ``ours_amp_mlp`` (optional, ``--trainers``): the same with the MLP policy (the ``amp_scratch`` baseline);
 * ``ours_plain``: plain PPO (no hook, MLP policy of ``--hidden``) on the same task env, to isolate AMP's cost;
@@ -18,8 +18,8 @@ unroll, minibatching, epochs and MLP widths:
 
 Per trainer: compilation + first chunk (ours: the first ``updates_per_chunk`` iterations; Brax: its first
 training epoch), steady env-steps/s over the rest (compilation excluded; for Brax from its own
-``training/walltime`` over epochs 3.., because its second epoch call compiles again), wall-clock; then ``ours_amp / brax`` and ``ours_plain / brax`` (issue #5 item 10:
-target >= 1). The env-step budget is rounded so that every trainer takes exactly the same number of env
+``training/walltime`` over epochs 3.., because its second epoch call compiles again), wall-clock; then
+``ours_amp / brax`` and ``ours_plain / brax`` (target >= 1). The env-step budget is rounded so that every trainer takes exactly the same number of env
 steps in whole chunks (ours: one compiled chunk length only, no recompilation mid-run) and whole Brax
 training steps.
 
@@ -35,15 +35,15 @@ features of every state (forward kinematics by a tree walk) and its own reward a
 ``stride`` method, through :func:`run_curriculum` itself (checkpoints, metrics, success test and the
 final re-evaluation included) into a temporary directory. A probe first compiles the behaviour's PPO and
 times two chunks of it (compilation = first chunk − second chunk); the same compiled program is then
-reused by the run (``run_curriculum(..., _setup=setup)``, the private hand-over ``run_experiment`` uses).
+reused by the run (``run_curriculum(..., setup=setup)``, as ``run_experiment`` shares one setup).
 If the requested ``--max-updates`` would not fit in ``--time-limit`` seconds at the probed rate, the cap
 is lowered to what fits and the run is marked **censored**. Reported: wall-clock, updates done, whether
 and at which update the success threshold was reached, s/update, and the **projected** wall-clock of the
 preset's full cap (``max_updates`` per behaviour × the curriculum's behaviours, plus one compilation per
 behaviour, because STRIDE's ``k`` is static). Projections are labelled ``projected_*``; behaviours 2-8
 use a larger STRIDE network (k active slots), so the projection from behaviour 1 is a lower bound.
-For reference, the thesis trains one base behaviour in 1.4 h on an RTX 4070 with 512 IsaacGym worlds; the
-issue's target is <= 10 minutes on one H100.
+For reference, the thesis trains one base behaviour in 1.4 h on an RTX 4070 with 512 IsaacGym worlds; our
+target is <= 10 minutes on one H100.
 
 Brax 0.14.2 calls ``jax.device_put_replicated`` (removed in jax 0.10): restored by the same one-line shim
 as ``benchmarks/ppo_vs_brax.py``, for the baseline only.
@@ -84,7 +84,8 @@ def _on_gpu() -> bool:
     return jax.devices()[0].platform != "cpu"
 
 
-def _preset(name: str):
+def preset(name: str):
+    """The ``experiments/stride.py`` preset ``name`` (exits with a one-line message for an unknown name)."""
     from experiments.stride import PRESETS
 
     if name not in PRESETS:
@@ -111,7 +112,7 @@ def model_fingerprint(brax_env) -> dict:
 # ----------------------------------------------------------------------------------------------------
 
 
-def _bench_config(args, base):
+def bench_config(args, base):
     """The preset with the benchmark's PPO sizes (one behaviour; ``max_updates`` = the run's updates)."""
     from jaxprior.stride.motion import motions as M
 
@@ -250,7 +251,7 @@ def run_throughput(args) -> tuple[dict, dict]:
     from jaxprior.core.ppo import make_train
     from jaxprior.stride import curriculum as C
 
-    base = _preset(args.preset)
+    base = preset(args.preset)
     for name, default in (("num_envs", 4096 if _on_gpu() else 16), ("unroll", base.ppo.rollout_length),
                           ("minibatches", base.ppo.num_minibatches), ("epochs", base.ppo.update_epochs),
                           ("hidden", list(base.ppo.policy_hidden)), ("updates_per_chunk", base.ppo.updates_per_chunk),
@@ -276,8 +277,8 @@ def run_throughput(args) -> tuple[dict, dict]:
     env_steps = args.updates * batch
     _log(f"throughput: {args.updates} PPO updates x {batch} = {env_steps} env steps per trainer "
          f"(asked {args.steps}; rounded to whole chunks of {chunk} and {args.brax_evals - 1} Brax epochs)")
-    cfg = _bench_config(args, base)
-    setup = C._Setup(cfg)
+    cfg = bench_config(args, base)
+    setup = C.CurriculumSetup(cfg)
     name = cfg.behaviours[0]
     env = setup.env(name)
     figures: dict = {"behaviour": name, "trainers": trainers}
@@ -376,14 +377,14 @@ def run_base(args) -> tuple[dict, dict]:
     from jaxprior.stride import curriculum as C
     from jaxprior.stride.motion import motions as M
 
-    base = _preset(args.preset)
+    base = preset(args.preset)
     name = M.canonical_behaviour(args.behaviour or base.behaviours[0])
     seg = base.ppo.updates_per_chunk
     asked = args.max_updates or base.max_updates
     requested = math.ceil(asked / seg) * seg  # whole segments: run_ppo compiles one chunk length only
     cfg = dataclasses.replace(base, behaviours=(name,), max_updates=requested)
     t_start = time.perf_counter()
-    setup = C._Setup(cfg)
+    setup = C.CurriculumSetup(cfg)
     ppo = setup.ppo("stride", 0, name)
     _log(f"base: probe — compile {name}'s STRIDE PPO + AMP and time 2 chunks of {seg} updates "
          f"({cfg.batch_size} env steps per update, preset {args.preset})")
@@ -414,7 +415,7 @@ def run_base(args) -> tuple[dict, dict]:
         _log(f"base: run_curriculum(stride, [{name}], max_updates={cap}) in {tmp}")
         t = time.perf_counter()
         with _Watcher(pathlib.Path(tmp), cap, every=args.watch_every) as watch:
-            out = C.run_curriculum(run_cfg, tmp, "stride", show_progress=False, _setup=setup)
+            out = C.run_curriculum(run_cfg, tmp, "stride", show_progress=False, setup=setup)
         run_wall = time.perf_counter() - t
     res = out["behaviours"][0]
     upd = res["updates"]

@@ -35,6 +35,7 @@ import numpy as np
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.reporting import read_metrics
+from jaxprior.stride import analysis
 from jaxprior.stride import curriculum as C
 from jaxprior.stride.motion import motions as M
 
@@ -122,7 +123,7 @@ def _plot_curves(curves: dict, path: pathlib.Path, targets: Sequence[str], cfg: 
     if cfg is not None:
         lines = {"style": cfg.style_threshold, "task": cfg.task_threshold,
                  "episode_length": cfg.survival_threshold * cfg.ppo.episode_length}
-    fig = C._figure(4.2 * len(targets), 2.8 * len(keys))
+    fig = analysis.figure(4.2 * len(targets), 2.8 * len(keys), layout=None)
     for k, t in enumerate(targets):
         for row, key in enumerate(keys):
             ax = fig.add_subplot(len(keys), len(targets), row * len(targets) + k + 1)
@@ -161,7 +162,7 @@ def run_adaptation(
     # What the run started with, as JSON: finished behaviours are reloaded without a config check of their
     # own, so a resume must match it.
     record = json.loads(json.dumps({"curriculum": cfglib.to_dict(cfg), "base": base, "targets": list(targets)},
-                                   default=C._json_default))
+                                   default=C.json_default))
     started = out / "adaptation_config.json"
     if not resume and (started.exists() or (out / "base").exists() or any(out.glob("to_*"))):
         raise FileExistsError(f"{out} already holds an adaptation run; pass resume=True (--resume) or another out dir")
@@ -176,23 +177,23 @@ def run_adaptation(
     out.mkdir(parents=True, exist_ok=True)
     started.write_text(json.dumps(record, indent=1) + "\n")
     t0 = time.perf_counter()
-    setup = C._Setup(cfg)  # one set of envs / compiled PPOs for the base and every branch
+    setup = C.CurriculumSetup(cfg)  # one set of envs / compiled PPOs for the base and every branch
     base_cfg = dataclasses.replace(cfg, behaviours=(base,))
     base_res, tgt_res, curves, frozen = {}, {t: {} for t in targets}, {t: {} for t in targets}, {}
-    slug_b = f"01_{C._slug(base)}"
+    slug_b = C.behaviour_dir(0, base)
     for m in cfg.methods:
-        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, _setup=setup)
+        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup)
         base_res[m] = r["behaviours"][0]
         for t in targets:
-            branch = out / f"to_{C._slug(t)}"
+            branch = out / f"to_{C.behaviour_slug(t)}"
             _copy_base(out / "base" / m / slug_b, branch / m / slug_b)
-            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress, _setup=setup)
+            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress, setup=setup)
             tgt_res[t][m] = rb["behaviours"][1]
-            curves[t][m] = _curve(branch / m / f"02_{C._slug(t)}")
+            curves[t][m] = _curve(branch / m / C.behaviour_dir(1, t))
             if m == "stride":
                 frozen[t] = rb["behaviours"][1].get("frozen_check")
     rows = adaptation_table(base_res, tgt_res, base, targets, cfg.min_updates)
-    C._write_csv(out / "table42.csv", rows)
+    analysis.write_records_csv(out / "table42.csv", rows)
     _plot_curves(curves, out / "adaptation_curves.png", targets, cfg)
     summary = {
         "rows": rows,
@@ -206,7 +207,7 @@ def run_adaptation(
         "wall_s": time.perf_counter() - t0,
         "curriculum": cfglib.to_dict(cfg),
     }
-    (out / "table42.json").write_text(json.dumps(summary, indent=1, default=C._json_default) + "\n")
+    (out / "table42.json").write_text(json.dumps(summary, indent=1, default=C.json_default) + "\n")
     return summary
 
 

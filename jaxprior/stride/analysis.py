@@ -41,6 +41,7 @@ __all__ = [
     "write_matrix_csv",
     "write_records_csv",
     "write_usage_csv",
+    "figure",
     "plot_reuse_matrix",
     "plot_skill_trace",
     "plot_usage",
@@ -358,11 +359,13 @@ def write_usage_csv(
 # ----------------------------------------------------------------------------------------------------
 
 
-def _figure(width: float, height: float):
+def figure(width: float, height: float, *, layout: Optional[str] = "constrained"):
+    """A matplotlib ``Figure`` of ``width × height`` inches on its own Agg canvas (no pyplot state);
+    ``layout=None`` leaves the layout to the caller (e.g. ``fig.tight_layout()``)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(width, height), layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
@@ -400,7 +403,7 @@ def plot_reuse_matrix(
     cols = _labels(col_names, m.shape[1], "s", "plot_reuse_matrix columns")
     show_tree = cluster and m.shape[0] >= 2
     order = np.arange(m.shape[0])
-    fig = _figure(1.6 + 0.7 * m.shape[1] + (1.2 if show_tree else 0.0), 1.2 + 0.5 * m.shape[0])
+    fig = figure(1.6 + 0.7 * m.shape[1] + (1.2 if show_tree else 0.0), 1.2 + 0.5 * m.shape[0])
     if show_tree:
         _, link = cluster_rows(m)
         ax_tree, ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, max(2.0, 0.6 * m.shape[1])]})
@@ -451,7 +454,7 @@ def plot_skill_trace(
             raise ValueError(f"plot_skill_trace: weights must be (T={len(records)}, K), got {weights.shape}")
         n_slices = max(n_slices, weights.shape[1])
     colors = _palette(n_slices)
-    fig = _figure(10.0, 3.8 if weights is not None else 2.2)
+    fig = figure(10.0, 3.8 if weights is not None else 2.2)
     axes = fig.subplots(2 if weights is not None else 1, 1, sharex=True, squeeze=False)[:, 0]
     ax = axes[0]
     codes = sorted({(int(r["slice"]), int(r["code"])) for r in records})
@@ -493,7 +496,7 @@ def plot_usage(
     steps = np.asarray(usage["steps"])
     keep = np.flatnonzero(frac.sum(axis=0) > 0) if by == "code" else np.arange(frac.shape[1])
     labels = _labels(names, frac.shape[1], "code " if by == "code" else "slice ", "plot_usage")
-    fig = _figure(8.0, 3.5)
+    fig = figure(8.0, 3.5)
     ax = fig.subplots(1, 1)
     if keep.size:
         ax.stackplot(steps, frac[:, keep].T, labels=[labels[i] for i in keep], colors=_palette(int(keep.size)))

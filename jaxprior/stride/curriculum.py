@@ -1,8 +1,8 @@
 """STRIDE's continual curriculum and its two baselines (thesis ch. 4: Alg. 4.1, §4.4.2, §4.5-4.6, Fig. 4.5-4.6).
 
 :func:`run_curriculum` trains one method on a sequence of behaviours (§4.5.1), one PPO + AMP run per
-behaviour (Table 4.1 hyper-parameters in the ``paper`` preset), and records what Fig. 4.5, Fig. 4.6 and
-§4.6.3 report:
+behaviour (Table 4.1 hyper-parameters in the ``paper`` preset of ``experiments/stride.py``), and records
+what Fig. 4.5, Fig. 4.6 and §4.6.3 report:
 
 * ``stride``: :class:`~jaxprior.stride.policy.StridePolicy` ``(k)`` for behaviour ``k``; from the second
   behaviour on it starts from the previous behaviour's trained params after
@@ -12,12 +12,13 @@ behaviour (Table 4.1 hyper-parameters in the ``paper`` preset), and records what
 * ``finetune``: one continuous-latent (plain MLP) policy carried over from behaviour to behaviour and
   fine-tuned on each (the "no discrete skills" ablation; it shows forgetting).
 
-Per behaviour: a reference sampler from that behaviour's clip (:mod:`jaxprior.stride.motion.amp_obs`), PPO with
-:class:`~jaxprior.stride.amp.AMPHook`, trained until the success threshold or the cap, in segments of
-``ppo.updates_per_chunk`` iterations through :func:`jaxprior.core.driver.run_ppo` (its checkpoints,
-NaN guard, metrics and resume); then a policy checkpoint (``policy/``: params + observation normaliser,
-the one :mod:`jaxprior.stride.surgery` edits) and the discriminator (``disc/``), and a re-evaluation of
-every earlier behaviour (forgetting table). For ``stride`` the earlier slots (encoders, composer,
+Per behaviour: a reference sampler from that behaviour's clip (:mod:`jaxprior.stride.motion.amp_obs`),
+PPO with :class:`~jaxprior.stride.amp.AMPHook`, trained until the success threshold or the cap by one
+:func:`jaxprior.core.driver.run_ppo` run (its checkpoints, NaN guard, metrics and resume) whose ``stop``
+callback applies the success test after every segment of ``ppo.updates_per_chunk`` iterations; then a
+policy checkpoint (``policy/``: params + observation normaliser, the one :mod:`jaxprior.stride.surgery`
+edits) and the discriminator (``disc/``), and a re-evaluation of every earlier behaviour (forgetting
+table, :func:`jaxprior.core.rollout.policy_rollout`). For ``stride`` the earlier slots (encoders, composer,
 decoders D_j, critic) and codebook slices are compared leaf by leaf with their state when their own
 behaviour finished; the result is stored as ``frozen_check`` and must read ``ok``.
 
@@ -79,7 +80,8 @@ from jaxprior.core.checkpoint import Checkpointer
 from jaxprior.core.reporting import progress, read_metrics
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.driver import run_ppo
-from jaxprior.core.env import EnvState, vec_reset, vec_step
+from jaxprior.core.env import EnvState
+from jaxprior.core.rollout import policy_rollout
 from jaxprior.stride import analysis
 from jaxprior.stride.motion import motions as M
 from jaxprior.stride.amp import AMPConfig, AMPHook
@@ -101,6 +103,11 @@ __all__ = [
     "training_curves",
     "CURVE_KEYS",
     "POLICY_KIND",
+    "CurriculumSetup",
+    "behaviour_slug",
+    "behaviour_dir",
+    "json_default",
+    "speedup_table",
 ]
 
 #: §4.5.1, root Run (= :data:`jaxprior.stride.motion.motions.BEHAVIOURS`).
@@ -286,8 +293,15 @@ def success_step(rows: Sequence[dict], cfg: CurriculumConfig) -> Optional[int]:
     return None
 
 
-def _slug(name: str) -> str:
+def behaviour_slug(name: str) -> str:
+    """A behaviour name as a directory-name part: lower case, runs of other characters as ``_`` (``Crouch-Walk``
+    → ``crouch_walk``)."""
     return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+
+
+def behaviour_dir(index: int, name: str) -> str:
+    """The directory of behaviour ``index`` (0-based) of a method's run: ``<NN>_<slug>`` (``01_run``)."""
+    return f"{index + 1:02d}_{behaviour_slug(name)}"
 
 
 def _tree_equal(a, b) -> bool:
@@ -319,7 +333,8 @@ def frozen_check(params: dict, snapshots: Sequence[dict], config: StrideConfig) 
     return {"ok": not bad, "checked": checked, "mismatches": bad}
 
 
-def _json_default(x):
+def json_default(x):
+    """``json.dumps(..., default=json_default)``: numpy scalars and arrays as Python numbers and lists."""
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
     if isinstance(x, np.ndarray):
@@ -329,7 +344,7 @@ def _json_default(x):
 
 def _write_json(path: pathlib.Path, obj) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    tmp.write_text(json.dumps(obj, indent=2, default=json_default) + "\n")
     tmp.replace(path)
 
 
@@ -338,8 +353,18 @@ def _write_json(path: pathlib.Path, obj) -> None:
 # ----------------------------------------------------------------------------------------------------
 
 
-class _Setup:
-    """Envs, references, PPO objects and compiled evaluators shared by the methods of one experiment."""
+class CurriculumSetup:
+    """Envs, reference samplers, AMP hooks, compiled PPOs and evaluators shared by the methods of one experiment.
+
+    Building a PPO compiles it; one setup handed to several :func:`run_curriculum` calls (``setup=``) makes them
+    share every compiled program: :func:`run_experiment` uses one for all methods, and
+    :func:`jaxprior.stride.adaptation.run_adaptation` one for the base and every branch.
+
+    Attributes:
+      cfg: the :class:`CurriculumConfig` it was built for.
+      stride_config: ``cfg.stride`` with the frame/goal/action sizes and window of the env.
+      ppo_config: ``cfg.ppo`` with ``total_env_steps = max_updates × batch``.
+    """
 
     def __init__(self, cfg: CurriculumConfig):
         self.cfg = cfg
@@ -353,6 +378,7 @@ class _Setup:
         self.ppo_config = dataclasses.replace(cfg.ppo, total_env_steps=cfg.max_updates * cfg.batch_size)
 
     def env(self, behaviour: str):
+        """The env of ``behaviour`` (one shared env unless reference-state init needs the behaviour's clip)."""
         c = self.cfg
         if c.env == "toy":
             key = "toy"
@@ -368,6 +394,7 @@ class _Setup:
         return self._envs[key]
 
     def reference(self, behaviour: str) -> ReferenceSampler:
+        """The reference windows of ``behaviour``'s clip (cached)."""
         if behaviour not in self._refs:
             c = self.cfg
             if c.env == "toy":
@@ -384,9 +411,11 @@ class _Setup:
         return self._refs[behaviour]
 
     def hook(self, behaviour: str) -> AMPHook:
+        """A fresh AMP hook on ``behaviour``'s reference."""
         return AMPHook(self.reference(behaviour), self.cfg.amp)
 
     def ppo(self, method: str, index: int, behaviour: str):
+        """The PPO of ``method`` for behaviour ``index`` (0-based): STRIDE ``(index + 1)`` or the shared MLP."""
         env = self.env(behaviour)
         if method == "stride":
             key = ("stride", index, id(env))
@@ -399,32 +428,35 @@ class _Setup:
         return self._ppo[key]
 
     def init_state(self, ppo, key):
+        """``ppo.init(key)``, compiled once per PPO."""
         if id(ppo) not in self._init:
             self._init[id(ppo)] = jax.jit(ppo.init)
         return self._init[id(ppo)](key)
 
     def evaluate(self, ppo, network, env, params, stats, hook_state, key) -> tuple[dict, jax.Array]:
-        """Mean per-step task and style rewards of the deterministic policy, and the normalised obs seen."""
+        """Mean per-step task and style rewards of the deterministic policy over ``eval_steps`` steps of
+        ``eval_envs`` worlds (:func:`~jaxprior.core.rollout.policy_rollout`, auto-reset), and the
+        normalised observations it saw ``(eval_steps, eval_envs, obs)``."""
         c = self.cfg
         ck = (network if isinstance(network, StridePolicy) else id(network), id(env))
         fn = self._eval.get(ck)
         if fn is None:
             hook = AMPHook(hook_state.reference, c.amp)
-            n, steps, norm = c.eval_envs, c.eval_steps, self.ppo_config.normalize_obs
-            ep_len = self.ppo_config.episode_length
+            norm = self.ppo_config.normalize_obs
 
             def run(params, stats, hook_state, key):
-                k_env, k_run = jax.random.split(key)
-                worlds = vec_reset(env, k_env, n)
+                k_env, _ = jax.random.split(key)
+                seen = lambda obs: rl.normalize(stats, obs) if norm else obs  # noqa: E731
 
-                def body(worlds, _):
-                    obs = rl.normalize(stats, worlds.obs) if norm else worlds.obs
-                    out = network.apply(params, obs)
-                    worlds, so = vec_step(env, worlds, out.dist.postprocess(out.dist.mode()), episode_length=ep_len)
-                    style = hook.style_reward(hook_state, so.info[c.amp.obs_key])
-                    return worlds, (so.reward, style, obs)
+                def act(obs, _key):
+                    out = network.apply(params, seen(obs))
+                    return out.dist.postprocess(out.dist.mode())
 
-                _, (r, s, obs) = jax.lax.scan(body, worlds, None, length=steps)
+                def emit(obs, so):
+                    return so.reward, hook.style_reward(hook_state, so.info[c.amp.obs_key]), seen(obs)
+
+                r, s, obs = policy_rollout(act, env, k_env, num_envs=c.eval_envs, steps=c.eval_steps,
+                                           episode_length=self.ppo_config.episode_length, emit=emit)["emitted"]
                 return {"task": jnp.mean(r), "style": jnp.mean(s)}, obs
 
             fn = jax.jit(run)
@@ -433,7 +465,7 @@ class _Setup:
         return {k: float(v) for k, v in jax.device_get(out).items()}, obs
 
 
-def _policy_target(setup: _Setup, method: str, index: int, ppo):
+def _policy_target(setup: CurriculumSetup, method: str, index: int, ppo):
     obs_size = ppo.env.observation_size
     if method == "stride":
         net = StridePolicy(setup.stride_config, index + 1)
@@ -443,7 +475,7 @@ def _policy_target(setup: _Setup, method: str, index: int, ppo):
     return {"params": params, "obs_stats": jax.eval_shape(lambda: rl.running_stats_init((obs_size,)))}
 
 
-def _load_finished(setup: _Setup, method: str, index: int, behaviour: str, bdir: pathlib.Path):
+def _load_finished(setup: CurriculumSetup, method: str, index: int, behaviour: str, bdir: pathlib.Path):
     ppo = setup.ppo(method, index, behaviour)
     with Checkpointer(bdir / "policy", create=False) as ck:
         pol, _ = ck.restore(_policy_target(setup, method, index, ppo))
@@ -454,6 +486,201 @@ def _load_finished(setup: _Setup, method: str, index: int, behaviour: str, bdir:
     return pol, disc
 
 
+@dataclasses.dataclass
+class _Record:
+    """What one method's curriculum has produced so far (finished behaviours, in order)."""
+
+    method: str
+    results: list = dataclasses.field(default_factory=list)  # per-behaviour result dicts
+    forgetting: list = dataclasses.field(default_factory=list)  # forgetting-table rows
+    weights: list = dataclasses.field(default_factory=list)  # stride: composer weights of each final evaluation
+    traces: list = dataclasses.field(default_factory=list)  # stride: policy trace of the last behaviour
+    usage_steps: list = dataclasses.field(default_factory=list)  # stride: codebook usage snapshots (global step)
+    usage_rows: list = dataclasses.field(default_factory=list)
+    snapshots: list = dataclasses.field(default_factory=list)  # stride: params after each behaviour
+    finals: list = dataclasses.field(default_factory=list)  # per behaviour: {"params", "obs_stats", "disc"}
+    prev: Optional[dict] = None  # the last finished policy {"params", "obs_stats"}
+    updates: int = 0  # PPO iterations of the finished behaviours
+
+    def finish(self, res: dict, pol: dict, disc, usage: Optional[dict]) -> None:
+        self.results.append(res)
+        self.forgetting += res["forgetting"]
+        if usage is not None:
+            self.usage_steps += usage["steps"]
+            self.usage_rows += usage["usage"]
+        self.finals.append({**pol, "disc": disc})
+        self.prev = pol
+        self.updates += res["updates"]
+
+
+def _resume_finished(setup: CurriculumSetup, rec: _Record, index: int, name: str, bdir: pathlib.Path) -> None:
+    """Reload behaviour ``index``, finished in an earlier run, into ``rec``."""
+    res = json.loads((bdir / "result.json").read_text())
+    pol, disc = _load_finished(setup, rec.method, index, name, bdir)
+    usage = json.loads((bdir / "usage.json").read_text()) if (bdir / "usage.json").exists() else None
+    if rec.method == "stride":
+        rec.snapshots.append(pol["params"])
+        rec.weights.append(np.asarray(res["mean_weights"])[None])
+    rec.finish(res, pol, disc, usage)
+
+
+def _start_state(setup: CurriculumSetup, rec: _Record, index: int, name: str):
+    """The fresh train state of behaviour ``index``: PPO init and a new discriminator; for ``stride`` and
+    ``finetune`` the previous behaviour's params and normaliser (STRIDE grown by one slot, §4.4.2)."""
+    method, ppo, env = rec.method, setup.ppo(rec.method, index, name), setup.env(name)
+    key = jax.random.PRNGKey(setup.cfg.seed + 1000 * index)
+    state = setup.init_state(ppo, key)
+    k_hook, k_grow = jax.random.split(jax.random.fold_in(key, 7))
+    state = state.replace(hook_states=(setup.hook(name).init(k_hook, env),))
+    prev = rec.prev
+    if prev is not None and method in ("stride", "finetune"):
+        params = prev["params"]
+        if method == "stride":
+            obs = rl.normalize(prev["obs_stats"], state.worlds.obs)
+            params = StridePolicy(setup.stride_config, index).grow(params, k_grow, obs)
+        state = state.replace(params=params, obs_stats=prev["obs_stats"], opt_state=ppo.optimizer.init(params))
+    return state
+
+
+def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str, bdir: pathlib.Path, bar,
+                     config_dict: dict):
+    """Train behaviour ``index`` with one :func:`~jaxprior.core.driver.run_ppo` run until :func:`success_step`
+    finds the threshold or the cap, resuming from ``bdir/checkpoints`` when it holds one.
+
+    The driver's ``stop`` callback sees each chunk's rows: they are accumulated here for the success test,
+    and for ``stride`` the codebook usage is snapshotted per chunk (``usage_partial.json``).
+    Returns ``(state, iterations done, success iteration or None, usage snapshots)``.
+    """
+    cfg = setup.cfg
+    ckdir = bdir / "checkpoints"
+    resuming = ckdir.is_dir() and any(p.name.isdigit() for p in ckdir.iterdir())
+    rows: list[dict] = []
+    usage = {"steps": [], "usage": []}
+    start = 0
+    if resuming:
+        with Checkpointer(ckdir) as ck:
+            start = int(ck.latest_step() or 0)
+        bar.update(start)
+        if (bdir / "metrics.jsonl").exists():
+            rows = [r for r in read_metrics(bdir / "metrics.jsonl") if int(r["step"]) <= start]
+        if (bdir / "usage_partial.json").exists():
+            u = json.loads((bdir / "usage_partial.json").read_text())
+            kept = [k for k, s in enumerate(u["steps"]) if s <= rec.updates + start]
+            usage = {"steps": [u["steps"][k] for k in kept], "usage": [u["usage"][k] for k in kept]}
+
+    def stop(state, done: int, chunk_rows: list[dict]) -> bool:
+        first = done - len(chunk_rows) + 1
+        rows.extend({"step": first + k, **r} for k, r in enumerate(chunk_rows))
+        if rec.method == "stride":
+            usage["steps"].append(rec.updates + done)
+            usage["usage"].append(np.asarray(state.params["codebook"]["usage"]).tolist())
+            _write_json(bdir / "usage_partial.json", usage)
+        return success_step(rows, cfg) is not None
+
+    finished = resuming and (start >= cfg.max_updates or success_step(rows, cfg) is not None)
+    summary = run_ppo(
+        setup.ppo(rec.method, index, name), run_dir=bdir, seed=cfg.seed + 1000 * index,
+        config_dict={**config_dict, "behaviour": name, "index": index}, resume=resuming,
+        keep_checkpoints=cfg.keep_checkpoints, show_progress=False, evaluate=False,
+        stop_after_updates=start if finished else cfg.max_updates,
+        initial_state=None if resuming else _start_state(setup, rec, index, name), bar=bar, stop=stop,
+    )
+    return summary["state"], summary["updates"], success_step(rows, cfg), usage
+
+
+def _save_policy(setup: CurriculumSetup, rec: _Record, index: int, names: Sequence[str], bdir: pathlib.Path,
+                 state, done: int) -> tuple[dict, object]:
+    """Write the finished behaviour's ``policy/`` (params + observation normaliser) and ``disc/`` checkpoints
+    (once); returns ``(policy, discriminator state)``."""
+    cfg, method = setup.cfg, rec.method
+    pol = {"params": state.params, "obs_stats": state.obs_stats}
+    disc = state.hook_states[0]
+    meta = {
+        "kind": POLICY_KIND if method == "stride" else f"jaxprior-{method}-policy/1",
+        "method": method,
+        "behaviour": index + 1,
+        "behaviours": list(names[: index + 1]),
+        "env": cfg.env,
+        "curriculum": cfglib.to_dict(cfg),
+    }
+    if method == "stride":
+        meta["stride"] = cfglib.to_dict(setup.stride_config)
+    for sub, tree in (("policy", pol), ("disc", disc)):
+        with Checkpointer(bdir / sub, max_to_keep=1) as ck:
+            if ck.latest_step() is None:
+                ck.save(done, tree, metadata=meta)
+    return pol, disc
+
+
+def _forgetting_rows(setup: CurriculumSetup, rec: _Record, index: int, names: Sequence[str], state,
+                     finals: Sequence[dict]) -> tuple[list[dict], dict, Optional[dict]]:
+    """Re-evaluate behaviours ``0 .. index`` with the policy as it is now (forgetting table); ``finals`` holds
+    every finished behaviour's policy and discriminator, this one's last. Returns ``(rows, this behaviour's
+    evaluation, its STRIDE policy trace or None)``."""
+    cfg, method = setup.cfg, rec.method
+    rows, final_eval, trace_info = [], None, None
+    ppo = setup.ppo(method, index, names[index])
+    for j in range(index + 1):
+        nj = names[j]
+        if method == "stride":
+            net = StridePolicy(setup.stride_config, j + 1)
+            params_j, stats_j = state.params, finals[j]["obs_stats"]
+        elif method == "finetune":
+            net, params_j, stats_j = ppo.network, state.params, state.obs_stats
+        else:
+            net, params_j, stats_j = ppo.network, finals[j]["params"], finals[j]["obs_stats"]
+        ev, obs = setup.evaluate(ppo, net, setup.env(nj), params_j, stats_j, finals[j]["disc"],
+                                 jax.random.PRNGKey(cfg.seed + 77 + j))
+        rows.append({"method": method, "after": names[index], "after_index": index + 1, "behaviour": nj,
+                     "behaviour_index": j + 1, "style": ev["style"], "task": ev["task"]})
+        if j == index:
+            final_eval = ev
+            if method == "stride":
+                trace_info = net.policy_trace(params_j, obs)
+    return rows, final_eval, trace_info
+
+
+def _result(setup: CurriculumSetup, rec: _Record, index: int, name: str, state, done: int,
+            reached: Optional[int], wall_s: float, forgetting: list, final_eval: dict, trace_info) -> dict:
+    """The ``result.json`` of a finished behaviour (for ``stride`` also the codebook, frozen-slot check and
+    mean composer weights; the STRIDE snapshot and weights are appended to ``rec``)."""
+    cfg = setup.cfg
+    res = {
+        "method": rec.method,
+        "behaviour": name,
+        "index": index + 1,
+        "epochs_to_threshold": int(reached) if reached is not None else cfg.max_updates,
+        "reached": reached is not None,
+        "updates": done,
+        "env_steps": done * cfg.batch_size,
+        "wall_s": wall_s,
+        "final_style": final_eval["style"],
+        "final_task": final_eval["task"],
+        "forgetting": forgetting,
+    }
+    if rec.method == "stride":
+        sc = setup.stride_config
+        cb = codebook_from_params(state.params["codebook"], sc)
+        weights = np.asarray(trace_info["weights"])
+        res["active_slices"] = int(cb.num_slices)
+        res["active_codes"] = int(np.sum(np.asarray(cb.slice_id) >= 0))
+        res["frozen_check"] = frozen_check(state.params, rec.snapshots, sc)
+        res["mean_weights"] = weights.reshape(-1, sc.max_behaviours).mean(0).tolist()
+        rec.snapshots.append(state.params)
+        rec.weights.append(weights)
+    return res
+
+
+def _method_root(out_dir, method: str, resume: bool) -> pathlib.Path:
+    if method not in METHODS:
+        raise ValueError(f"run_curriculum: method must be one of {METHODS}, got {method!r}")
+    root = pathlib.Path(out_dir) / method
+    if root.exists() and any(root.iterdir()) and not resume:
+        raise FileExistsError(f"{root} already holds a curriculum run; pass resume=True (--resume) or another out dir")
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
 def run_curriculum(
     cfg: CurriculumConfig,
     out_dir,
@@ -461,217 +688,62 @@ def run_curriculum(
     *,
     resume: bool = False,
     show_progress: bool = True,
-    _setup: Optional[_Setup] = None,
+    setup: Optional[CurriculumSetup] = None,
 ) -> dict:
     """Train ``method`` on ``cfg.behaviours`` in order; outputs under ``out_dir/<method>/``.
 
-    Layout: ``<NN>_<behaviour>/`` holds run_ppo's ``metrics.jsonl``, ``checkpoints/``, the final
-    ``policy/`` (params + obs normaliser; metadata ``kind = POLICY_KIND``, the StrideConfig, behaviour
-    names) and ``disc/`` checkpoints, ``usage.json`` (codebook usage snapshots, stride) and
+    Layout: ``<NN>_<behaviour>/`` (:func:`behaviour_dir`) holds run_ppo's ``metrics.jsonl``, ``checkpoints/``,
+    the final ``policy/`` (params + obs normaliser; metadata ``kind = POLICY_KIND``, the StrideConfig,
+    behaviour names) and ``disc/`` checkpoints, ``usage.json`` (codebook usage snapshots, stride) and
     ``result.json`` (written last: the behaviour is finished). ``results.json`` sums up the method.
 
     ``resume=True`` continues after the last finished behaviour and inside an unfinished one from its
-    newest checkpoint; without it an ``out_dir/<method>`` holding results is refused.
+    newest checkpoint; without it an ``out_dir/<method>`` holding results is refused. ``setup`` shares the
+    envs and compiled programs of an earlier call (:class:`CurriculumSetup` of the same ``cfg`` sizes).
 
     Returns ``{"method", "behaviours": [per-behaviour result], "forgetting": [rows], "weights": [...],
-    "traces": [...], "usage": {...}}`` (weights/traces/usage for stride only).
+    "traces": [...], "usage": {...}, "final_params"}`` (weights/traces/usage/final_params for stride only).
     """
-    if method not in METHODS:
-        raise ValueError(f"run_curriculum: method must be one of {METHODS}, got {method!r}")
-    setup = _setup or _Setup(cfg)
-    root = pathlib.Path(out_dir) / method
-    if root.exists() and any(root.iterdir()) and not resume:
-        raise FileExistsError(f"{root} already holds a curriculum run; pass resume=True (--resume) or another out dir")
-    root.mkdir(parents=True, exist_ok=True)
+    root = _method_root(out_dir, method, resume)
+    setup = setup or CurriculumSetup(cfg)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
-    cd = {"curriculum": cfglib.to_dict(cfg), "method": method}
-    results, forgetting, weights, traces = [], [], [], []
-    usage_steps, usage_rows = [], []
-    snapshots: list[dict] = []  # stride: params after each behaviour
-    finals: list[dict] = []  # per behaviour: {"params", "obs_stats", "disc"}
-    prev = None
-    global_updates = 0
+    config_dict = {"curriculum": cfglib.to_dict(cfg), "method": method}
+    rec = _Record(method)
     bar = progress(len(names) * cfg.max_updates, desc=f"{method}", unit="update", disable=None if show_progress else True)
     try:
         for i, name in enumerate(names):
-            bdir = root / f"{i + 1:02d}_{_slug(name)}"
-            env = setup.env(name)
-            ppo = setup.ppo(method, i, name)
-            hook = setup.hook(name)
-            seed = cfg.seed + 1000 * i
+            bdir = root / behaviour_dir(i, name)
             if (bdir / "result.json").exists():  # finished earlier: reload and move on
-                res = json.loads((bdir / "result.json").read_text())
-                pol, disc = _load_finished(setup, method, i, name, bdir)
-                if (bdir / "usage.json").exists():
-                    u = json.loads((bdir / "usage.json").read_text())
-                    usage_steps += u["steps"]
-                    usage_rows += u["usage"]
-                results.append(res)
-                forgetting += res["forgetting"]
-                if method == "stride":
-                    snapshots.append(pol["params"])
-                    weights.append(np.asarray(res["mean_weights"])[None])
-                finals.append({**pol, "disc": disc})
-                prev = pol
-                global_updates += res["updates"]
+                _resume_finished(setup, rec, i, name, bdir)
                 bar.update(cfg.max_updates)
                 continue
-
             t0 = time.perf_counter()
-            ckdir = bdir / "checkpoints"
-            has_ckpt = ckdir.is_dir() and any(p.name.isdigit() for p in ckdir.iterdir())
-            initial = None
-            if not has_ckpt:
-                key = jax.random.PRNGKey(seed)
-                state = setup.init_state(ppo, key)
-                k_hook, k_grow = jax.random.split(jax.random.fold_in(key, 7))
-                state = state.replace(hook_states=(hook.init(k_hook, env),))
-                if prev is not None and method in ("stride", "finetune"):
-                    params = prev["params"]
-                    if method == "stride":
-                        obs = rl.normalize(prev["obs_stats"], state.worlds.obs)
-                        params = StridePolicy(setup.stride_config, i).grow(params, k_grow, obs)
-                    state = state.replace(params=params, obs_stats=prev["obs_stats"],
-                                          opt_state=ppo.optimizer.init(params))
-                initial = state
-            done = 0
-            if has_ckpt:
-                with Checkpointer(ckdir) as ck:
-                    done = int(ck.latest_step() or 0)
-                bar.update(done)
-            reached = None
-            u_steps, u_rows = [], []
-            if (bdir / "usage_partial.json").exists() and has_ckpt:
-                u = json.loads((bdir / "usage_partial.json").read_text())
-                u_steps, u_rows = u["steps"], u["usage"]
-            seg = ppo.config.updates_per_chunk
-            while True:
-                summary = run_ppo(
-                    ppo, run_dir=bdir, seed=seed, config_dict={**cd, "behaviour": name, "index": i},
-                    resume=has_ckpt, keep_checkpoints=cfg.keep_checkpoints, show_progress=False, evaluate=False,
-                    stop_after_updates=done + seg, initial_state=None if has_ckpt else initial,
-                )
-                has_ckpt = True
-                step_now = summary["updates"]
-                bar.update(step_now - done)
-                done = step_now
-                state = summary["state"]
-                if method == "stride":
-                    u_steps.append(global_updates + done)
-                    u_rows.append(np.asarray(state.params["codebook"]["usage"]).tolist())
-                    _write_json(bdir / "usage_partial.json", {"steps": u_steps, "usage": u_rows})
-                rows = read_metrics(bdir / "metrics.jsonl")
-                reached = success_step(rows, cfg)
-                last = rows[-1] if rows else {}
-                bar.set_postfix_str(
-                    f"{name} style={last.get('amp/style_reward', float('nan')):.3f} "
-                    f"task={last.get('amp/task_reward', float('nan')):.3f}"
-                )
-                if reached is not None or done >= cfg.max_updates:
-                    break
+            state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict)
             bar.update(cfg.max_updates - done)
-            pol = {"params": state.params, "obs_stats": state.obs_stats}
-            disc = state.hook_states[0]
-            meta = {
-                "kind": POLICY_KIND if method == "stride" else f"jaxprior-{method}-policy/1",
-                "method": method,
-                "behaviour": i + 1,
-                "behaviours": names[: i + 1],
-                "env": cfg.env,
-                "curriculum": cfglib.to_dict(cfg),
-            }
+            pol, disc = _save_policy(setup, rec, i, names, bdir, state, done)
+            finals = rec.finals + [{**pol, "disc": disc}]
+            rows_f, final_eval, trace_info = _forgetting_rows(setup, rec, i, names, state, finals)
+            res = _result(setup, rec, i, name, state, done, reached, time.perf_counter() - t0, rows_f, final_eval,
+                          trace_info)
             if method == "stride":
-                meta["stride"] = cfglib.to_dict(setup.stride_config)
-            for sub, tree in (("policy", pol), ("disc", disc)):
-                with Checkpointer(bdir / sub, max_to_keep=1) as ck:
-                    if ck.latest_step() is None:
-                        ck.save(done, tree, metadata=meta)
-            finals.append({**pol, "disc": disc})
-
-            # Re-evaluate every behaviour so far with the policy as it is now (forgetting table).
-            rows_f, trace_info = [], None
-            for j in range(i + 1):
-                nj = names[j]
-                if method == "stride":
-                    net = StridePolicy(setup.stride_config, j + 1)
-                    params_j, stats_j = state.params, finals[j]["obs_stats"]
-                elif method == "finetune":
-                    net, params_j, stats_j = ppo.network, state.params, state.obs_stats
-                else:
-                    net, params_j, stats_j = ppo.network, finals[j]["params"], finals[j]["obs_stats"]
-                ev, obs = setup.evaluate(ppo, net, setup.env(nj), params_j, stats_j, finals[j]["disc"],
-                                         jax.random.PRNGKey(cfg.seed + 77 + j))
-                rows_f.append({"method": method, "after": name, "after_index": i + 1, "behaviour": nj,
-                               "behaviour_index": j + 1, "style": ev["style"], "task": ev["task"]})
-                if j == i:
-                    final_eval = ev
-                    if method == "stride":
-                        trace_info = net.policy_trace(params_j, obs)
-            res = {
-                "method": method,
-                "behaviour": name,
-                "index": i + 1,
-                "epochs_to_threshold": int(reached) if reached is not None else cfg.max_updates,
-                "reached": reached is not None,
-                "updates": done,
-                "env_steps": done * cfg.batch_size,
-                "wall_s": time.perf_counter() - t0,
-                "final_style": final_eval["style"],
-                "final_task": final_eval["task"],
-                "forgetting": rows_f,
-            }
-            if method == "stride":
-                cb = codebook_from_params(state.params["codebook"], setup.stride_config)
-                res["active_slices"] = int(cb.num_slices)
-                res["active_codes"] = int(np.sum(np.asarray(cb.slice_id) >= 0))
-                res["frozen_check"] = frozen_check(state.params, snapshots, setup.stride_config)
-                res["mean_weights"] = np.asarray(trace_info["weights"]).reshape(-1, setup.stride_config.max_behaviours).mean(0).tolist()
-                snapshots.append(state.params)
-                weights.append(np.asarray(trace_info["weights"]))
-                _write_json(bdir / "usage.json", {"steps": u_steps, "usage": u_rows})
-                usage_steps += u_steps
-                usage_rows += u_rows
+                _write_json(bdir / "usage.json", usage)
             _write_json(bdir / "result.json", res)
-            results.append(res)
-            forgetting += rows_f
-            prev = pol
-            global_updates += done
+            rec.finish(res, pol, disc, usage if method == "stride" else None)
             if method == "stride" and i == len(names) - 1:
-                traces.append({"behaviour": name, "trace": jax.device_get(trace_info)})
+                rec.traces.append({"behaviour": name, "trace": jax.device_get(trace_info)})
     finally:
         bar.close()
-    out = {"method": method, "behaviours": results, "forgetting": forgetting}
+    _write_json(root / "results.json", {"method": method, "behaviours": rec.results})
+    out = {"method": method, "behaviours": rec.results, "forgetting": rec.forgetting}
     if method == "stride":
-        out["weights"] = weights
-        out["traces"] = traces
-        out["usage"] = {"steps": usage_steps, "usage": usage_rows}
-        out["final_params"] = snapshots[-1] if snapshots else None
-    _write_json(root / "results.json", {"method": method, "behaviours": results})
+        out.update(weights=rec.weights, traces=rec.traces, usage={"steps": rec.usage_steps, "usage": rec.usage_rows},
+                   final_params=rec.snapshots[-1] if rec.snapshots else None)
     return out
 
 
 # ----------------------------------------------------------------------------------------------------
 # The whole experiment: methods, speed-up (Fig. 4.5), forgetting table, analyses (Fig. 4.6, §4.6.3)
 # ----------------------------------------------------------------------------------------------------
-
-
-def _figure(w, h):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w, h))
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _write_csv(path: pathlib.Path, rows: Sequence[dict]) -> None:
-    import csv
-
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
 
 
 def speedup_table(results: dict, names: Sequence[str]) -> list[dict]:
@@ -709,7 +781,7 @@ def training_curves(cfg: CurriculumConfig, out_dir) -> list[dict]:
     rows, series = [], {}
     for m in cfg.methods:
         for i, n in enumerate(names):
-            path = out / m / f"{i + 1:02d}_{_slug(n)}" / "metrics.jsonl"
+            path = out / m / behaviour_dir(i, n) / "metrics.jsonl"
             if not path.exists():
                 continue
             for r in read_metrics(path):
@@ -718,10 +790,10 @@ def training_curves(cfg: CurriculumConfig, out_dir) -> list[dict]:
                 series.setdefault((m, n), []).append(rows[-1])
     if not rows:
         raise FileNotFoundError(f"training_curves: no <method>/<NN>_<behaviour>/metrics.jsonl under {out}")
-    _write_csv(out / "curves.csv", rows)
+    analysis.write_records_csv(out / "curves.csv", rows)
     lines = {"amp/style_reward": cfg.style_threshold, "amp/task_reward": cfg.task_threshold,
              "episode_length": cfg.survival_threshold * cfg.ppo.episode_length}
-    fig = _figure(3.6 * len(CURVE_KEYS), 2.6 * len(names))
+    fig = analysis.figure(3.6 * len(CURVE_KEYS), 2.6 * len(names), layout=None)
     for bi, n in enumerate(names):
         for ki, k in enumerate(CURVE_KEYS):
             ax = fig.add_subplot(len(names), len(CURVE_KEYS), bi * len(CURVE_KEYS) + ki + 1)
@@ -755,17 +827,17 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    setup = _Setup(cfg)
+    setup = CurriculumSetup(cfg)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     t0 = time.perf_counter()
     results = {}
     for m in cfg.methods:
-        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, _setup=setup)
+        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, setup=setup)
     summary: dict = {"behaviours": names, "methods": list(cfg.methods)}
     sp = speedup_table(results, names)
-    _write_csv(out / "speedup.csv", sp)
+    analysis.write_records_csv(out / "speedup.csv", sp)
     summary["speedup"] = sp
-    fig = _figure(max(4, 1.2 * len(names)), 3.5)
+    fig = analysis.figure(max(4, 1.2 * len(names)), 3.5, layout=None)
     ax = fig.add_subplot(1, 1, 1)
     others = [m for m in results if m != "stride"]
     width = 0.8 / max(1, len(others))
@@ -783,8 +855,8 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
     fig.savefig(out / "speedup.png", dpi=120)
 
     forg = [r for m in results for r in results[m]["forgetting"]]
-    _write_csv(out / "forgetting.csv", forg)
-    fig = _figure(4.0 * len(results), 3.2)
+    analysis.write_records_csv(out / "forgetting.csv", forg)
+    fig = analysis.figure(4.0 * len(results), 3.2, layout=None)
     for k, m in enumerate(results):
         ax = fig.add_subplot(1, len(results), k + 1)
         for j, n in enumerate(names):
