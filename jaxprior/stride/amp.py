@@ -2,8 +2,8 @@
 
 STRIDE's style reward "follow[s] the process outlined in Xu et al. (2023a) to train the discriminator and
 compute the reward" (§4.4.1.3), which is AMP's: a discriminator ``D`` scores short windows of consecutive
-character states (:mod:`jaxprior.stride.amp_obs`, ``amp_frames * 62`` features), real ones from reference
-clips (:class:`~jaxprior.stride.amp_obs.ReferenceSampler`) and fake ones from the policy; the policy is
+character states (:mod:`jaxprior.stride.motion.amp_obs`, ``amp_frames * 62`` features), real ones from reference
+clips (:class:`~jaxprior.stride.motion.amp_obs.ReferenceSampler`) and fake ones from the policy; the policy is
 rewarded for windows that ``D`` takes for real.
 
 Objective (``l(x)`` = the MLP's logit, ``D(x) = sigmoid(l(x))``, inputs normalised, see below)::
@@ -32,7 +32,7 @@ Until the buffer holds data, all agent windows are fresh.  After the steps the r
 
 Choices and deviations (named; none of them is fixed by the thesis):
 
-* **BCE by default** (the issue asks for it; AMP itself uses the least-squares loss, available as
+* **BCE by default** (our choice; AMP itself uses the least-squares loss, available as
   ``loss='lsgan'``).  With BCE the reward ``-log(1 - D)`` is unbounded as ``D → 1``; we clip ``1 - D`` at
   ``min_prob`` (reward ≤ -log(min_prob) ≈ 9.2 for 1e-4), computed stably as ``min(softplus(l), -log
   min_prob)``.
@@ -50,7 +50,7 @@ Choices and deviations (named; none of them is fixed by the thesis):
   so the scale of each feature covers where the agent actually is; it is updated after each
   iteration's discriminator steps.
 * ``disc_steps`` per iteration: Table 4.1 gives B = 256 and E = 5 over H × N_env = 4096 transitions,
-  i.e. 5 × 16 = 80 minibatch steps per iteration; the ``paper`` preset runs 80 discriminator steps of
+  i.e. 5 × 16 = 80 minibatch steps per iteration; the ``paper`` preset (``experiments/stride.py``) runs 80 discriminator steps of
   B = 256 at the discriminator learning rate α_D = 1e-5 (Table 4.1).  Widths (1024, 512), ReLU,
   w_gp = 10, w_task = w_style = 0.5 and a 100k-window buffer are AMP's values (Peng et al. 2021).
 """
@@ -72,12 +72,12 @@ from jaxprior.core.config import field
 from jaxprior.core import rl
 from jaxprior.core.networks import ACTIVATIONS
 from jaxprior.core.ppo import Hook, StepData
-from jaxprior.stride.amp_obs import ReferenceSampler
+from jaxprior.stride.motion.amp_obs import ReferenceSampler
 
 
 @dataclasses.dataclass(frozen=True)
 class AMPConfig:
-    """Hyper-parameters of :class:`AMPHook` (defaults: CPU-sized; :meth:`paper` for Table 4.1 / AMP)."""
+    """Hyper-parameters of :class:`AMPHook` (defaults: CPU-sized; Table 4.1 / AMP values: :func:`experiments.stride.paper_amp_config`)."""
 
     hidden: tuple[int, ...] = field((256, 256), doc="Hidden widths of the discriminator MLP (AMP: 1024, 512).", low=1)
     activation: Literal["relu", "tanh", "swish", "elu"] = field("relu", doc="Hidden activation of D (AMP: ReLU).")
@@ -102,27 +102,6 @@ class AMPConfig:
         cfglib.validate(self)
         if not self.obs_key:
             raise cfglib.ConfigError("AMPConfig.obs_key: expected a non-empty info key, got ''")
-
-    @classmethod
-    def paper(cls, **overrides: Any) -> "AMPConfig":
-        """Table 4.1 (α_D = 1e-5, B = 256, 5 epochs × 16 minibatches = 80 steps) and AMP's network,
-        penalty, weights, buffer and running input normalisation (Peng et al. 2021)."""
-        values = dict(
-            hidden=(1024, 512),
-            activation="relu",
-            loss="bce",
-            gradient_penalty=10.0,
-            learning_rate=1e-5,
-            batch_size=256,
-            disc_steps=80,
-            buffer_size=100_000,
-            replay_fraction=0.5,
-            task_weight=0.5,
-            style_weight=0.5,
-            normalizer="running",
-        )
-        values.update(overrides)
-        return cls(**values)
 
 
 class Discriminator(nn.Module):
@@ -173,7 +152,7 @@ class AMPHook(Hook):
     """AMP style reward and discriminator learner inside the compiled PPO loop.
 
     Args:
-      reference: an :class:`~jaxprior.stride.amp_obs.ReferenceSampler` of reference windows (e.g.
+      reference: an :class:`~jaxprior.stride.motion.amp_obs.ReferenceSampler` of reference windows (e.g.
         ``amp_obs.reference_sampler(motions.library(2.0, H.CONTROL_FPS), n=2)``).
       config: an :class:`AMPConfig`.
     """
