@@ -1,4 +1,4 @@
-"""The command line: pending chapters fail in one line, bad config input is rejected clearly, a run works."""
+"""The command line: every command lists its verbs, bad config input is rejected in one line, a run works."""
 
 import json
 import subprocess
@@ -35,9 +35,7 @@ def test_unknown_key_and_bad_value_are_rejected(capsys):
 
 
 def test_help_config_lists_documented_keys(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["ppo", "train", "--help-config"])
-    assert e.value.code == 0
+    assert main(["ppo", "train", "--help-config"]) == 0
     out = capsys.readouterr().out
     assert "ppo.learning_rate" in out and "Adam step size" in out
 
@@ -85,6 +83,22 @@ def test_dart_random_baseline_is_wired(capsys):
     assert result["game"] == "Pong" and result["episodes"] == 1 and len(result["returns"]) == 1
     assert result["mean_return"] == result["returns"][0] <= 0
     assert main(["dart", "random-baseline", "--game", "Pongg", "--episodes", "1"]) == 2
+
+
+@pytest.mark.parametrize("command", ["ppo", "reward", "dart", "stride"])
+def test_chapter_help_lists_every_verb_with_one_line(command, capsys):
+    import importlib
+
+    from jaxprior.cli import CHAPTERS
+
+    assert main([command, "--help"]) == 0
+    out = capsys.readouterr().out
+    verbs = importlib.import_module(CHAPTERS[command][0]).VERBS
+    assert "presets" in verbs
+    for verb, text in verbs.items():
+        assert f"{verb} " in out and text[:40] in " ".join(out.split()), (verb, out)
+    assert main([command, "presets"]) == 0
+    assert "cpu" in capsys.readouterr().out
 
 
 def test_reward_verbs(capsys):
