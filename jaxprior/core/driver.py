@@ -224,6 +224,7 @@ def run_ppo(
     bar: Any = None,
     desc: str = "ppo",
     stop: Optional[Callable[[Any, int, list[dict]], bool]] = None,
+    postfix: Sequence[str] = ("episode_return", "policy_loss", "value_loss"),
 ) -> dict:
     """Train ``ppo`` (a :class:`~jaxprior.core.ppo.PPO`) to ``config.num_updates`` iterations with :func:`drive`.
 
@@ -238,6 +239,7 @@ def run_ppo(
         which restores the checkpoint); e.g. a fresh state whose hook state was edited.
       bar: an outer progress bar to move instead of a bar of this run's own (labelled ``desc``).
       stop: handed to :func:`drive` (e.g. a success criterion); the run then ends early, unevaluated.
+      postfix: the metrics the progress bar shows.
 
     Returns a summary dict (updates, env steps, wall-clock, steps/s, last metrics, evaluation, ``state``).
     """
@@ -282,7 +284,7 @@ def run_ppo(
         try:
             result = drive(state, advance=ppo.chunk, done=done, total=total, chunk=c.updates_per_chunk,
                            checkpointer=ckpt, save=save, logger=logger, rows=rows, checkpoint_every=checkpoint_every,
-                           bar=bar, postfix=("episode_return", "policy_loss", "value_loss"), what="PPO update",
+                           bar=bar, postfix=postfix, what="PPO update",
                            stop=stop, restart_eta=own_bar)
         finally:
             if own_bar:

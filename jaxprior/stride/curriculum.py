@@ -584,6 +584,7 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
         keep_checkpoints=cfg.keep_checkpoints, show_progress=False, evaluate=False,
         stop_after_updates=start if finished else cfg.max_updates,
         initial_state=None if resuming else _start_state(setup, rec, index, name), bar=bar, stop=stop,
+        postfix=("amp/style_reward", "amp/task_reward", "episode_length"),
     )
     return summary["state"], summary["updates"], success_step(rows, cfg), usage
 
