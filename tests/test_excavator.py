@@ -393,6 +393,18 @@ def test_brax_wrapper_vmaps_64_worlds_under_jit(env):
     assert float(jnp.abs(q - jnp.asarray(benv.env.start_q)).max()) > 1e-4  # the worlds moved
 
 
+def test_brax_eval_wrapper_scans_the_env(env):
+    """Brax's evaluator scans EvalWrapper(wrap(env)).step: the metrics it adds at reset must survive a step."""
+    from brax.envs.wrappers import training
+
+    wrapped = training.EvalWrapper(training.wrap(BraxExcavatorEnv(env=env), episode_length=EPISODE_LENGTH))
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    actions = jnp.zeros((3, 4, 4))
+    final, _ = jax.jit(lambda s, a: jax.lax.scan(lambda c, x: (wrapped.step(c, x), None), s, a))(state, actions)
+    assert set(final.metrics) == set(state.metrics) and "reward" in final.metrics
+    assert final.info["eval_metrics"].episode_steps.shape == (4,)
+
+
 def test_explicit_servo_damping_is_stable_over_arm_poses():
     """dt * max eig(M^-1 diag(kv)) < 1 over random poses (explicit Euler damping diverges above 2).
 

@@ -569,7 +569,10 @@ class BraxExcavatorEnv(_brax_base().Env):
     def step(self, state, action: jax.Array):
         es = EnvState(inner=state.pipeline_state, obs=state.obs, reward=state.reward, terminated=state.done, info={})
         s = self.env.step(es, action)
-        return state.replace(pipeline_state=s.inner, obs=s.obs, reward=s.reward, done=s.terminated, metrics=dict(s.info))
+        # merge, not replace: Brax's wrappers add their own metrics (EvalWrapper: 'reward') at reset, and a scan
+        # over steps needs the same metrics keys coming out as going in
+        return state.replace(pipeline_state=s.inner, obs=s.obs, reward=s.reward, done=s.terminated,
+                             metrics={**state.metrics, **s.info})
 
     @property
     def observation_size(self) -> int:
