@@ -88,7 +88,10 @@ def test_excavator_through_the_adapter_passes_check_env():
     from jaxprior.envs.excavator import EPISODE_LENGTH, ExcavatorEnv
     from jaxprior.envs.excavator.events import COUNTERS
 
-    env = JaxGymnasiumEnv(ExcavatorEnv(), episode_length=EPISODE_LENGTH, seed=0)
+    made = gymnasium.make("jaxprior.envs.gym_adapter:jaxprior/Excavator-v0", seed=0)
+    env = made.unwrapped
+    assert isinstance(env, JaxGymnasiumEnv) and isinstance(env.env, ExcavatorEnv)
+    assert env.episode_length == EPISODE_LENGTH
     assert env.observation_space.shape == (19,) and env.action_space.shape == (4,)
     _check(env)
     obs, info = env.reset(seed=0)

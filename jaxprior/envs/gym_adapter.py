@@ -11,6 +11,11 @@ Time limit: ``truncated`` becomes ``True`` after ``episode_length`` steps withou
 :func:`jaxprior.core.env.vec_step` does for batched worlds.  Seeding: ``reset(seed=s)`` reseeds the
 env's ``np_random`` (Gymnasium's generator) and the JAX key of every later reset is drawn from it, so
 ``reset(seed=s)`` is reproducible and an unseeded ``reset()`` continues the stream.
+
+Registered ids (:data:`GYM_IDS`, registered when this module is imported): the chapter-2 excavator is
+``gymnasium.make("jaxprior.envs.gym_adapter:jaxprior/Excavator-v0")`` (Gymnasium imports the module named before
+the colon), or ``gymnasium.make("jaxprior/Excavator-v0")`` once this module is imported; keyword arguments go to
+:class:`~jaxprior.envs.excavator.env.ExcavatorConfig`, plus ``seed`` and ``episode_length``.
 """
 
 from __future__ import annotations
@@ -97,3 +102,25 @@ class JaxGymnasiumEnv(gymnasium.Env):
 
     def close(self):
         self._state = None
+
+
+def make_excavator(*, seed: Optional[int] = None, episode_length: Optional[int] = None, **config) -> JaxGymnasiumEnv:
+    """The MJX excavator (thesis ch. 2) as a Gymnasium env: ``config`` are :class:`ExcavatorConfig` fields."""
+    from jaxprior.envs.excavator.env import EPISODE_LENGTH, ExcavatorConfig, ExcavatorEnv
+
+    env = ExcavatorEnv(ExcavatorConfig(**config) if config else None)
+    return JaxGymnasiumEnv(env, episode_length=episode_length or EPISODE_LENGTH, seed=seed)
+
+
+#: Gymnasium id -> entry point (``module:function``) of every env jaxprior registers.
+GYM_IDS = {"jaxprior/Excavator-v0": "jaxprior.envs.gym_adapter:make_excavator"}
+
+
+def register_envs() -> None:
+    """Register :data:`GYM_IDS` with Gymnasium (idempotent; runs when this module is imported)."""
+    for env_id, entry_point in GYM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point)
+
+
+register_envs()
