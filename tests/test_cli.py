@@ -32,6 +32,9 @@ def test_unknown_key_and_bad_value_are_rejected(capsys):
     assert "warp" in err and "generalized" in err and "mjx" in err
     assert main(["ppo", "train", "--preset", "huge"]) == 2
     assert "cpu" in capsys.readouterr().err
+    assert main(["ppo", "train", "ppo.total_env_steps=100"]) == 2  # below one iteration: refused, not rounded up
+    err = capsys.readouterr().err
+    assert "total_env_steps = 100" in err and "2048" in err
 
 
 def test_help_config_lists_documented_keys(capsys):
@@ -62,6 +65,8 @@ def test_train_command_end_to_end_and_resume(tmp_path, capsys):
     assert main(args) == 2  # the run exists: refusing to start over it without --resume
     assert "--resume" in capsys.readouterr().err
     assert main(args + ["--resume"]) == 0  # nothing left to do, but resuming a finished run is fine
+    resumed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert resumed["updates_this_call"] == 0 and resumed["last"] == summary["last"]  # the run's last row, kept
     assert main(args[:-1] + ["ppo.episode_length=50", "--resume"]) == 2
     assert "episode_length" in capsys.readouterr().err
 

@@ -32,9 +32,14 @@ def train(args, presets: Mapping[str, Callable[[], Any]]) -> int:
                  title=f"PPO on {cfg.env}")
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     ev = summary.get("eval", {})
-    print(f"ppo {cfg.env}: {summary['updates']} updates, {summary['env_steps']} env steps in {summary['wall_s']:.1f}s "
-          f"({summary['env_steps_per_s']:.0f} steps/s); eval return {ev.get('eval_return', float('nan')):.1f}; "
-          f"outputs in {run_dir}")
+    ret = ev.get("eval_return", float("nan"))
+    if summary["updates_this_call"] == 0:
+        print(f"ppo {cfg.env}: the run in {run_dir} had finished ({summary['updates']} updates, "
+              f"{summary['env_steps']} env steps); evaluated again: return {ret:.1f}")
+    else:
+        print(f"ppo {cfg.env}: {summary['updates']} updates, {summary['env_steps']} env steps; this call "
+              f"{summary['updates_this_call']} updates in {summary['wall_s']:.1f}s ({summary['env_steps_per_s']:.0f} "
+              f"steps/s); eval return {ret:.1f}; outputs in {run_dir}")
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from jaxprior.core.config import field
+from jaxprior.core.config import ConfigError, field
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.envs.brax_envs import BraxEnv
 
@@ -29,7 +29,15 @@ class PPORunConfig:
 
 
 def build_ppo(cfg: PPORunConfig, hooks=(), network=None):
-    """Create the env, mesh and :class:`~jaxprior.core.ppo.PPO` for a :class:`PPORunConfig`."""
+    """Create the env, mesh and :class:`~jaxprior.core.ppo.PPO` for a :class:`PPORunConfig`.
+
+    Refuses (:class:`~jaxprior.core.config.ConfigError`) a budget below one PPO iteration, which would otherwise
+    run one whole iteration of ``num_envs * rollout_length`` steps silently.
+    """
+    p = cfg.ppo
+    if p.total_env_steps < p.batch_size:
+        raise ConfigError(f"ppo.total_env_steps = {p.total_env_steps} is less than one PPO iteration "
+                          f"(ppo.num_envs * ppo.rollout_length = {p.batch_size}); expected at least {p.batch_size}")
     env = BraxEnv(cfg.env, backend=cfg.backend)
     mesh = None
     if cfg.num_devices != 1:

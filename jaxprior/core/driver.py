@@ -291,12 +291,19 @@ def run_ppo(
                 bar.close()
             logger.close()
         state, done, wall = result.state, result.done, result.wall_s
+        last = result.last
+        if not last and done > 0:  # nothing left to train (a finished run resumed): its last logged row
+            from jaxprior.core.reporting import read_metrics
+
+            logged = read_metrics(run_dir / "metrics.jsonl") if (run_dir / "metrics.jsonl").exists() else []
+            last = {k: v for k, v in logged[-1].items() if k != "step"} if logged else {}
         summary = {
             "updates": done,
+            "updates_this_call": done - steps_at_start,
             "env_steps": done * c.batch_size,
             "wall_s": wall,
-            "env_steps_per_s": (done - steps_at_start) * c.batch_size / wall if wall > 0 else math.nan,
-            "last": result.last,
+            "env_steps_per_s": (done - steps_at_start) * c.batch_size / wall if done > steps_at_start else math.nan,
+            "last": last,
         }
         if stop is not None:
             summary["stopped"] = result.stopped
