@@ -125,6 +125,9 @@ def test_full_loop_runs_every_phase_and_writes_outputs(runs, cfg):
     assert full["env_steps"] == EPOCHS * 64 * 2 and rows[-1]["env_steps"] == EPOCHS * 64 * 2
     table = load_scores_csv(full_dir / "eval.csv")
     assert table.games == ("Pong",) and table.seeds["Pong"] == (str(cfg.seed),)
+    assert cfg.eval_max_frames < 108_000  # test-sized: its score is flagged as capped, never passed off as Atari 100k
+    assert [v for _, v in table.off_protocol] == [f"capped_{cfg.eval_max_frames}_frames"]
+    assert "Not an Atari 100k score" in (full_dir / "report.md").read_text()
     score = float(table.scores["Pong"][0])
     assert score == pytest.approx(np.mean(full["eval_returns"]))
     assert len(full["eval_returns"]) == 2 and all(-21 <= s <= 21 for s in full["eval_returns"])

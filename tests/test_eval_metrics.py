@@ -323,3 +323,19 @@ def test_plots_validate_and_write(tmp_path):
         plots.plot_performance_profiles(taus, {"a": (np.ones(3),)}, tmp_path / "r.png")
     with pytest.raises(ValueError, match="iqm"):
         plots.plot_aggregate_intervals({"a": {"mean": (1.0,)}}, tmp_path / "s.png", metrics=("iqm",))
+
+
+def test_capped_scores_are_refused_unless_allowed_and_then_flagged(tmp_path, capsys):
+    from jaxprior.eval.atari_scores import GAMES, HUMAN
+    from jaxprior.eval.metrics import main
+
+    csv = tmp_path / "scores.csv"
+    rows = "".join(f"{g},0,{HUMAN[g]},{'capped_2000_frames' if g == 'Pong' else 'atari100k'}\n" for g in GAMES)
+    csv.write_text("game,seed,score,protocol\n" + rows)
+    assert main(["atari", str(csv), "--reps", "20"]) == 2
+    err = capsys.readouterr().err
+    assert "1 score(s)" in err and "capped_2000_frames" in err and "--allow-capped" in err
+    assert main(["atari", str(csv), "--reps", "20", "--allow-capped", "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "WARNING" in out
+    assert __import__("json").loads(out.strip().splitlines()[-1])["off_protocol"][0].endswith("capped_2000_frames")

@@ -14,7 +14,8 @@ Ctrl-C) and writes into ``run_dir``:
   :meth:`~jaxprior.envs.atari.AtariBatch.snapshot` as one uint8 leaf (a pickled dict, so it gets the
   checkpoint's CRC like every array; its length is in the metadata to build the restore target). A resumed run
   therefore continues bit-identically (same emulator frames, same keys, same compiled functions);
-* ``eval.csv`` (columns ``game,seed,score``; the score is the mean test-mode return, the format of
+* ``eval.csv`` (columns ``game,seed,score,protocol``; the score is the mean test-mode return, ``protocol`` says
+  whether the test episodes ran under the Atari 100k protocol (:func:`evaluation_protocol`); the format of
   :func:`jaxprior.eval.metrics.load_scores_csv`), ``eval_episodes.csv`` (every episode), ``config.json``,
   ``losses.png`` and ``report.md``.
 
@@ -181,11 +182,23 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
     return summary
 
 
+def evaluation_protocol(cfg: DartConfig) -> str:
+    """``atari100k`` when the test episodes ran under the Atari 100k protocol (up to 108,000 frames), else what
+    was cut (``capped_<N>_frames``); Crafter runs say ``crafter_<N>_steps``. Written to ``eval.csv``."""
+    if cfg.game == "Crafter":
+        return f"crafter_{cfg.crafter_length}_steps"
+    return "atari100k" if cfg.eval_max_frames >= ATARI_100K_EVAL_FRAMES else f"capped_{cfg.eval_max_frames}_frames"
+
+
+#: The frame cap of an Atari 100k test episode (30 minutes of play at 60 frames/s).
+ATARI_100K_EVAL_FRAMES = 108_000
+
+
 def _write_eval(run_dir: pathlib.Path, cfg: DartConfig, scores: np.ndarray) -> None:
     with open(run_dir / "eval.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["game", "seed", "score"])
-        w.writerow([cfg.game, cfg.seed, repr(float(scores.mean()))])
+        w.writerow(["game", "seed", "score", "protocol"])
+        w.writerow([cfg.game, cfg.seed, repr(float(scores.mean())), evaluation_protocol(cfg)])
     with open(run_dir / "eval_episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["game", "seed", "episode", "return"])
@@ -211,6 +224,11 @@ def _write_report(run_dir: pathlib.Path, cfg: DartConfig, summary: dict) -> None
                   f"{', '.join(f'{s:g}' for s in summary['eval_returns'])}.",
               f"Env steps: {summary['env_steps']}; epochs {cfg.epochs}; wall time train {t['train_s']:.0f} s, "
               f"eval {t['eval_s']:.0f} s on {jax.devices()[0].platform}.", ""]
+    protocol = evaluation_protocol(cfg)
+    if protocol.startswith("capped"):
+        lines += [f"**Not an Atari 100k score:** test episodes were cut at {cfg.eval_max_frames} frames (the protocol "
+                  f"plays up to {ATARI_100K_EVAL_FRAMES:,}), so returns are of shortened games; `eval.csv` says "
+                  f"`{protocol}` and `jaxprior metrics atari` refuses it without `--allow-capped`.", ""]
     if "crafter_score" in summary:
         unlocked = [f"{a} {r:g} %" for a, r in summary["success_rates"].items() if r > 0]
         lines += [f"Crafter score (Hafner 2021, Eq. 1) of the test episodes: {summary['crafter_score']:.2f} %; "

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -92,6 +93,8 @@ class ScoreTable:
     seeds: Mapping[str, tuple[str, ...]]
     scores: Mapping[str, np.ndarray]
     source: str = "<scores>"
+    #: ``(where, protocol)`` of every row whose ``protocol`` column is not :data:`PROTOCOL` (capped episodes)
+    off_protocol: tuple = ()
 
     def runs_per_game(self) -> dict[str, int]:
         return {g: len(self.seeds[g]) for g in self.games}
@@ -150,8 +153,16 @@ def _parse_rows(rows: Iterable[tuple[str, str, str, str]], source: str) -> Score
     )
 
 
+#: The ``protocol`` value of a score evaluated as Atari 100k asks (test episodes up to 108,000 frames).
+PROTOCOL = "atari100k"
+
+
 def load_scores_csv(path: str | os.PathLike) -> ScoreTable:
     """Read a scores CSV with columns ``game, seed, score`` (one row per run and game).
+
+    An optional ``protocol`` column (written by ``jaxprior dart train``'s ``eval.csv``) says how a score was
+    evaluated: rows whose value is not :data:`PROTOCOL` (e.g. ``capped_2000_frames``) are listed in
+    :attr:`ScoreTable.off_protocol`, and ``jaxprior metrics`` refuses them unless ``--allow-capped`` is given.
 
     Column names are matched case-insensitively; extra columns are ignored. Game names are the ALE
     names of :data:`GAMES`, matched exactly but case-insensitively. Errors (:class:`ScoresFileError`)
@@ -174,6 +185,8 @@ def load_scores_csv(path: str | os.PathLike) -> ScoreTable:
                     f"{path}:1: {what} {col!r}; expected columns game, seed, score, header has: {', '.join(header)}"
                 )
         index = {col: names.index(col) for col in REQUIRED_COLUMNS}
+        protocol_col = names.index("protocol") if names.count("protocol") == 1 else None
+        off: list = []
 
         def rows():
             for row in reader:
@@ -184,9 +197,12 @@ def load_scores_csv(path: str | os.PathLike) -> ScoreTable:
                     raise ScoresFileError(
                         f"{path}:{line}: expected {len(header)} fields ({', '.join(header)}), got {len(row)}"
                     )
+                if protocol_col is not None and row[protocol_col].strip() != PROTOCOL:
+                    off.append((f"{path}:{line}", row[protocol_col].strip()))
                 yield (f"{path}:{line}", row[index["game"]], row[index["seed"]], row[index["score"]])
 
-        return _parse_rows(rows(), str(path))
+        table = _parse_rows(rows(), str(path))
+        return dataclasses.replace(table, off_protocol=tuple(off))
 
 
 def table_from_frame(frame: Any, source: str = "<DataFrame>") -> ScoreTable:
@@ -588,6 +604,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory for performance_profile.png, probability_of_improvement.png, aggregates.png")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replicates (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("--allow-capped", action="store_true",
+                   help="accept scores whose protocol column is not atari100k (e.g. capped test episodes); flagged")
     return p
 
 
@@ -602,7 +620,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.reps < 1:
             raise ValueError(f"--reps must be a positive integer, got {args.reps}")
         table = load_scores_csv(args.scores)
+        if table.off_protocol and not args.allow_capped:
+            where, what = table.off_protocol[0]
+            raise ValueError(f"{len(table.off_protocol)} score(s) were not evaluated under the Atari 100k protocol "
+                             f"(first: {where}: {what}); they are not benchmark scores; pass --allow-capped to compute "
+                             "the metrics anyway (the output then says so)")
         summary = summarize(table, reps=args.reps, seed=args.seed)
+        if table.off_protocol:
+            summary["off_protocol"] = [f"{w}: {v}" for w, v in table.off_protocol]
     except (ScoresFileError, ValueError) as e:
         print(f"jaxprior metrics: {e}", file=sys.stderr)
         return 2
@@ -614,6 +639,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         m: probability_of_improvement_ci(ours, published_matrix(m, games), reps=args.reps, seed=args.seed)
         for m in METHODS
     }
+    if table.off_protocol:
+        print(f"WARNING: {len(table.off_protocol)} of these scores were not evaluated under the Atari 100k protocol "
+              f"(e.g. {table.off_protocol[0][1]}): not comparable with published results.")
     _print_report(summary, args.compare, published, poi)
 
     if args.out is not None:
