@@ -127,3 +127,19 @@ def test_evaluator_is_the_first_episode_of_the_mode_policy_and_compiles_once():
     np.testing.assert_allclose(got["total_infractions"], len(COUNTERS) * mean("total_balls_knocked"), rtol=1e-5)
     np.testing.assert_allclose(got["final_goal_distance"], mean("bucket_goal_distance"), rtol=1e-5)
     assert got["success_rate"] == pytest.approx(mean("success"), rel=1e-5)
+
+
+def test_make_dataset_never_writes_over_existing_files(tmp_path, capsys):
+    import experiments
+    from jaxprior.reward.cli import main
+
+    out = tmp_path / "dataset"
+    out.mkdir()
+    (out / "index.csv").write_text("kept\n")
+    assert main(["make-dataset", "--out", str(out), "--operators", "2"], experiments.presets("reward")) == 2
+    err = capsys.readouterr().err
+    assert "already holds files" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert (out / "index.csv").read_text() == "kept\n" and sorted(p.name for p in out.iterdir()) == ["index.csv"]
+    (tmp_path / "f").write_text("x")
+    assert main(["make-dataset", "--out", str(tmp_path / "f")], experiments.presets("reward")) == 2
+    assert "is a file" in capsys.readouterr().err and (tmp_path / "f").read_text() == "x"

@@ -34,6 +34,7 @@ def _make_dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="population and simulation seed")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="longest session (48..2000)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--force", action="store_true", help="write into --out even if it already holds files")
 
 
 def _score_args(p: argparse.ArgumentParser) -> None:
@@ -53,6 +54,12 @@ def make_dataset(args: argparse.Namespace) -> int:
         raise commands.UsageError(f"--operators must be >= 1, got {args.operators}")
     if not ds.MIN_STEPS <= args.max_steps <= ds.MAX_STEPS:
         raise commands.UsageError(f"--max-steps must be in [{ds.MIN_STEPS}, {ds.MAX_STEPS}], got {args.max_steps}")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise commands.UsageError(f"--out {out} is a file; expected a directory for the dataset")
+    if out.is_dir() and any(out.iterdir()) and not args.force:
+        raise commands.UsageError(f"--out {out} already holds files (an earlier dataset?); choose an empty or new "
+                                  "directory, or pass --force to write over it")
     data = operators.make_dataset(args.out, operators=args.operators, seed=args.seed, progress=not args.no_progress,
                                   max_steps=args.max_steps)
     s = operators.dataset_summary(data)
