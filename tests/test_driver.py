@@ -83,3 +83,61 @@ def test_nan_stops_the_run_naming_update_and_metric_and_keeps_last_good_checkpoi
     assert ckpt.latest_step() == 3  # the chunk holding update 5 (updates 4-6) was never saved
     rows = read_metrics(tmp_path / "metrics.jsonl")
     assert [r["step"] for r in rows] == [1, 2, 3]
+
+
+def _fake_loop(tmp_path, advance, total=6, chunk=2):
+    """drive() over a counter state with a fake advance (no compilation): the driver's own logic only."""
+    from jaxprior.core.driver import drive, open_run
+    from jaxprior.core.reporting import MetricsLogger
+
+    ckpt, _ = open_run(tmp_path, resume=False, config_dict={"a": 1})
+    logger = MetricsLogger(tmp_path)
+    save = lambda c, i, s: c.save(i, {"x": np.asarray(s, np.int32)}, metadata={"config": {"a": 1}})  # noqa: E731
+    try:
+        return drive(0, advance=advance, done=0, total=total, chunk=chunk, checkpointer=ckpt, save=save,
+                     logger=logger, what="fake step")
+    finally:
+        logger.close()
+        ckpt.close()
+
+
+def test_ctrl_c_names_the_last_checkpoint_in_one_line(tmp_path):
+    from jaxprior.core.driver import Interrupted
+
+    def advance(state, n):
+        if state >= 4:
+            raise KeyboardInterrupt
+        return state + n, {"loss": np.zeros(n)}
+
+    with pytest.raises(Interrupted) as err:
+        _fake_loop(tmp_path, advance)
+    msg = str(err.value)
+    assert msg == f"interrupted at fake step 4: the last checkpoint is fake step 4 in {tmp_path / 'checkpoints'}; continue with --resume"
+    assert isinstance(err.value, KeyboardInterrupt)
+
+
+def test_stop_ends_the_run_early_and_checkpoints_there(tmp_path):
+    from jaxprior.core.driver import drive, open_run
+
+    ckpt, _ = open_run(tmp_path, resume=False, config_dict={})
+    saved = []
+    result = drive(0, advance=lambda s, n: (s + n, {"v": np.arange(s, s + n, dtype=float)}), done=0, total=10,
+                   chunk=3, checkpointer=ckpt, save=lambda c, i, s: saved.append(i), checkpoint_every=100,
+                   stop=lambda s, done, rows: rows[-1]["v"] >= 4)
+    ckpt.close()
+    assert result.stopped and result.done == 6 and saved == [6] and result.last == {"v": 5.0}
+
+
+def test_open_run_refuses_files_and_earlier_logs(tmp_path):
+    from jaxprior.core.driver import RunDirError, open_run
+
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(RunDirError, match="is a file"):
+        open_run(tmp_path / "file", resume=False, config_dict={})
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "metrics.jsonl").write_text('{"step": 1}\n')
+    with pytest.raises(RunDirError, match="earlier run's metrics.jsonl"):
+        open_run(tmp_path / "old", resume=False, config_dict={})
+    assert (tmp_path / "old" / "metrics.jsonl").read_text() == '{"step": 1}\n'
+    with pytest.raises(RunDirError, match="nothing to resume"):
+        open_run(tmp_path / "old", resume=True, config_dict={})
