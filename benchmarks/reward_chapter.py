@@ -42,7 +42,7 @@ def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int) -> dict:
     state, m = ppo.chunk(state, 1)  # compiles the 1-iteration chunk
     jax.block_until_ready(m)
     compile_s = time.perf_counter() - t0
-    fn = jax.jit(lambda s: ppo._scan_updates(s, updates)).lower(state).compile()
+    fn = jax.jit(lambda s: ppo.scan_updates(s, updates)).lower(state).compile()
     state, m = jax.block_until_ready(fn(state))  # warm-up of the timed function
     t1 = time.perf_counter()
     state, m = jax.block_until_ready(fn(state))

@@ -64,7 +64,7 @@ def test_hook_reward_matches_offline_reward_and_settings_switch_terms(prior):
         state = fresh.replace(hook_states=(hook.state_for(setting),))
         _, m = ppo.chunk(state, 1)
         results[setting] = jax.device_get(m)
-    assert len(ppo._chunk_cache) == 1 and ppo._chunk_cache[1]._cache_size() == 1
+    assert list(ppo.compiled_chunks()) == [1] and ppo.compiled_chunks()[1]._cache_size() == 1
     np.testing.assert_array_equal(np.asarray(hook.init(None, None)["weights"]), [1.0, 1.0])
     # same seed -> same rollout in every setting; the added reward is exactly the enabled terms
     task = results["task"]["reward"][0]

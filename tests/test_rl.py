@@ -68,7 +68,7 @@ def f32(*xs):
 def test_gae_matches_python_loop(seed):
     r, v, nv, term, done = random_rollout(seed)
     ref_adv, ref_ret = gae_reference(r, v, nv, term.astype(float), done.astype(float), 0.97, 0.9)
-    # flags as bool on purpose (the brief accepts bool) and as float
+    # flags as bool on purpose (the losses accept bool masks) and as float
     adv, ret = rl.gae(*f32(r, v, nv), jnp.asarray(term), jnp.asarray(done), gamma=0.97, lam=0.9)
     np.testing.assert_allclose(adv, ref_adv, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(ret, ref_ret, rtol=1e-5, atol=1e-5)

@@ -1,4 +1,4 @@
-"""Save and resume the WHOLE train state with orbax-checkpoint (DESIGN.md, ``core/checkpoint.py``).
+"""Save and resume the WHOLE train state with orbax-checkpoint (docs/ARCHITECTURE.md).
 
 Every training loop of jaxprior (PPO of thesis ch. 2, DART of ch. 3, STRIDE of ch. 4) runs as compiled
 chunks; between two chunks the host hands the complete state to :class:`Checkpointer` so that a run can

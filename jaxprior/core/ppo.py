@@ -380,7 +380,8 @@ class PPO:
         return new_state, metrics
 
     # ------------------------------------------------------------------ compiled drivers
-    def _scan_updates(self, state: TrainState, n: int):
+    def scan_updates(self, state: TrainState, n: int):
+        """``n`` PPO iterations as one ``lax.scan`` (not jitted: :meth:`chunk` jits it; benchmarks lower it)."""
         def body(s, _):
             s, m = self.update(s)
             if self.mesh is not None:
@@ -396,22 +397,26 @@ class PPO:
         fn = self._chunk_cache.get(n)
         if fn is None:
             if self.mesh is None:
-                fn = jax.jit(lambda s: self._scan_updates(s, n))
+                fn = jax.jit(lambda s: self.scan_updates(s, n))
             else:
                 from jaxprior.core import parallel
 
                 shardings = parallel.train_state_shardings(state, self.mesh)
                 fn = jax.jit(
-                    lambda s: self._scan_updates(s, n),
+                    lambda s: self.scan_updates(s, n),
                     in_shardings=(shardings,),
                     out_shardings=(shardings, parallel.replicated(self.mesh)),
                 )
             self._chunk_cache[n] = fn
         return fn(state)
 
+    def compiled_chunks(self) -> dict[int, Any]:
+        """The jitted functions :meth:`chunk` has built so far, by chunk length (to check compilation counts)."""
+        return {n: fn for n, fn in self._chunk_cache.items() if isinstance(n, int)}
+
     def train(self, key: jax.Array) -> tuple[TrainState, dict]:
         """The whole run as one pure function of the key (jit/vmap over seeds as you like)."""
-        return self._scan_updates(self.init(key), self.config.num_updates)
+        return self.scan_updates(self.init(key), self.config.num_updates)
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, state: TrainState, key: jax.Array, *, num_envs: Optional[int] = None, deterministic=True):

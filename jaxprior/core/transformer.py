@@ -72,7 +72,7 @@ class TransformerConfig:
     """Dropout on the attention weights after the softmax (Table 3.7 "attention dropout" 0.1)."""
     embed_dropout: float = 0.1
     """Dropout on the input embeddings after the positional embedding is added (Table 3.7 "embedding
-    dropout" 0.1). Not in the task brief's field list; added because Table 3.7 names it separately."""
+    dropout" 0.1). Kept apart from the other dropouts because Table 3.7 names it separately."""
     max_len: int
     """Number of positions: size of the learned positional table and of the KV cache (Table 3.7: 20 x 17 =
     340; for the encoder num_prefix + tokens + extra tokens, Table 3.8: 1 + 16 + 1 = 18)."""

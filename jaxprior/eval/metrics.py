@@ -31,8 +31,8 @@ those estimators from their definitions, on a ``runs x games`` matrix ``X`` of H
   ``P(x > y) + 0.5 P(x = y)`` over all run pairs, averaged over games; its CI resamples the runs of X
   and of Y independently within each game (rliable's ``StratifiedIndependentBootstrap``).
 
-Choices that differ from, or go beyond, the thesis and the brief
-----------------------------------------------------------------
+Choices that differ from, or go beyond, the thesis
+--------------------------------------------------
 * **Equal runs per game are required** for the aggregate matrix (as in rliable): a CSV whose games
   have different numbers of seeds is rejected with the count of every game, because the IQM / OG
   over a ragged matrix would weight games by their seed count. Games themselves may be a subset of
@@ -44,7 +44,7 @@ Choices that differ from, or go beyond, the thesis and the brief
   used the per-run data of Micheli et al. 2023 for Fig. 3.4; only IRIS's are public). With one
   published run, P(ours > method) still gets a CI, from resampling our runs only.
 
-Command line (wired by the lead as ``jaxprior metrics atari SCORES.csv ...``): :func:`main`.
+Command line (``jaxprior metrics atari SCORES.csv ...``): :func:`main`.
 """
 
 from __future__ import annotations

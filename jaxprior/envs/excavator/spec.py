@@ -92,7 +92,7 @@ JOINT_RANGE = {
     "bucket": (math.radians(-145.0), math.radians(30.0)),
 }
 
-#: Maximum joint rates (rad/s) at a full set-point.  Swing: 11.25 rpm (sheet; the brief's <= ~11 rpm).
+#: Maximum joint rates (rad/s) at a full set-point.  Swing: 11.25 rpm (manufacturer's sheet: about 11 rpm).
 #: Boom, stick, bucket: cylinder speed at full pump flow (sheet: 429 L/min from 2 pumps of 214.5) over
 #: the bore area, turned into a link rate through the stroke/travel ratio: boom 2 x 120 mm bores with
 #: both pumps -> 0.32 m/s, 1260 mm stroke for ~110° -> 0.45 rad/s; stick 140 mm bore, both pumps ->
