@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxprior.envs.quiet_imports import quiet_import
+
 
 def _shim_brax():
     if not hasattr(jax, "device_put_replicated"):
@@ -73,6 +75,7 @@ def run_brax(args) -> dict:
     _shim_brax()
     import functools
 
+    quiet_import("brax.envs")  # without mujoco's Warp notices
     from brax import envs
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as brax_ppo

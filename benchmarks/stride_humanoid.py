@@ -70,6 +70,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxprior.envs.quiet_imports import quiet_import
+
 
 def _shim_brax():
     if not hasattr(jax, "device_put_replicated"):
@@ -176,6 +178,7 @@ def run_brax(args, env_steps: int) -> dict:
     import warnings
 
     import flax.linen as nn
+    quiet_import("brax.envs")  # without mujoco's Warp notices
     from brax import envs
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as brax_ppo
@@ -297,7 +300,7 @@ def run_throughput(args) -> tuple[dict, dict]:
         for t in ("ours_amp", "ours_amp_mlp", "ours_plain"):
             if t in figures:
                 figures[f"steady_ratio_{t}_vs_brax"] = figures[t]["env_steps_per_s_steady"] / b
-    from brax import envs as brax_envs
+    brax_envs = quiet_import("brax.envs")
     import warnings
 
     with warnings.catch_warnings():

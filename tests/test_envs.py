@@ -85,3 +85,20 @@ def test_brax_adapter_steps_inverted_pendulum():
     assert not np.allclose(np.asarray(vs.obs), obs0)  # the cart moved
     with pytest.raises(ValueError, match="unknown Brax environment 'nope'"):
         BraxEnv("nope")
+
+
+def test_mjx_and_brax_import_without_the_warp_notices():
+    """mujoco prints two "Failed to import warp" lines on a machine without Warp; our imports drop exactly those."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    code = ("from jaxprior.envs.quiet_imports import quiet_import\n"
+            "quiet_import('brax.envs'); print('other output stays')\n"
+            "import mujoco.mjx\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "other output stays\n"
+    if importlib.util.find_spec("warp") is None:  # the premise: without Warp, a plain import does print them
+        plain = subprocess.run([sys.executable, "-c", "import mujoco.mjx"], capture_output=True, text=True, timeout=300)
+        assert "Failed to import warp" in plain.stdout

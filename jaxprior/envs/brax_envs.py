@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxprior.core.env import EnvState
+from jaxprior.envs.quiet_imports import quiet_import
 
 BRAX_BACKENDS = ("generalized", "mjx", "spring", "positional")
 
@@ -25,13 +26,12 @@ class BraxEnv:
     def __init__(self, name: str, *, backend: str = "generalized", **kwargs):
         if backend not in BRAX_BACKENDS:
             raise ValueError(f"BraxEnv: unknown backend {backend!r}; expected one of {BRAX_BACKENDS}")
+        brax_envs = quiet_import("brax.envs")
+        known = sorted(brax_envs._envs)  # the registry; get_environment raises a bare KeyError
+        if name not in known:
+            raise ValueError(f"BraxEnv: unknown Brax environment {name!r}; expected one of {known}")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            from brax import envs as brax_envs
-
-            known = sorted(brax_envs._envs)  # the registry; get_environment raises a bare KeyError
-            if name not in known:
-                raise ValueError(f"BraxEnv: unknown Brax environment {name!r}; expected one of {known}")
             self.brax_env = brax_envs.get_environment(name, backend=backend, **kwargs)
         self.name = name
         self.backend = backend

@@ -43,6 +43,7 @@ import numpy as np
 from flax import struct
 
 from jaxprior.envs import rotations as rot
+from jaxprior.envs.quiet_imports import quiet_import
 
 HUMANOID_XML = str(importlib.resources.files("brax") / "envs" / "assets" / "humanoid.xml")
 
@@ -361,14 +362,14 @@ def tree_kinematics(qpos, qvel=None) -> Kinematics:
 @functools.lru_cache(maxsize=1)
 def mjx_model():
     """The humanoid as an MJX ``Model`` (placed on the default device once, then cached)."""
-    from mujoco import mjx
+    mjx = quiet_import("mujoco.mjx")
 
     return mjx.put_model(MJ_MODEL)
 
 
 def mjx_kinematic_data(qpos, qvel):
     """MJX ``Data`` for one pose with kinematics, centres of mass and com-velocities computed."""
-    from mujoco import mjx
+    mjx = quiet_import("mujoco.mjx")
 
     m = mjx_model()
     d = mjx.make_data(m).replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))

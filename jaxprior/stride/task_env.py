@@ -87,6 +87,7 @@ from jaxprior.core.env import EnvState
 from jaxprior.stride.motion import amp_obs
 from jaxprior.stride.motion import motions as M
 from jaxprior.envs import rotations as rot
+from jaxprior.envs.quiet_imports import quiet_import
 
 TASKS = ("heading", "location", "heading_aim", "location_aim")
 #: Goal sizes per task (see the module docstring for the layout).
@@ -226,10 +227,9 @@ class HumanoidTaskEnv:
             raise ValueError(
                 f"HumanoidTaskEnv: reference_init_prob={config.reference_init_prob} needs reference clips, got none"
             )
+        brax_envs = quiet_import("brax.envs")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            from brax import envs as brax_envs
-
             self.brax_env = brax_envs.get_environment("humanoid", backend="mjx")
         # Brax's ``observation_size`` property runs an eager (op-by-op) reset, minutes on a busy CPU; the
         # 244-d frame is instead checked when tracing (the window is built with shape (n + 1, 244)).

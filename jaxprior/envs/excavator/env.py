@@ -109,6 +109,7 @@ from jaxprior.envs.excavator import engine as eng
 from jaxprior.envs.excavator import kinematics as kin
 from jaxprior.envs.excavator import mjcf, spec
 from jaxprior.envs.excavator import events
+from jaxprior.envs.quiet_imports import quiet_import
 
 #: The thesis' time limit: "Each RL policy was run for a maximum of 280 steps per episode" (§2.2.5).
 EPISODE_LENGTH = 280
@@ -221,8 +222,8 @@ class ExcavatorEnv:
         engine: Optional[eng.EngineParams] = None,
     ):
         import mujoco
-        from mujoco import mjx
 
+        mjx = quiet_import("mujoco.mjx")
         self.config = config or ExcavatorConfig()
         if not isinstance(self.config, ExcavatorConfig):
             raise TypeError(f"ExcavatorEnv: config must be an ExcavatorConfig, got {type(self.config).__name__}")
@@ -539,10 +540,7 @@ def info_keys() -> tuple[str, ...]:
 
 
 def _brax_base():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from brax.envs import base as brax_base
-    return brax_base
+    return quiet_import("brax.envs.base")
 
 
 class BraxExcavatorEnv(_brax_base().Env):
