@@ -15,6 +15,8 @@ from jaxprior.reward import dataset as ds
 from jaxprior.reward import operators as op
 from jaxprior.envs.excavator import events
 
+XLA_FULL_OPTIMISATION = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
+
 N_OPS = 6
 MAX_STEPS = 400
 SKILLS = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
