@@ -103,7 +103,9 @@ def test_ppo_learns_brax_inverted_pendulum():
     from jaxprior.core.config import override
     from jaxprior.brax_ppo.experiment import build_ppo
 
-    cfg = override(experiments.get("ppo", "cpu"), ["ppo.total_env_steps=240000"])
+    # 117 updates in 9 chunks of 13: one compiled chunk (a remainder chunk would compile a second program)
+    cfg = override(experiments.get("ppo", "cpu"), ["ppo.total_env_steps=240000", "ppo.updates_per_chunk=13"])
+    assert cfg.ppo.num_updates % cfg.ppo.updates_per_chunk == 0
     ppo = build_ppo(cfg)
     state = jax.jit(ppo.init)(jax.random.PRNGKey(cfg.seed))
     while int(state.update_step) < cfg.ppo.num_updates:
