@@ -69,6 +69,22 @@ def test_train_command_end_to_end_and_resume(tmp_path, capsys):
     assert resumed["updates_this_call"] == 0 and resumed["last"] == summary["last"]  # the run's last row, kept
     assert main(args[:-1] + ["ppo.episode_length=50", "--resume"]) == 2
     assert "episode_length" in capsys.readouterr().err
+    assert main(args + ["--resume-step", "7"]) == 2  # implies --resume; no such checkpoint
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--resume-step 7" in err and "[5, 10]" in err, err
+    shorter = [a for a in args if not a.startswith("ppo.total_env_steps=")] + ["ppo.total_env_steps=1280"]
+    assert main(shorter + ["--resume"]) == 2  # a budget below what was done
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "ppo.total_env_steps = 1280" in err and ">= 2560" in err, err
+    assert json.loads((run_dir / "summary.json").read_text())["updates"] == 10  # refusals leave the run as it was
+
+
+@pytest.mark.parametrize("command", [["reward", "train"], ["dart", "train", "--game", "Pong"], ["stride", "train"],
+                                     ["stride", "adapt"]])
+def test_every_train_verb_takes_resume_step(command, tmp_path, capsys):
+    assert main(command + ["--run-dir", str(tmp_path / "new"), "--resume-step", "3", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("nothing to resume" in err or "--resume-step 3" in err), err
 
 
 def test_metrics_command_is_wired(tmp_path, capsys):

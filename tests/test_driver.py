@@ -1,5 +1,6 @@
 """Driver: exact resume, NaN guard keeping the last good checkpoint, refusal of mismatched resumes."""
 
+import dataclasses
 import json
 
 import jax
@@ -10,7 +11,7 @@ import pytest
 from jaxprior.core.checkpoint import CheckpointError, Checkpointer
 from jaxprior.core.reporting import read_metrics
 from jaxprior.core.ppo import Hook, PPOConfig, make_train
-from jaxprior.core.driver import NonFiniteError, run_ppo
+from jaxprior.core.driver import NonFiniteError, RunDirError, run_ppo
 from jaxprior.envs.toy import PointEnv
 
 CFG = PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=2, episode_length=20,
@@ -21,17 +22,25 @@ def _params(state):
     return [np.asarray(x) for x in jax.tree.leaves(state.params)]
 
 
-def test_interrupted_and_resumed_run_is_bit_identical(tmp_path):
+def test_interrupted_and_extended_run_is_bit_identical_to_the_longer_run(tmp_path):
     ppo = make_train(CFG, PointEnv())
-    cfg_dict = {"ppo": {"num_envs": 8}, "seed": 0}
+    budget = {"ppo.total_env_steps": "env_steps"}
+    cfg_dict = {"ppo": {"num_envs": 8, "total_env_steps": CFG.total_env_steps}, "seed": 0}
     full = run_ppo(ppo, run_dir=tmp_path / "full", seed=0, config_dict=cfg_dict, show_progress=False)
-    part = run_ppo(ppo, run_dir=tmp_path / "cut", seed=0, config_dict=cfg_dict, show_progress=False,
-                   stop_after_updates=7)  # not a multiple of updates_per_chunk: the run must stop mid-chunk
+    # A shorter budget of 9 updates, interrupted after 7 (not a multiple of updates_per_chunk: mid-chunk) ...
+    short = dataclasses.replace(CFG, total_env_steps=8 * 8 * 9)
+    short_dict = {"ppo": {"num_envs": 8, "total_env_steps": short.total_env_steps}, "seed": 0}
+    part = run_ppo(make_train(short, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=short_dict,
+                   show_progress=False, stop_after_updates=7, budget=budget)
     assert part["updates"] == 7 and "eval" not in part
-    # a fresh PPO object, as in a new process
+    # ... then resumed with the budget raised to 12 updates (a fresh PPO object, as in a new process): it goes on
+    # from update 7 to 12 exactly as the run that had the larger budget from the start.
+    with pytest.raises(RunDirError, match=r"ppo.total_env_steps = 320: the run has already done 448 .*>= 448"):
+        run_ppo(ppo, run_dir=tmp_path / "cut", seed=0, config_dict={**cfg_dict, "ppo": {"num_envs": 8, "total_env_steps": 320}},
+                resume=True, show_progress=False, budget=budget)
     resumed = run_ppo(make_train(CFG, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=cfg_dict,
-                      resume=True, show_progress=False)
-    assert resumed["updates"] == full["updates"] == 12
+                      resume=True, show_progress=False, budget=budget)
+    assert resumed["updates"] == full["updates"] == 12 and resumed["updates_this_call"] == 5
     for a, b in zip(_params(full["state"]), _params(resumed["state"])):
         np.testing.assert_array_equal(a, b)
     rows_full = read_metrics(tmp_path / "full" / "metrics.jsonl")
@@ -141,3 +150,74 @@ def test_open_run_refuses_files_and_earlier_logs(tmp_path):
     assert (tmp_path / "old" / "metrics.jsonl").read_text() == '{"step": 1}\n'
     with pytest.raises(RunDirError, match="nothing to resume"):
         open_run(tmp_path / "old", resume=True, config_dict={})
+
+
+def _counter_run(run_dir, *, total, resume=False, resume_step=None, config=None, budget=None, max_to_keep=3):
+    """drive() over a counter state (no compilation) with checkpoints every chunk of 2; the metadata holds the
+    config and the count done, as run_ppo's does."""
+    from jaxprior.core.driver import drive, open_run
+    from jaxprior.core.reporting import MetricsLogger
+
+    config = {"a": 1, "run": {"total": total}} if config is None else config
+    ckpt, meta = open_run(run_dir, resume=resume, resume_step=resume_step, config_dict=config, budget=budget,
+                          max_to_keep=max_to_keep)
+    done = 0
+    if meta is not None:
+        state, _ = ckpt.restore({"x": np.zeros((), np.int32)}, step=meta["step"])
+        done = int(state["x"])
+    logger = MetricsLogger(run_dir, tensorboard=False, resume_step=done if meta is not None else None)
+    save = lambda c, i, s: c.save(i, {"x": np.asarray(s, np.int32)}, metadata={"config": config, "done": i})  # noqa: E731
+    try:
+        return drive(done, advance=lambda s, n: (s + n, {"v": np.arange(s + 1, s + n + 1, dtype=float)}), done=done,
+                     total=total, chunk=2, checkpointer=ckpt, save=save, logger=logger), ckpt.all_steps()
+    finally:
+        logger.close()
+        ckpt.close()
+
+
+def test_resume_step_picks_a_checkpoint_the_corrupt_message_offers(tmp_path):
+    from jaxprior.core.checkpoint import CorruptCheckpointError
+
+    _counter_run(tmp_path, total=6)  # checkpoints 2, 4, 6
+    for f in (tmp_path / "checkpoints" / "6" / "meta").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"\x00garbage")
+    with pytest.raises(CorruptCheckpointError) as err:
+        _counter_run(tmp_path, total=6, resume=True)
+    assert "resume from another step with --resume-step N (available: [2, 4, 6])" in str(err.value)
+    with pytest.raises(RunDirError) as err:
+        _counter_run(tmp_path, total=6, resume_step=5)
+    assert str(err.value) == (f"--resume-step 5: {tmp_path / 'checkpoints'} holds no checkpoint 5; expected one of "
+                              "the available steps [2, 4, 6]")
+    result, steps = _counter_run(tmp_path, total=6, resume_step=4)  # implies resume; the damaged 6 is replaced
+    assert result.done == 6 and steps == [2, 4, 6]
+    assert [(r["step"], r["v"]) for r in read_metrics(tmp_path / "metrics.jsonl")] == [(i, float(i)) for i in range(1, 7)]
+
+
+def test_runs_holding_step_lists_every_runs_steps_when_none_holds_it(tmp_path):
+    from jaxprior.core.driver import runs_holding_step
+
+    _counter_run(tmp_path / "a", total=4)
+    _counter_run(tmp_path / "b", total=6)
+    assert runs_holding_step([tmp_path / "a", tmp_path / "b", tmp_path / "c"], 6) == [tmp_path / "b"]
+    with pytest.raises(RunDirError) as err:
+        runs_holding_step([tmp_path / "a", tmp_path / "b", tmp_path / "c"], 5)
+    assert str(err.value) == (f"--resume-step 5: no run to resume holds checkpoint 5; expected one of the available "
+                              f"steps ({tmp_path / 'a'}: [2, 4]; {tmp_path / 'b'}: [2, 4, 6])")
+
+
+def test_budget_may_grow_on_resume_but_not_fall_below_what_was_done(tmp_path):
+    budget = {"run.total": "done"}
+    _counter_run(tmp_path, total=6, budget=budget)
+    with pytest.raises(RunDirError, match="run.total: saved 6, requested 8"):  # without budget= it is a mismatch
+        _counter_run(tmp_path, total=8, resume=True)
+    with pytest.raises(RunDirError, match=r"run.total = 4: the run has already done 6 \(done of checkpoint 6\).*"
+                                          r"expected run.total >= 6"):
+        _counter_run(tmp_path, total=4, resume=True, budget=budget)
+    with pytest.raises(RunDirError, match="a: saved 1, requested 2"):  # other keys are still refused
+        _counter_run(tmp_path, total=8, resume=True, budget=budget, config={"a": 2, "run": {"total": 8}})
+    result, steps = _counter_run(tmp_path, total=10, resume=True, budget=budget)
+    assert result.done == 10 and steps == [6, 8, 10]
+    assert [r["step"] for r in read_metrics(tmp_path / "metrics.jsonl")] == list(range(1, 11))  # appended
+    result, _ = _counter_run(tmp_path, total=10, resume=True, budget=budget)  # the same budget: nothing to do
+    assert result.done == 10 and result.last == {}

@@ -14,6 +14,10 @@ VERBS = {
 }
 
 
+#: The budget key a resume may raise (a finished run continues to the new budget) and its checkpoint counter.
+BUDGET = {"ppo.total_env_steps": "env_steps"}
+
+
 def train(args, presets: Mapping[str, Callable[[], Any]]) -> int:
     from jaxprior.brax_ppo.experiment import build_ppo
     from jaxprior.core.config import to_dict
@@ -24,8 +28,8 @@ def train(args, presets: Mapping[str, Callable[[], Any]]) -> int:
     if commands.help_config(args, cfg):
         return 0
     run_dir = pathlib.Path(commands.require_run_dir(args))
-    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), resume=args.resume,
-                      checkpoint_every=cfg.checkpoint_every, keep_checkpoints=cfg.keep_checkpoints,
+    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), **commands.resume_of(args),
+                      budget=BUDGET, checkpoint_every=cfg.checkpoint_every, keep_checkpoints=cfg.keep_checkpoints,
                       show_progress=not args.no_progress, desc=f"ppo {cfg.env}")
     summary.pop("state")
     plot_metrics(run_dir / "metrics.jsonl", ["episode_return", "value_loss", "entropy"], run_dir / "learning_curve.png",

@@ -415,6 +415,22 @@ class Checkpointer:
         steps = self.all_steps()
         return steps[-1] if steps else None
 
+    def _other_steps_hint(self) -> str:
+        """The end of a corrupt-checkpoint message: which other steps exist and the option that picks one."""
+        return (f"resume from another step with --resume-step N (available: {self.all_steps()}), "
+                f"or delete {self._directory}")
+
+    def delete(self, step: int) -> None:
+        """Deletes the complete checkpoint ``step`` (e.g. the steps after the one a run is resumed from, which
+        would otherwise refuse the run's next saves: steps must increase)."""
+        self._check_open()
+        step = self._resolve_step(step)
+        try:
+            self._manager.delete(step)
+            self._manager.reload()
+        except Exception as err:
+            raise CheckpointError(f"cannot delete checkpoint {self.step_path(step)}: {_short(err)}") from err
+
     def _resolve_step(self, step: int | None) -> int:
         steps = self.all_steps()
         if not steps:
@@ -552,7 +568,7 @@ class Checkpointer:
         except Exception as err:
             raise CorruptCheckpointError(
                 f"checkpoint {path} is corrupted or incomplete: its {item!r} record cannot be read "
-                f"({_short(err)}); restore another step (available: {self.all_steps()}) or delete it"
+                f"({_short(err)}); {self._other_steps_hint()}"
             ) from err
         if not isinstance(value, dict):
             raise CorruptCheckpointError(
@@ -660,7 +676,7 @@ class Checkpointer:
             except Exception as err:
                 raise CorruptCheckpointError(
                     f"checkpoint {path} is corrupted or incomplete: its arrays cannot be read "
-                    f"({_short(err)}); restore another step (available: {self.all_steps()}) or delete it"
+                    f"({_short(err)}); {self._other_steps_hint()}"
                 ) from err
 
         damaged = []
@@ -688,7 +704,7 @@ class Checkpointer:
             raise CorruptCheckpointError(
                 f"checkpoint {path} is corrupted: {len(damaged)} leaf(s) are damaged\n"
                 f"{_list_problems(damaged)}\n"
-                f"restore another step (available: {self.all_steps()}) or delete it"
+                f"{self._other_steps_hint()}"
             )
 
         leaves = [
@@ -827,12 +843,13 @@ def _like_target(value: np.ndarray, entry: dict[str, Any], leaf: Any, where: pat
 _MISSING = object()
 
 
-def _flatten_config(config: Any, prefix: str = "") -> dict[str, Any]:
+def flatten_config(config: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as ``{dotted.key: value}`` (an empty dict stays a value)."""
     flat: dict[str, Any] = {}
     for key, value in config.items():
         name = f"{prefix}{key}"
         if isinstance(value, dict) and value:
-            flat.update(_flatten_config(value, f"{name}."))
+            flat.update(flatten_config(value, f"{name}."))
         else:
             flat[name] = value
     return flat
@@ -879,8 +896,8 @@ def check_config(
             f"checkpoint {where} holds no 'config' in its metadata; save it with "
             "metadata={'config': ...} to let check_config compare configs"
         )
-    saved = _flatten_config(_config_as_dict(metadata["config"], "saved config"))
-    requested = _flatten_config(_config_as_dict(config_dict, "requested config"))
+    saved = flatten_config(_config_as_dict(metadata["config"], "saved config"))
+    requested = flatten_config(_config_as_dict(config_dict, "requested config"))
     ignored = set(ignore)
     lines = []
     for key in sorted(set(saved) | set(requested)):

@@ -8,7 +8,10 @@ config reads it the same way:
 * ``--preset NAME`` (``jaxprior <chapter> presets`` lists them, one line each);
 * overrides as ``key=value`` words, positional or after ``--set`` (both forms, anywhere, as often as wanted);
 * ``--help-config`` prints every key of the (overridden) preset with its doc and exits, needing nothing else;
-* ``--run-dir``, ``--resume``, ``--no-progress``, ``--json``.
+* ``--run-dir``, ``--resume``, ``--resume-step N`` (resume from checkpoint ``N`` instead of the newest; implies
+  ``--resume``), ``--no-progress``, ``--json``; :func:`resume_of` turns the two resume options into the
+  ``resume=``/``resume_step=`` arguments of every chapter's run function (checked by
+  :func:`jaxprior.core.driver.open_run`).
 
 :func:`run_verb` is the one error path: a bad input prints one line (``jaxprior <chapter> <verb>: what was
 wrong``) and returns 2 with no traceback; a diverged run returns 3 and a Ctrl-C 130, each with one line.
@@ -53,6 +56,9 @@ def add_run_args(p: argparse.ArgumentParser, presets: Presets, *, default_preset
         p.add_argument("--run-dir", default=default_run_dir, help="output directory (metrics, checkpoints, report)" +
                        (f"; default {default_run_dir}" if default_run_dir else ""))
         p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its newest checkpoint")
+        p.add_argument("--resume-step", type=int, default=None, metavar="N",
+                       help="continue from checkpoint N instead of the newest (implies --resume; the checkpoints and "
+                            "metrics after N are discarded); with several sub-runs, each one holding checkpoint N")
     p.add_argument("--set", dest="set_overrides", nargs="+", action="extend", default=[], metavar="key=value",
                    help="config overrides (same as the positional key=value words)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. ppo.num_envs=128")
@@ -64,6 +70,13 @@ def add_run_args(p: argparse.ArgumentParser, presets: Presets, *, default_preset
 def overrides_of(args: argparse.Namespace) -> list[str]:
     """Every ``key=value`` of a parsed verb, positional and ``--set`` ones, in the order given per kind."""
     return list(getattr(args, "overrides", []) or []) + list(getattr(args, "set_overrides", []) or [])
+
+
+def resume_of(args: argparse.Namespace) -> dict:
+    """``{"resume": bool, "resume_step": N or None}`` from ``--resume`` / ``--resume-step N`` (which implies
+    ``--resume``), as keyword arguments for a chapter's run function."""
+    step = getattr(args, "resume_step", None)
+    return {"resume": bool(getattr(args, "resume", False)) or step is not None, "resume_step": step}
 
 
 def load_config(args: argparse.Namespace, presets: Presets, extra: Sequence[str] = ()) -> Any:

@@ -32,7 +32,8 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 import jax
 import numpy as np
 
-from jaxprior.core.checkpoint import DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, ConfigMismatchError, check_config
+from jaxprior.core.checkpoint import (DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, ConfigMismatchError,
+                                      check_config, flatten_config)
 from jaxprior.core.reporting import MetricsLogger, format_metrics, progress
 
 
@@ -67,15 +68,27 @@ def first_nonfinite(metrics: Mapping[str, Any]) -> Optional[tuple[int, dict[str,
 
 def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[str, Any],
              ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE, max_to_keep: int = 3,
-             checkpoints: str = "checkpoints") -> tuple[Checkpointer, Optional[dict]]:
-    """The checkpointer of ``run_dir/checkpoints`` and, when resuming, the newest checkpoint's metadata.
+             checkpoints: str = "checkpoints", resume_step: Optional[int] = None,
+             budget: Optional[Mapping[str, str]] = None) -> tuple[Checkpointer, Optional[dict]]:
+    """The checkpointer of ``run_dir/checkpoints`` and, when resuming, the metadata of the checkpoint to resume.
 
     Raises :class:`RunDirError` when ``run_dir`` is a file, when it holds checkpoints (or an earlier run's
     ``metrics.jsonl``, which a new run would mix with its own rows) and ``resume`` is false,
     when ``resume`` is true and it holds none, and when the saved config differs from ``config_dict`` in a key
     not in ``ignore`` (the message lists every differing key). Returns ``(checkpointer, None)`` for a fresh run.
+
+    ``resume_step`` (``--resume-step N``, implies ``resume``) resumes from checkpoint ``N`` instead of the newest
+    (e.g. when the newest is damaged); a step that is not on disk raises :class:`RunDirError` listing those that
+    are. Once every check has passed, the checkpoints after ``N`` are deleted (the resumed run writes them again;
+    the metrics after ``N`` are dropped by :class:`~jaxprior.core.reporting.MetricsLogger` ``resume_step``).
+
+    ``budget`` maps config keys that set the run's length (``{"ppo.total_env_steps": "env_steps"}``) to the
+    checkpoint-metadata key of how much of it is done. Such a key may differ on resume, so a finished run can be
+    extended, but not fall below what was done: that raises :class:`RunDirError` naming both numbers.
     """
     run_dir = pathlib.Path(run_dir)
+    if resume_step is not None:
+        resume = True
     if run_dir.exists() and not run_dir.is_dir():
         raise RunDirError(f"run directory {run_dir} is a file; expected a directory (or a path that does not exist)")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -94,14 +107,61 @@ def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[
     if latest is None:
         ckpt.close()
         raise RunDirError(f"nothing to resume: {ckpt.directory} holds no checkpoint; start the run without --resume")
-    metadata = ckpt.restore_metadata()
+    steps = ckpt.all_steps()
+    if resume_step is not None and resume_step not in steps:
+        ckpt.close()
+        raise RunDirError(f"--resume-step {resume_step}: {ckpt.directory} holds no checkpoint {resume_step}; "
+                          f"expected one of the available steps {steps}")
+    budget = dict(budget or {})
     try:
-        check_config(metadata, dict(config_dict), ignore=ignore)
+        metadata = ckpt.restore_metadata(resume_step)
+        check_config(metadata, dict(config_dict), ignore=tuple(ignore) + tuple(budget))
+        _check_budget(metadata, config_dict, budget, ckpt.directory)
     except ConfigMismatchError as err:
         ckpt.close()
         raise RunDirError(f"cannot resume {ckpt.directory} under another config: {err}; resume with the run's own "
                           "config, or choose another --run-dir") from None
+    except BaseException:
+        ckpt.close()
+        raise
+    for step in steps:
+        if resume_step is not None and step > resume_step:
+            ckpt.delete(step)
     return ckpt, metadata
+
+
+def _check_budget(metadata: Mapping[str, Any], config_dict: Mapping[str, Any], budget: Mapping[str, str],
+                  where: pathlib.Path) -> None:
+    """Refuse (:class:`RunDirError`) a budget key of ``config_dict`` below what the checkpoint has done."""
+    requested = flatten_config(dict(config_dict))
+    for key, done_key in budget.items():
+        if key not in requested or done_key not in metadata:
+            continue
+        value, done = requested[key], metadata[done_key]
+        if value < done:
+            raise RunDirError(f"cannot resume {where} with {key} = {value}: the run has already done {done} "
+                              f"({done_key} of checkpoint {metadata.get('step')}); a budget may grow on resume "
+                              f"but not shrink below what was done (expected {key} >= {done})")
+
+
+def runs_holding_step(run_dirs: Sequence[str | pathlib.Path], step: int,
+                      checkpoints: str = "checkpoints") -> list[pathlib.Path]:
+    """The run directories among ``run_dirs`` whose checkpoints hold ``step`` (``--resume-step`` of a verb that
+    runs several sub-runs: it applies to each sub-run that has that checkpoint). Raises :class:`RunDirError`
+    listing every run's available steps when none holds it."""
+    found, listed = [], []
+    for d in map(pathlib.Path, run_dirs):
+        with Checkpointer(d / checkpoints, create=False) as ckpt:
+            steps = ckpt.all_steps()
+        if steps:
+            listed.append(f"{d}: {steps}")
+        if step in steps:
+            found.append(d)
+    if not found:
+        where = "; ".join(listed) if listed else "no run holds any checkpoint"
+        raise RunDirError(f"--resume-step {step}: no run to resume holds checkpoint {step}; expected one of the "
+                          f"available steps ({where})")
+    return found
 
 
 @dataclasses.dataclass
@@ -215,6 +275,8 @@ def run_ppo(
     seed: int,
     config_dict: Mapping[str, Any],
     resume: bool = False,
+    resume_step: Optional[int] = None,
+    budget: Optional[Mapping[str, str]] = None,
     checkpoint_every: int = 1,
     keep_checkpoints: int = 3,
     show_progress: bool = True,
@@ -233,6 +295,8 @@ def run_ppo(
       config_dict: the full experiment config (stored in every checkpoint; resume refuses a different one).
       resume: continue from the newest checkpoint in ``run_dir/checkpoints`` (:class:`RunDirError` if there is
         none, or if the checkpoints exist and ``resume`` is false).
+      resume_step, budget: as in :func:`open_run` (resume from checkpoint ``N``; config keys that may grow on
+        resume, e.g. ``{"ppo.total_env_steps": "env_steps"}``).
       stop_after_updates: stop (after checkpointing) once this many iterations are done — a deliberate
         interruption, used to test that resume is exact.
       initial_state: start from this train state instead of ``ppo.init(PRNGKey(seed))`` (ignored on resume,
@@ -245,7 +309,8 @@ def run_ppo(
     """
     c = ppo.config
     run_dir = pathlib.Path(run_dir)
-    ckpt, metadata = open_run(run_dir, resume=resume, config_dict=config_dict, max_to_keep=keep_checkpoints)
+    ckpt, metadata = open_run(run_dir, resume=resume, config_dict=config_dict, max_to_keep=keep_checkpoints,
+                              resume_step=resume_step, budget=budget)
     key = jax.random.PRNGKey(seed)
     if ppo.mesh is not None:
         from jaxprior.core import parallel
@@ -259,7 +324,7 @@ def run_ppo(
             if ppo.mesh is not None:
                 shardings = parallel.train_state_shardings(target, ppo.mesh)
                 target = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), target, shardings)
-            state, _ = ckpt.restore(target)
+            state, _ = ckpt.restore(target, step=metadata["step"])
         else:
             state = init(key) if initial_state is None else initial_state
         done = int(state.update_step)

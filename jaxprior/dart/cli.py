@@ -52,7 +52,7 @@ def _train(args, presets: commands.Presets) -> int:
     if commands.help_config(args, cfg):
         return 0
     run_dir = commands.require_run_dir(args)
-    summary = experiment.train(cfg, run_dir, resume=args.resume, show_progress=not args.no_progress)
+    summary = experiment.train(cfg, run_dir, **commands.resume_of(args), show_progress=not args.no_progress)
     summary.pop("state")
     print(f"DART {cfg.game}: eval mean return {summary['eval_mean']:.2f} after {summary['env_steps']} env steps "
           f"({summary['timings']['total_s']:.0f} s); report in {pathlib.Path(run_dir) / 'report.md'}")

@@ -96,7 +96,7 @@ def _save(ckpt: Checkpointer, agent: DartAgent, state, epoch: int) -> None:
 
 
 def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False, agent: DartAgent | None = None,
-          show_progress: bool = True) -> dict[str, Any]:
+          show_progress: bool = True, resume_step: int | None = None) -> dict[str, Any]:
     """Run (or with ``resume`` continue) a DART training run; returns a summary dict (see the module docstring).
 
     ``agent`` may be a :class:`DartAgent` built from a config that differs from ``cfg`` at most in the
@@ -104,6 +104,8 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
     Raises :class:`~jaxprior.core.driver.RunDirError` for a run dir that holds a started run without ``resume``,
     ``resume`` with no checkpoint, or a resume under another config (keys outside :data:`RESUME_IGNORE`), and
     :class:`~jaxprior.core.driver.NonFiniteError` when a metric of an epoch is NaN/Inf (that epoch is not saved).
+    ``resume_step`` resumes from that epoch's checkpoint instead of the newest (:func:`~jaxprior.core.driver.open_run`);
+    ``epochs`` may grow on resume (the run continues to the new count) but not fall below the epochs done.
     """
     if agent is None:
         agent = DartAgent(cfg)
@@ -115,7 +117,7 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
     run_dir = pathlib.Path(run_dir)
     t_start = time.perf_counter()
     ckpt, meta = open_run(run_dir, resume=resume, config_dict=cfglib.to_dict(agent.config), ignore=RESUME_IGNORE,
-                          max_to_keep=cfg.max_to_keep)
+                          max_to_keep=cfg.max_to_keep, resume_step=resume_step, budget={"epochs": "epoch"})
     eval_key = jax.random.PRNGKey(cfg.seed + 1_000_003)
     order: list[str] = []  # the last epoch's metric names in the order it produced them
 

@@ -79,7 +79,7 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
     run_dir = commands.require_run_dir(args)
     from jaxprior.reward.experiment import run
 
-    summary = run(cfg, run_dir, resume=args.resume, show_progress=not args.no_progress)
+    summary = run(cfg, run_dir, **commands.resume_of(args), show_progress=not args.no_progress)
     print(f"reward prior: report in {pathlib.Path(run_dir) / 'report.md'} ({summary['timings']['total_s']:.0f} s)")
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=float))

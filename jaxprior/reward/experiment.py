@@ -229,14 +229,20 @@ def has_checkpoint(run_dir: pathlib.Path) -> bool:
 
 
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
-        env_config=None) -> dict:
+        env_config=None, resume_step: int | None = None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
 
     ``out_dir`` must not hold a started run unless ``resume`` (:func:`open_experiment`). A complete dataset in
     ``out_dir/dataset`` is used as it is. Resuming also reuses the priors when they were written, resumes every
     PPO sub-run from its newest checkpoint (a finished one is only evaluated again) and starts those that had none.
+    ``resume_step`` (implies ``resume``) resumes every sub-run that holds checkpoint ``resume_step`` from it (its
+    later checkpoints are discarded; training is deterministic, so a finished sub-run ends where it ended) and
+    the others from their newest; when no sub-run holds it, :class:`~jaxprior.core.driver.RunDirError` lists
+    the steps there are.
     """
+    resume = resume or resume_step is not None
     out = open_experiment(out_dir, cfg, resume=resume)
+    from jaxprior.core.driver import runs_holding_step
     from jaxprior.core.driver import run_ppo
     from jaxprior.core.reporting import read_metrics
     from jaxprior.envs.excavator.env import ExcavatorEnv
@@ -290,6 +296,8 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     ppo = make_train(cfg.ppo, env, hooks=[hook])
     evaluator = Evaluator(ppo)
     init = jax.jit(ppo.init)
+    sub_runs = [out / "ppo" / setting / f"seed{seed}" for setting in cfg.settings for seed in cfg.seeds]
+    at_step = set(runs_holding_step(sub_runs, resume_step)) if resume_step is not None else set()
     for setting in cfg.settings:
         for seed in cfg.seeds:
             run_dir = out / "ppo" / setting / f"seed{seed}"
@@ -300,7 +308,8 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
                     shutil.rmtree(run_dir)
                 fresh = init(jax.random.PRNGKey(seed)).replace(hook_states=(hook.state_for(setting),))
             summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": to_dict(cfg.ppo)},
-                              resume=sub_resume, show_progress=show_progress, evaluate=False, initial_state=fresh)
+                              resume=sub_resume, resume_step=resume_step if run_dir in at_step else None,
+                              show_progress=show_progress, evaluate=False, initial_state=fresh)
             finals[setting].append(evaluator.evaluate(summary["state"], jax.random.PRNGKey(1000 + seed), cfg.eval_envs))
             rows = read_metrics(run_dir / "metrics.jsonl")
             curves[setting].append({k: [r[k] for r in rows] for k in ("env_steps", "prior/goal_distance",

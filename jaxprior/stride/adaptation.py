@@ -148,15 +148,22 @@ def run_adaptation(
     targets: Sequence[str] = TARGETS,
     resume: bool = False,
     show_progress: bool = True,
+    resume_step: Optional[int] = None,
 ) -> dict:
     """Train the base once per method of ``cfg.methods``, adapt it to every target, write Table 4.2 and
     Fig. 4.4 into ``out_dir`` and return ``{"rows", "base", "targets", "curves", "frozen_check", "wall_s"}``.
 
     ``cfg`` goes through :func:`adaptation_config` (aim task, two slices). ``resume=True`` continues an
     interrupted run (finished base and branches are reloaded, an unfinished one resumes from its
-    checkpoint); without it an ``out_dir`` holding a table is refused.
+    checkpoint); without it an ``out_dir`` holding a table is refused. ``resume_step`` (implies ``resume``): the
+    unfinished behaviour holding that checkpoint resumes from it (:func:`jaxprior.core.driver.runs_holding_step`).
     """
     out = pathlib.Path(out_dir)
+    if resume_step is not None:
+        from jaxprior.core.driver import runs_holding_step
+
+        resume = True
+        runs_holding_step(C.unfinished_runs(out), resume_step)
     cfg = adaptation_config(cfg, base, targets)
     base, targets = cfg.behaviours[0], tuple(M.canonical_behaviour(t) for t in targets)
     # What the run started with, as JSON: finished behaviours are reloaded without a config check of their
@@ -182,12 +189,14 @@ def run_adaptation(
     base_res, tgt_res, curves, frozen = {}, {t: {} for t in targets}, {t: {} for t in targets}, {}
     slug_b = C.behaviour_dir(0, base)
     for m in cfg.methods:
-        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup)
+        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup,
+                             resume_step=resume_step)
         base_res[m] = r["behaviours"][0]
         for t in targets:
             branch = out / f"to_{C.behaviour_slug(t)}"
             _copy_base(out / "base" / m / slug_b, branch / m / slug_b)
-            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress, setup=setup)
+            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress,
+                                  setup=setup, resume_step=resume_step)
             tgt_res[t][m] = rb["behaviours"][1]
             curves[t][m] = _curve(branch / m / C.behaviour_dir(1, t))
             if m == "stride":

@@ -543,12 +543,13 @@ def _start_state(setup: CurriculumSetup, rec: _Record, index: int, name: str):
 
 
 def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str, bdir: pathlib.Path, bar,
-                     config_dict: dict):
+                     config_dict: dict, resume_step: Optional[int] = None):
     """Train behaviour ``index`` with one :func:`~jaxprior.core.driver.run_ppo` run until :func:`success_step`
     finds the threshold or the cap, resuming from ``bdir/checkpoints`` when it holds one.
 
     The driver's ``stop`` callback sees each chunk's rows: they are accumulated here for the success test,
     and for ``stride`` the codebook usage is snapshotted per chunk (``usage_partial.json``).
+    ``resume_step`` resumes from that checkpoint instead of the newest when ``bdir/checkpoints`` holds it.
     Returns ``(state, iterations done, success iteration or None, usage snapshots)``.
     """
     cfg = setup.cfg
@@ -559,7 +560,10 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
     start = 0
     if resuming:
         with Checkpointer(ckdir) as ck:
-            start = int(ck.latest_step() or 0)
+            steps = ck.all_steps()
+        if resume_step not in steps:
+            resume_step = None
+        start = int(resume_step if resume_step is not None else (steps[-1] if steps else 0))
         bar.update(start)
         if (bdir / "metrics.jsonl").exists():
             rows = [r for r in read_metrics(bdir / "metrics.jsonl") if int(r["step"]) <= start]
@@ -567,6 +571,8 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
             u = json.loads((bdir / "usage_partial.json").read_text())
             kept = [k for k, s in enumerate(u["steps"]) if s <= rec.updates + start]
             usage = {"steps": [u["steps"][k] for k in kept], "usage": [u["usage"][k] for k in kept]}
+    else:
+        resume_step = None
 
     def stop(state, done: int, chunk_rows: list[dict]) -> bool:
         first = done - len(chunk_rows) + 1
@@ -580,7 +586,7 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
     finished = resuming and (start >= cfg.max_updates or success_step(rows, cfg) is not None)
     summary = run_ppo(
         setup.ppo(rec.method, index, name), run_dir=bdir, seed=cfg.seed + 1000 * index,
-        config_dict={**config_dict, "behaviour": name, "index": index}, resume=resuming,
+        config_dict={**config_dict, "behaviour": name, "index": index}, resume=resuming, resume_step=resume_step,
         keep_checkpoints=cfg.keep_checkpoints, show_progress=False, evaluate=False,
         stop_after_updates=start if finished else cfg.max_updates,
         initial_state=None if resuming else _start_state(setup, rec, index, name), bar=bar, stop=stop,
@@ -690,6 +696,7 @@ def run_curriculum(
     resume: bool = False,
     show_progress: bool = True,
     setup: Optional[CurriculumSetup] = None,
+    resume_step: Optional[int] = None,
 ) -> dict:
     """Train ``method`` on ``cfg.behaviours`` in order; outputs under ``out_dir/<method>/``.
 
@@ -701,6 +708,8 @@ def run_curriculum(
     ``resume=True`` continues after the last finished behaviour and inside an unfinished one from its
     newest checkpoint; without it an ``out_dir/<method>`` holding results is refused. ``setup`` shares the
     envs and compiled programs of an earlier call (:class:`CurriculumSetup` of the same ``cfg`` sizes).
+    ``resume_step`` resumes the unfinished behaviour from that checkpoint when it holds it (else the newest);
+    :func:`unfinished_runs` and :func:`jaxprior.core.driver.runs_holding_step` check beforehand that one does.
 
     Returns ``{"method", "behaviours": [per-behaviour result], "forgetting": [rows], "weights": [...],
     "traces": [...], "usage": {...}, "final_params"}`` (weights/traces/usage/final_params for stride only).
@@ -719,7 +728,8 @@ def run_curriculum(
                 bar.update(cfg.max_updates)
                 continue
             t0 = time.perf_counter()
-            state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict)
+            state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict,
+                                                           resume_step if resume else None)
             bar.update(cfg.max_updates - done)
             pol, disc = _save_policy(setup, rec, i, names, bdir, state, done)
             finals = rec.finals + [{**pol, "disc": disc}]
@@ -818,22 +828,37 @@ def training_curves(cfg: CurriculumConfig, out_dir) -> list[dict]:
     return rows
 
 
-def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True) -> dict:
+def unfinished_runs(root) -> list[pathlib.Path]:
+    """The behaviour directories under ``root`` (``<method>/<NN>_<behaviour>/``, any depth) that hold checkpoints
+    but no ``result.json``: the runs a resume continues mid-way (where ``--resume-step`` applies)."""
+    return sorted(p.parent for p in pathlib.Path(root).glob("**/checkpoints")
+                  if re.fullmatch(r"\d\d_\w+", p.parent.name) and not (p.parent / "result.json").exists())
+
+
+def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True,
+                   resume_step: Optional[int] = None) -> dict:
     """Every method of ``cfg.methods`` on the curriculum, then the comparison and the analyses in ``out_dir``:
 
     ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
     slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
     coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
     ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``.
+    ``resume_step`` (implies ``resume``): the unfinished behaviour holding that checkpoint resumes from it.
     """
     out = pathlib.Path(out_dir)
+    if resume_step is not None:
+        from jaxprior.core.driver import runs_holding_step
+
+        resume = True
+        runs_holding_step(unfinished_runs(out), resume_step)
     out.mkdir(parents=True, exist_ok=True)
     setup = CurriculumSetup(cfg)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     t0 = time.perf_counter()
     results = {}
     for m in cfg.methods:
-        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, setup=setup)
+        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, setup=setup,
+                                    resume_step=resume_step)
     summary: dict = {"behaviours": names, "methods": list(cfg.methods)}
     sp = speedup_table(results, names)
     analysis.write_records_csv(out / "speedup.csv", sp)

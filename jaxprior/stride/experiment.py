@@ -37,10 +37,11 @@ def ordered(cfg: C.CurriculumConfig, order: int) -> C.CurriculumConfig:
     return dataclasses.replace(cfg, behaviours=tuple(ORDERS[order][: len(cfg.behaviours)]))
 
 
-def train(cfg: C.CurriculumConfig, run_dir, *, resume: bool = False, show_progress: bool = True) -> dict:
+def train(cfg: C.CurriculumConfig, run_dir, *, resume: bool = False, show_progress: bool = True,
+          resume_step: Optional[int] = None) -> dict:
     """Every method of ``cfg`` on its curriculum, then the comparisons and analyses, into ``run_dir``; returns
     the summary of :func:`~jaxprior.stride.curriculum.run_experiment` (also ``run_dir/summary.json``)."""
-    return C.run_experiment(cfg, run_dir, resume=resume, show_progress=show_progress)
+    return C.run_experiment(cfg, run_dir, resume=resume, show_progress=show_progress, resume_step=resume_step)
 
 
 def frozen_failures(summary: dict) -> list:
@@ -49,10 +50,11 @@ def frozen_failures(summary: dict) -> list:
 
 
 def adapt(cfg: C.CurriculumConfig, run_dir, *, base: str = A.BASE, targets: Sequence[str] = A.TARGETS,
-          resume: bool = False, show_progress: bool = True) -> dict:
+          resume: bool = False, show_progress: bool = True, resume_step: Optional[int] = None) -> dict:
     """Table 4.2 / Fig. 4.4: train the ``base`` behaviour and adapt it to each of ``targets`` for every method
     (:func:`jaxprior.stride.adaptation.run_adaptation`); returns its summary."""
-    return A.run_adaptation(cfg, run_dir, base=base, targets=targets, resume=resume, show_progress=show_progress)
+    return A.run_adaptation(cfg, run_dir, base=base, targets=targets, resume=resume, show_progress=show_progress,
+                             resume_step=resume_step)
 
 
 def surgery(checkpoint, out, *, disable: Sequence[int] = (), rename: Sequence[tuple[int, str]] = (),
