@@ -38,3 +38,53 @@ def test_presets_and_bad_setting():
     assert experiments.get("reward", "paper").prior_epochs == 1000
     with pytest.raises(ValueError, match="dynamic_safety"):
         RewardExperimentConfig(settings=("task", "both"))
+
+
+def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, monkeypatch):
+    """run() up to its PPO sub-runs with everything heavy replaced (no simulation, no compilation): the bar labels
+    it hands to run_ppo."""
+    import flax.struct
+
+    from jaxprior.core import driver, reporting
+    from jaxprior.envs.excavator import env as excavator_env
+    from jaxprior.reward import experiment, kl_reward
+
+    @flax.struct.dataclass
+    class State:
+        hook_states: tuple = ()
+
+    class FakePPO:
+        init = staticmethod(lambda key: State())
+
+    class FakeHook:
+        def __init__(self, prior, setting):
+            pass
+
+        def state_for(self, setting):
+            return ()
+
+    class Enough(Exception):
+        pass
+
+    labels = []
+
+    def fake_run_ppo(ppo, *, desc, **kwargs):
+        labels.append(desc)
+        if len(labels) == 2:
+            raise Enough
+        return {"state": None}
+
+    write_synthetic_dataset(tmp_path / "dataset", n_expert=3, n_novice=1, steps=(60, 60), seed=0)
+    (tmp_path / "prior.npz").write_bytes(b"")
+    (tmp_path / "prior.json").write_text("{}")
+    monkeypatch.setattr(kl_reward, "load_prior", lambda path: None)
+    monkeypatch.setattr(excavator_env, "ExcavatorEnv", lambda *a: None)
+    monkeypatch.setattr(experiment, "RewardPriorHook", FakeHook)
+    monkeypatch.setattr(experiment, "make_train", lambda *a, **k: FakePPO())
+    monkeypatch.setattr(driver, "run_ppo", fake_run_ppo)
+    monkeypatch.setattr(experiment.Evaluator, "evaluate", lambda self, *a: {})
+    monkeypatch.setattr(reporting, "read_metrics", lambda path: [])
+    cfg = RewardExperimentConfig(n_train_experts=1, settings=("task", "dynamic_safety"), seeds=(3,))
+    with pytest.raises(Enough):
+        experiment.run(cfg, tmp_path, resume=True, show_progress=False)
+    assert labels == ["reward task seed 3", "reward dynamic_safety seed 3"]

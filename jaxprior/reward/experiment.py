@@ -181,6 +181,11 @@ def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def progress_label(setting: str, seed: int) -> str:
+    """The progress bar of the PPO sub-run of ``setting`` and ``seed`` (``reward dynamic_safety seed 1``)."""
+    return f"reward {setting} seed {seed}"
+
+
 #: What a started chapter run leaves in its directory (any one of them makes ``resume`` necessary). A
 #: ``dataset/`` alone is not one: a dataset written there by ``jaxprior reward make-dataset`` is the run's input.
 RUN_CONFIG = "config.json"
@@ -309,7 +314,8 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
                 fresh = init(jax.random.PRNGKey(seed)).replace(hook_states=(hook.state_for(setting),))
             summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": to_dict(cfg.ppo)},
                               resume=sub_resume, resume_step=resume_step if run_dir in at_step else None,
-                              show_progress=show_progress, evaluate=False, initial_state=fresh)
+                              show_progress=show_progress, evaluate=False, initial_state=fresh,
+                              desc=progress_label(setting, seed))
             finals[setting].append(evaluator.evaluate(summary["state"], jax.random.PRNGKey(1000 + seed), cfg.eval_envs))
             rows = read_metrics(run_dir / "metrics.jsonl")
             curves[setting].append({k: [r[k] for r in rows] for k in ("env_steps", "prior/goal_distance",
