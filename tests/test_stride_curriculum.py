@@ -15,7 +15,7 @@ CFG = C.CurriculumConfig(
     behaviours=("Run", "Crouch-Walk"), methods=("stride",), env="toy", max_updates=4, success_window=2, min_updates=2,
     style_threshold=0.3, task_threshold=0.05, eval_envs=4, eval_steps=12, trace_steps=12, toy_window=2,
     ppo=PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=16,
-                  updates_per_chunk=4, policy_hidden=(16,), value_hidden=(16,)),
+                  updates_per_chunk=2, policy_hidden=(16,), value_hidden=(16,)),
     amp=AMPConfig(hidden=(16,), batch_size=32, disc_steps=1, buffer_size=128),
     stride=StrideConfig(frame_size=3, goal_size=3, action_size=3, window_frames=2, gru_width=8, state_hidden=(8,),
                         state_latent=8, task_hidden=(8,), task_latent=8, codeword_dim=8, codes_per_behaviour=4,
@@ -23,10 +23,25 @@ CFG = C.CurriculumConfig(
 )
 
 
+BARS = []  # the progress bars of the fixture's run (shown into a string buffer)
+
+
+def _recording_progress(total, *, desc, disable=None, **kwargs):
+    import io
+
+    from jaxprior.core import reporting
+
+    bar = reporting.progress(total, desc=desc, disable=False, file=io.StringIO(), **kwargs)
+    BARS.append(bar)
+    return bar
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cur")
-    return out, C.run_experiment(CFG, out, show_progress=False)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(C, "progress", _recording_progress)
+        return out, C.run_experiment(CFG, out, show_progress=False)
 
 
 def test_growth_frozen_slice_and_epochs(run):
@@ -110,3 +125,17 @@ def test_success_step_survival_rule():
     assert C.success_step(rows, dataclasses.replace(cfg, survival_threshold=1.0)) is None  # best mean is 14
     no_len = [{k: v for k, v in r.items() if k != "episode_length"} for r in rows]
     assert C.success_step(no_len, cfg) is None  # a missing metric never passes
+
+
+def test_progress_bar_counts_what_ran_and_says_where_the_threshold_was_met(run):
+    out, s = run
+    res = s["results"]["stride"]
+    (bar,) = BARS
+    assert bar.total == 2 * CFG.max_updates and bar.desc == "stride: 2 behaviours, each until success or 4 updates"
+    assert sum(r["updates"] for r in res) < 2 * CFG.max_updates  # a behaviour stopped early (the case in question)
+    assert bar.n == sum(r["updates"] for r in res)  # no jump to the cap when a behaviour meets the threshold early
+    last = res[-1]
+    expected = (f"Crouch-Walk: threshold met at update {last['epochs_to_threshold']}" if last["reached"] else
+                f"Crouch-Walk: threshold not met by the cap ({last['updates']} updates)")
+    assert bar.postfix == expected
+

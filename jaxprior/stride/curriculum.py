@@ -678,6 +678,14 @@ def _result(setup: CurriculumSetup, rec: _Record, index: int, name: str, state, 
     return res
 
 
+def outcome(res: dict) -> str:
+    """One finished behaviour for the progress bar's postfix: where it met the success threshold, or that it
+    hit the cap without."""
+    if res["reached"]:
+        return f"{res['behaviour']}: threshold met at update {res['epochs_to_threshold']}"
+    return f"{res['behaviour']}: threshold not met by the cap ({res['updates']} updates)"
+
+
 def _method_root(out_dir, method: str, resume: bool) -> pathlib.Path:
     if method not in METHODS:
         raise ValueError(f"run_curriculum: method must be one of {METHODS}, got {method!r}")
@@ -719,18 +727,21 @@ def run_curriculum(
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     config_dict = {"curriculum": cfglib.to_dict(cfg), "method": method}
     rec = _Record(method)
-    bar = progress(len(names) * cfg.max_updates, desc=f"{method}", unit="update", disable=None if show_progress else True)
+    # The bar counts the PPO iterations actually run; its total is the cap of every behaviour, so a curriculum
+    # whose behaviours meet the threshold early ends below 100 % (the postfix says where each one did).
+    bar = progress(len(names) * cfg.max_updates, unit="update", disable=None if show_progress else True,
+                   desc=f"{method}: {len(names)} behaviours, each until success or {cfg.max_updates} updates")
     try:
         for i, name in enumerate(names):
             bdir = root / behaviour_dir(i, name)
             if (bdir / "result.json").exists():  # finished earlier: reload and move on
                 _resume_finished(setup, rec, i, name, bdir)
-                bar.update(cfg.max_updates)
+                bar.update(rec.results[-1]["updates"])
+                bar.set_postfix_str(outcome(rec.results[-1]))
                 continue
             t0 = time.perf_counter()
             state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict,
                                                            resume_step if resume else None)
-            bar.update(cfg.max_updates - done)
             pol, disc = _save_policy(setup, rec, i, names, bdir, state, done)
             finals = rec.finals + [{**pol, "disc": disc}]
             rows_f, final_eval, trace_info = _forgetting_rows(setup, rec, i, names, state, finals)
@@ -740,6 +751,7 @@ def run_curriculum(
                 _write_json(bdir / "usage.json", usage)
             _write_json(bdir / "result.json", res)
             rec.finish(res, pol, disc, usage if method == "stride" else None)
+            bar.set_postfix_str(outcome(res))
             if method == "stride" and i == len(names) - 1:
                 rec.traces.append({"behaviour": name, "trace": jax.device_get(trace_info)})
     finally:
