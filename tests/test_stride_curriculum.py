@@ -139,3 +139,18 @@ def test_progress_bar_counts_what_ran_and_says_where_the_threshold_was_met(run):
                 f"Crouch-Walk: threshold not met by the cap ({last['updates']} updates)")
     assert bar.postfix == expected
 
+
+def test_resumed_experiment_writes_the_same_outputs(run, tmp_path):
+    import shutil
+
+    out, s = run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    for name in ("skill_trace.csv", "skill_trace.png", "speedup.csv", "reuse.json", "summary.json"):
+        (copy / name).unlink()
+    again = C.run_experiment(CFG, copy, resume=True, show_progress=False)
+    assert (copy / "skill_trace.png").stat().st_size > 0
+    for f in sorted(out.glob("*.csv")) + [out / "reuse.json"]:
+        assert (copy / f.name).read_bytes() == f.read_bytes(), f.name
+    assert again["trace_segments"] == s["trace_segments"]
+

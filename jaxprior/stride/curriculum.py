@@ -524,6 +524,16 @@ def _resume_finished(setup: CurriculumSetup, rec: _Record, index: int, name: str
     rec.finish(res, pol, disc, usage)
 
 
+def _final_trace(setup: CurriculumSetup, rec: _Record, index: int, name: str) -> dict:
+    """The STRIDE policy trace of finished behaviour ``index`` reloaded into ``rec``: the same evaluation rollout
+    (same key, its own normaliser and discriminator) and trace as :func:`_forgetting_rows` made when it finished."""
+    final = rec.finals[index]
+    net = StridePolicy(setup.stride_config, index + 1)
+    _, obs = setup.evaluate(setup.ppo("stride", index, name), net, setup.env(name), final["params"],
+                            final["obs_stats"], final["disc"], jax.random.PRNGKey(setup.cfg.seed + 77 + index))
+    return net.policy_trace(final["params"], obs)
+
+
 def _start_state(setup: CurriculumSetup, rec: _Record, index: int, name: str):
     """The fresh train state of behaviour ``index``: PPO init and a new discriminator; for ``stride`` and
     ``finetune`` the previous behaviour's params and normaliser (STRIDE grown by one slot, §4.4.2)."""
@@ -738,6 +748,8 @@ def run_curriculum(
                 _resume_finished(setup, rec, i, name, bdir)
                 bar.update(rec.results[-1]["updates"])
                 bar.set_postfix_str(outcome(rec.results[-1]))
+                if method == "stride" and i == len(names) - 1:  # the skill trace, as the uninterrupted run has it
+                    rec.traces.append({"behaviour": name, "trace": jax.device_get(_final_trace(setup, rec, i, name))})
                 continue
             t0 = time.perf_counter()
             state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict,
