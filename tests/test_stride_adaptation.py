@@ -50,6 +50,30 @@ def test_table_rows_and_outputs(run):
     assert md.count("\n") == 4 and "Aim + Crouch" in md
 
 
+def test_report_holds_table_4_2_and_the_deviations(run):
+    import csv
+
+    out, s = run
+    text = (out / "report.md").read_text()
+    lines = text.splitlines()
+    assert "Base behaviour Run trained once per method (stride), then adapted separately to Crouch-Walk, Walk" in text
+    for line in A.format_table(s["rows"]).splitlines():  # the >N / ≤N table
+        assert line in lines, line
+    def fmt(v):  # as the report prints a cell: integers/booleans as written, numbers to 4 significant digits
+        if v == "":
+            return "—"
+        if v in ("True", "False") or v.lstrip("-").isdigit():
+            return v
+        try:
+            return f"{float(v):.4g}"
+        except ValueError:
+            return v
+
+    for row in list(csv.reader((out / "table42.csv").open()))[1:]:
+        assert "| " + " | ".join(fmt(v) for v in row) + " |" in lines, row
+    assert "](adaptation_curves.png)" in text and "Composite Motion" in text and "**Markov state encoder.**" in text
+
+
 def test_speedup_rule():
     def res(epochs, reached):
         return {"epochs_to_threshold": epochs, "reached": reached}

@@ -154,3 +154,42 @@ def test_resumed_experiment_writes_the_same_outputs(run, tmp_path):
         assert (copy / f.name).read_bytes() == f.read_bytes(), f.name
     assert again["trace_segments"] == s["trace_segments"]
 
+
+def _md_row(cells):
+    """A table row as the report prints it: integers/booleans as written, other numbers to 4 significant digits."""
+    import re
+
+    def fmt(v):
+        if v == "":
+            return "—"
+        if re.fullmatch(r"-?\d+|True|False", v):
+            return v
+        try:
+            return f"{float(v):.4g}"
+        except ValueError:  # text: a behaviour or method name
+            return v
+
+    return "| " + " | ".join(fmt(v) for v in cells) + " |"
+
+
+def test_report_names_behaviours_tables_figures_and_deviations(run):
+    import csv
+
+    out, s = run
+    text = (out / "report.md").read_text()
+    lines = text.splitlines()
+    for r in s["results"]["stride"]:
+        assert f"| stride | {r['behaviour']} | {r['updates']} | {r['epochs_to_threshold']} | {r['reached']} |" in lines
+    for name in ("speedup.csv", "forgetting.csv"):
+        rows = list(csv.reader((out / name).open()))
+        assert "| " + " | ".join(rows[0]) + " |" in lines, name
+        for row in rows[1:]:
+            assert _md_row(row) in lines, (name, row)
+    reuse = json.loads((out / "reuse.json").read_text())
+    rows = list(csv.reader((out / "reuse_matrix.csv").open()))
+    for row, g in zip(rows[1:], reuse["gini"]):
+        assert _md_row(row + [repr(g)]) in lines, row
+    for fig in ("speedup.png", "reuse_matrix_earlier.png", "skill_trace.png", "curves.png"):
+        assert f"]({fig})" in text, fig
+    assert "## Deviations from the thesis" in text
+    assert "**Markov state encoder.**" in text and "LAFAN1" in text and "(`jaxprior.stride.curriculum`)" in text

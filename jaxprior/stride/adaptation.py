@@ -18,7 +18,8 @@ trains only the target. So the base is trained once per method and both targets 
 parameters. Speed-up per target = baseline epochs ÷ STRIDE epochs, censored when either run hit the cap.
 
 Layout under ``out_dir``: ``base/<method>/01_<base>/``, ``to_<target>/<method>/{01_<base>,02_<target>}/``,
-``table42.csv``, ``table42.json``, ``adaptation_curves.png`` (Fig. 4.4: style reward, task reward and
+``table42.csv``, ``table42.json``, ``report.md`` (:func:`jaxprior.stride.report.write_adapt_report`),
+``adaptation_curves.png`` (Fig. 4.4: style reward, task reward and
 episode length per PPO iteration of each target, per method, with the success thresholds).
 """
 
@@ -149,6 +150,7 @@ def run_adaptation(
     resume: bool = False,
     show_progress: bool = True,
     resume_step: Optional[int] = None,
+    preset: Optional[str] = None,
 ) -> dict:
     """Train the base once per method of ``cfg.methods``, adapt it to every target, write Table 4.2 and
     Fig. 4.4 into ``out_dir`` and return ``{"rows", "base", "targets", "curves", "frozen_check", "wall_s"}``.
@@ -217,6 +219,9 @@ def run_adaptation(
         "curriculum": cfglib.to_dict(cfg),
     }
     (out / "table42.json").write_text(json.dumps(summary, indent=1, default=C.json_default) + "\n")
+    from jaxprior.stride.report import write_adapt_report
+
+    write_adapt_report(out, summary, format_table(rows), preset)
     return summary
 
 

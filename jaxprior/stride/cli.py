@@ -80,7 +80,7 @@ def _train(a, presets) -> int:
         return 0
     run_dir = commands.require_run_dir(a)
     t0 = time.perf_counter()
-    s = E.train(cfg, run_dir, **commands.resume_of(a), show_progress=not a.no_progress)
+    s = E.train(cfg, run_dir, **commands.resume_of(a), show_progress=not a.no_progress, preset=a.preset)
     wall = time.perf_counter() - t0
     print(f"stride: {len(s['behaviours'])} behaviours × {len(s['methods'])} methods in {wall:.0f} s; outputs in {run_dir}")
     bad = E.frozen_failures(s)
@@ -104,7 +104,8 @@ def _adapt(a, presets) -> int:
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
-    s = E.adapt(cfg, run_dir, base=a.base, targets=a.targets, **commands.resume_of(a), show_progress=not a.no_progress)
+    s = E.adapt(cfg, run_dir, base=a.base, targets=a.targets, **commands.resume_of(a), show_progress=not a.no_progress,
+                preset=a.preset)
     print(f"stride adapt: task {s['task']}, {len(s['methods'])} methods in {s['wall_s']:.0f} s; outputs in {run_dir}")
     print(A.format_table(s["rows"]))
     if a.json:

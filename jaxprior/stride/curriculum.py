@@ -860,13 +860,14 @@ def unfinished_runs(root) -> list[pathlib.Path]:
 
 
 def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True,
-                   resume_step: Optional[int] = None) -> dict:
+                   resume_step: Optional[int] = None, preset: Optional[str] = None) -> dict:
     """Every method of ``cfg.methods`` on the curriculum, then the comparison and the analyses in ``out_dir``:
 
     ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
     slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
     coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
-    ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``.
+    ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``; ``report.md``
+    (:func:`jaxprior.stride.report.write_train_report`; ``preset``: the preset's name it records).
     ``resume_step`` (implies ``resume``): the unfinished behaviour holding that checkpoint resumes from it.
     """
     out = pathlib.Path(out_dir)
@@ -959,4 +960,7 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
     summary["results"] = {m: results[m]["behaviours"] for m in results}
     summary["wall_s"] = time.perf_counter() - t0
     _write_json(out / "summary.json", summary)
+    from jaxprior.stride.report import write_train_report
+
+    write_train_report(out, cfglib.to_dict(cfg), summary, preset)
     return summary

@@ -38,10 +38,11 @@ def ordered(cfg: C.CurriculumConfig, order: int) -> C.CurriculumConfig:
 
 
 def train(cfg: C.CurriculumConfig, run_dir, *, resume: bool = False, show_progress: bool = True,
-          resume_step: Optional[int] = None) -> dict:
+          resume_step: Optional[int] = None, preset: Optional[str] = None) -> dict:
     """Every method of ``cfg`` on its curriculum, then the comparisons and analyses, into ``run_dir``; returns
     the summary of :func:`~jaxprior.stride.curriculum.run_experiment` (also ``run_dir/summary.json``)."""
-    return C.run_experiment(cfg, run_dir, resume=resume, show_progress=show_progress, resume_step=resume_step)
+    return C.run_experiment(cfg, run_dir, resume=resume, show_progress=show_progress, resume_step=resume_step,
+                            preset=preset)
 
 
 def frozen_failures(summary: dict) -> list:
@@ -50,11 +51,12 @@ def frozen_failures(summary: dict) -> list:
 
 
 def adapt(cfg: C.CurriculumConfig, run_dir, *, base: str = A.BASE, targets: Sequence[str] = A.TARGETS,
-          resume: bool = False, show_progress: bool = True, resume_step: Optional[int] = None) -> dict:
+          resume: bool = False, show_progress: bool = True, resume_step: Optional[int] = None,
+          preset: Optional[str] = None) -> dict:
     """Table 4.2 / Fig. 4.4: train the ``base`` behaviour and adapt it to each of ``targets`` for every method
     (:func:`jaxprior.stride.adaptation.run_adaptation`); returns its summary."""
     return A.run_adaptation(cfg, run_dir, base=base, targets=targets, resume=resume, show_progress=show_progress,
-                             resume_step=resume_step)
+                             resume_step=resume_step, preset=preset)
 
 
 def surgery(checkpoint, out, *, disable: Sequence[int] = (), rename: Sequence[tuple[int, str]] = (),
