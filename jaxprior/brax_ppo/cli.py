@@ -15,6 +15,8 @@ VERBS = {
 
 
 #: The budget key a resume may raise (a finished run continues to the new budget) and its checkpoint counter.
+#: Nothing compiled depends on it except ``ppo.anneal_lr``'s schedule, which then decays over the new budget
+#: (the step size rises again from where the old schedule had brought it).
 BUDGET = {"ppo.total_env_steps": "env_steps"}
 
 
