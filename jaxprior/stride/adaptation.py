@@ -18,7 +18,8 @@ trains only the target. So the base is trained once per method and both targets 
 parameters. Speed-up per target = baseline epochs ÷ STRIDE epochs, censored when either run hit the cap.
 
 Layout under ``out_dir``: ``base/<method>/01_<base>/``, ``to_<target>/<method>/{01_<base>,02_<target>}/``,
-``table42.csv``, ``table42.json``, ``adaptation_curves.png`` (Fig. 4.4: style reward, task reward and
+``table42.csv``, ``table42.json``, ``report.md`` (:func:`jaxprior.stride.report.write_adapt_report`),
+``adaptation_curves.png`` (Fig. 4.4: style reward, task reward and
 episode length per PPO iteration of each target, per method, with the success thresholds).
 """
 
@@ -148,15 +149,23 @@ def run_adaptation(
     targets: Sequence[str] = TARGETS,
     resume: bool = False,
     show_progress: bool = True,
+    resume_step: Optional[int] = None,
+    preset: Optional[str] = None,
 ) -> dict:
     """Train the base once per method of ``cfg.methods``, adapt it to every target, write Table 4.2 and
     Fig. 4.4 into ``out_dir`` and return ``{"rows", "base", "targets", "curves", "frozen_check", "wall_s"}``.
 
     ``cfg`` goes through :func:`adaptation_config` (aim task, two slices). ``resume=True`` continues an
     interrupted run (finished base and branches are reloaded, an unfinished one resumes from its
-    checkpoint); without it an ``out_dir`` holding a table is refused.
+    checkpoint); without it an ``out_dir`` holding a table is refused. ``resume_step`` (implies ``resume``): the
+    unfinished behaviour holding that checkpoint resumes from it (:func:`jaxprior.core.driver.runs_holding_step`).
     """
     out = pathlib.Path(out_dir)
+    if resume_step is not None:
+        from jaxprior.core.driver import runs_holding_step
+
+        resume = True
+        runs_holding_step(C.unfinished_runs(out), resume_step)
     cfg = adaptation_config(cfg, base, targets)
     base, targets = cfg.behaviours[0], tuple(M.canonical_behaviour(t) for t in targets)
     # What the run started with, as JSON: finished behaviours are reloaded without a config check of their
@@ -182,12 +191,14 @@ def run_adaptation(
     base_res, tgt_res, curves, frozen = {}, {t: {} for t in targets}, {t: {} for t in targets}, {}
     slug_b = C.behaviour_dir(0, base)
     for m in cfg.methods:
-        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup)
+        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup,
+                             resume_step=resume_step)
         base_res[m] = r["behaviours"][0]
         for t in targets:
             branch = out / f"to_{C.behaviour_slug(t)}"
             _copy_base(out / "base" / m / slug_b, branch / m / slug_b)
-            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress, setup=setup)
+            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress,
+                                  setup=setup, resume_step=resume_step)
             tgt_res[t][m] = rb["behaviours"][1]
             curves[t][m] = _curve(branch / m / C.behaviour_dir(1, t))
             if m == "stride":
@@ -208,6 +219,9 @@ def run_adaptation(
         "curriculum": cfglib.to_dict(cfg),
     }
     (out / "table42.json").write_text(json.dumps(summary, indent=1, default=C.json_default) + "\n")
+    from jaxprior.stride.report import write_adapt_report
+
+    write_adapt_report(out, summary, format_table(rows), preset)
     return summary
 
 

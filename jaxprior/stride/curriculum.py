@@ -524,6 +524,16 @@ def _resume_finished(setup: CurriculumSetup, rec: _Record, index: int, name: str
     rec.finish(res, pol, disc, usage)
 
 
+def _final_trace(setup: CurriculumSetup, rec: _Record, index: int, name: str) -> dict:
+    """The STRIDE policy trace of finished behaviour ``index`` reloaded into ``rec``: the same evaluation rollout
+    (same key, its own normaliser and discriminator) and trace as :func:`_forgetting_rows` made when it finished."""
+    final = rec.finals[index]
+    net = StridePolicy(setup.stride_config, index + 1)
+    _, obs = setup.evaluate(setup.ppo("stride", index, name), net, setup.env(name), final["params"],
+                            final["obs_stats"], final["disc"], jax.random.PRNGKey(setup.cfg.seed + 77 + index))
+    return net.policy_trace(final["params"], obs)
+
+
 def _start_state(setup: CurriculumSetup, rec: _Record, index: int, name: str):
     """The fresh train state of behaviour ``index``: PPO init and a new discriminator; for ``stride`` and
     ``finetune`` the previous behaviour's params and normaliser (STRIDE grown by one slot, §4.4.2)."""
@@ -543,12 +553,13 @@ def _start_state(setup: CurriculumSetup, rec: _Record, index: int, name: str):
 
 
 def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str, bdir: pathlib.Path, bar,
-                     config_dict: dict):
+                     config_dict: dict, resume_step: Optional[int] = None):
     """Train behaviour ``index`` with one :func:`~jaxprior.core.driver.run_ppo` run until :func:`success_step`
     finds the threshold or the cap, resuming from ``bdir/checkpoints`` when it holds one.
 
     The driver's ``stop`` callback sees each chunk's rows: they are accumulated here for the success test,
     and for ``stride`` the codebook usage is snapshotted per chunk (``usage_partial.json``).
+    ``resume_step`` resumes from that checkpoint instead of the newest when ``bdir/checkpoints`` holds it.
     Returns ``(state, iterations done, success iteration or None, usage snapshots)``.
     """
     cfg = setup.cfg
@@ -559,7 +570,10 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
     start = 0
     if resuming:
         with Checkpointer(ckdir) as ck:
-            start = int(ck.latest_step() or 0)
+            steps = ck.all_steps()
+        if resume_step not in steps:
+            resume_step = None
+        start = int(resume_step if resume_step is not None else (steps[-1] if steps else 0))
         bar.update(start)
         if (bdir / "metrics.jsonl").exists():
             rows = [r for r in read_metrics(bdir / "metrics.jsonl") if int(r["step"]) <= start]
@@ -567,6 +581,8 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
             u = json.loads((bdir / "usage_partial.json").read_text())
             kept = [k for k, s in enumerate(u["steps"]) if s <= rec.updates + start]
             usage = {"steps": [u["steps"][k] for k in kept], "usage": [u["usage"][k] for k in kept]}
+    else:
+        resume_step = None
 
     def stop(state, done: int, chunk_rows: list[dict]) -> bool:
         first = done - len(chunk_rows) + 1
@@ -580,7 +596,7 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
     finished = resuming and (start >= cfg.max_updates or success_step(rows, cfg) is not None)
     summary = run_ppo(
         setup.ppo(rec.method, index, name), run_dir=bdir, seed=cfg.seed + 1000 * index,
-        config_dict={**config_dict, "behaviour": name, "index": index}, resume=resuming,
+        config_dict={**config_dict, "behaviour": name, "index": index}, resume=resuming, resume_step=resume_step,
         keep_checkpoints=cfg.keep_checkpoints, show_progress=False, evaluate=False,
         stop_after_updates=start if finished else cfg.max_updates,
         initial_state=None if resuming else _start_state(setup, rec, index, name), bar=bar, stop=stop,
@@ -672,6 +688,14 @@ def _result(setup: CurriculumSetup, rec: _Record, index: int, name: str, state, 
     return res
 
 
+def outcome(res: dict) -> str:
+    """One finished behaviour for the progress bar's postfix: where it met the success threshold, or that it
+    hit the cap without."""
+    if res["reached"]:
+        return f"{res['behaviour']}: threshold met at update {res['epochs_to_threshold']}"
+    return f"{res['behaviour']}: threshold not met by the cap ({res['updates']} updates)"
+
+
 def _method_root(out_dir, method: str, resume: bool) -> pathlib.Path:
     if method not in METHODS:
         raise ValueError(f"run_curriculum: method must be one of {METHODS}, got {method!r}")
@@ -690,6 +714,7 @@ def run_curriculum(
     resume: bool = False,
     show_progress: bool = True,
     setup: Optional[CurriculumSetup] = None,
+    resume_step: Optional[int] = None,
 ) -> dict:
     """Train ``method`` on ``cfg.behaviours`` in order; outputs under ``out_dir/<method>/``.
 
@@ -701,6 +726,8 @@ def run_curriculum(
     ``resume=True`` continues after the last finished behaviour and inside an unfinished one from its
     newest checkpoint; without it an ``out_dir/<method>`` holding results is refused. ``setup`` shares the
     envs and compiled programs of an earlier call (:class:`CurriculumSetup` of the same ``cfg`` sizes).
+    ``resume_step`` resumes the unfinished behaviour from that checkpoint when it holds it (else the newest);
+    :func:`unfinished_runs` and :func:`jaxprior.core.driver.runs_holding_step` check beforehand that one does.
 
     Returns ``{"method", "behaviours": [per-behaviour result], "forgetting": [rows], "weights": [...],
     "traces": [...], "usage": {...}, "final_params"}`` (weights/traces/usage/final_params for stride only).
@@ -710,17 +737,23 @@ def run_curriculum(
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     config_dict = {"curriculum": cfglib.to_dict(cfg), "method": method}
     rec = _Record(method)
-    bar = progress(len(names) * cfg.max_updates, desc=f"{method}", unit="update", disable=None if show_progress else True)
+    # The bar counts the PPO iterations actually run; its total is the cap of every behaviour, so a curriculum
+    # whose behaviours meet the threshold early ends below 100 % (the postfix says where each one did).
+    bar = progress(len(names) * cfg.max_updates, unit="update", disable=None if show_progress else True,
+                   desc=f"{method}: {len(names)} behaviours, each until success or {cfg.max_updates} updates")
     try:
         for i, name in enumerate(names):
             bdir = root / behaviour_dir(i, name)
             if (bdir / "result.json").exists():  # finished earlier: reload and move on
                 _resume_finished(setup, rec, i, name, bdir)
-                bar.update(cfg.max_updates)
+                bar.update(rec.results[-1]["updates"])
+                bar.set_postfix_str(outcome(rec.results[-1]))
+                if method == "stride" and i == len(names) - 1:  # the skill trace, as the uninterrupted run has it
+                    rec.traces.append({"behaviour": name, "trace": jax.device_get(_final_trace(setup, rec, i, name))})
                 continue
             t0 = time.perf_counter()
-            state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict)
-            bar.update(cfg.max_updates - done)
+            state, done, reached, usage = _train_behaviour(setup, rec, i, name, bdir, bar, config_dict,
+                                                           resume_step if resume else None)
             pol, disc = _save_policy(setup, rec, i, names, bdir, state, done)
             finals = rec.finals + [{**pol, "disc": disc}]
             rows_f, final_eval, trace_info = _forgetting_rows(setup, rec, i, names, state, finals)
@@ -730,6 +763,7 @@ def run_curriculum(
                 _write_json(bdir / "usage.json", usage)
             _write_json(bdir / "result.json", res)
             rec.finish(res, pol, disc, usage if method == "stride" else None)
+            bar.set_postfix_str(outcome(res))
             if method == "stride" and i == len(names) - 1:
                 rec.traces.append({"behaviour": name, "trace": jax.device_get(trace_info)})
     finally:
@@ -818,22 +852,38 @@ def training_curves(cfg: CurriculumConfig, out_dir) -> list[dict]:
     return rows
 
 
-def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True) -> dict:
+def unfinished_runs(root) -> list[pathlib.Path]:
+    """The behaviour directories under ``root`` (``<method>/<NN>_<behaviour>/``, any depth) that hold checkpoints
+    but no ``result.json``: the runs a resume continues mid-way (where ``--resume-step`` applies)."""
+    return sorted(p.parent for p in pathlib.Path(root).glob("**/checkpoints")
+                  if re.fullmatch(r"\d\d_\w+", p.parent.name) and not (p.parent / "result.json").exists())
+
+
+def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True,
+                   resume_step: Optional[int] = None, preset: Optional[str] = None) -> dict:
     """Every method of ``cfg.methods`` on the curriculum, then the comparison and the analyses in ``out_dir``:
 
     ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
     slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
     coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
-    ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``.
+    ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``; ``report.md``
+    (:func:`jaxprior.stride.report.write_train_report`; ``preset``: the preset's name it records).
+    ``resume_step`` (implies ``resume``): the unfinished behaviour holding that checkpoint resumes from it.
     """
     out = pathlib.Path(out_dir)
+    if resume_step is not None:
+        from jaxprior.core.driver import runs_holding_step
+
+        resume = True
+        runs_holding_step(unfinished_runs(out), resume_step)
     out.mkdir(parents=True, exist_ok=True)
     setup = CurriculumSetup(cfg)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     t0 = time.perf_counter()
     results = {}
     for m in cfg.methods:
-        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, setup=setup)
+        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, setup=setup,
+                                    resume_step=resume_step)
     summary: dict = {"behaviours": names, "methods": list(cfg.methods)}
     sp = speedup_table(results, names)
     analysis.write_records_csv(out / "speedup.csv", sp)
@@ -910,4 +960,7 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
     summary["results"] = {m: results[m]["behaviours"] for m in results}
     summary["wall_s"] = time.perf_counter() - t0
     _write_json(out / "summary.json", summary)
+    from jaxprior.stride.report import write_train_report
+
+    write_train_report(out, cfglib.to_dict(cfg), summary, preset)
     return summary
