@@ -52,8 +52,10 @@ def test_growth_frozen_slice_and_epochs(run):
     fc = res[1]["frozen_check"]
     assert fc["ok"] and "slot_0" in fc["checked"] and "codebook/slice_0/codes" in fc["checked"]
     for r in res:
-        assert 1 <= r["epochs_to_threshold"] <= CFG.max_updates and r["updates"] >= 1
-        assert r["reached"] == (r["epochs_to_threshold"] >= CFG.min_updates and r["updates"] < CFG.max_updates or r["reached"])
+        if r["reached"]:  # met the test at an iteration >= min_updates; the run stopped at that chunk's end
+            assert CFG.min_updates <= r["epochs_to_threshold"] <= r["updates"] <= CFG.max_updates, r
+        else:  # censored: ran to the cap, which is what the speed-up table counts
+            assert r["epochs_to_threshold"] == r["updates"] == CFG.max_updates, r
     # Independent check from the checkpoints on disk: slot 0 and slice 0 identical after behaviour 2.
     from jaxprior.stride import surgery
 
