@@ -34,7 +34,7 @@ demo: $(STAMP) ## the core PPO, VQ codebook growth and KV cache end to end at CP
 train-ppo: $(STAMP) ## core PPO on Brax inverted_pendulum (PRESET=cpu|gpu, ARGS="key=value ...")
 	$(JP) ppo train --preset $(or $(PRESET),cpu) --run-dir runs/ppo $(ARGS)
 
-train-reward: $(STAMP) ## thesis ch. 2: dataset -> priors -> 4 reward settings -> Table 2.6 in runs/reward/ (PRESET=cpu|paper)
+train-reward: $(STAMP) ## thesis ch. 2: dataset -> priors -> 4 reward settings -> Table 2.6 in runs/reward/ (PRESET=cpu|medium|paper)
 	$(JP) reward train --preset $(or $(PRESET),cpu) --run-dir runs/reward $(ARGS)
 
 train-dart: $(STAMP) ## thesis ch. 3 DART on Atari 100k or Crafter: tokenizer, world model, imagination in runs/dart-GAME/ (GAME=Pong|...|Crafter, PRESET=cpu|paper)

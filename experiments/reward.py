@@ -2,6 +2,9 @@
 
 * ``cpu``: the whole pipeline in minutes on 2 CPU cores — 40 operator sessions, priors for 20 epochs on
   every 2nd window, the four reward settings × 2 seeds of short PPO runs.
+* ``medium``: the chapter's claims at a budget the 2-core CPU runs in <= 90 min — 200 operators (about 40
+  experts), priors on 20 of them (the other experts and every novice are held out), 5 PPO seeds per setting
+  of 98,304 env steps each, staggered episode starts.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
   PPO with a 2-layer ELU MLP, lr 3e-4, 280-step episodes; 5 seeds; GPU-sized world count and budget.
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; our PPO shares one Adam, so 3e-4.)
@@ -28,6 +31,22 @@ def cpu() -> RewardExperimentConfig:
     )
 
 
+def medium() -> RewardExperimentConfig:
+    """The chapter's claims on 2 CPU cores in <= 90 min: 200 operators, priors on 20 experts, 4 settings x 5 seeds."""
+    return RewardExperimentConfig(
+        operators=200,
+        n_train_experts=20,
+        prior_epochs=30,
+        prior_stride=1,
+        seeds=(0, 1, 2, 3, 4),
+        eval_envs=16,
+        ppo=PPOConfig(num_envs=64, rollout_length=32, total_env_steps=98_304, episode_length=280,
+                      num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
+                      policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=4,
+                      stagger_starts=True),
+    )
+
+
 def paper() -> RewardExperimentConfig:
     """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds and 20M env steps per PPO run."""
     return RewardExperimentConfig(
@@ -45,4 +64,4 @@ def paper() -> RewardExperimentConfig:
     )
 
 
-PRESETS = {"cpu": cpu, "paper": paper}
+PRESETS = {"cpu": cpu, "medium": medium, "paper": paper}

@@ -23,7 +23,7 @@ def reward(*argv):
 
 
 def test_verbs_presets_and_help_config(capsys):
-    assert set(cli.VERBS) == {"make-dataset", "train", "score", "presets"}
+    assert set(cli.VERBS) == {"make-dataset", "train", "fit-priors", "score", "presets"}
     assert reward("presets") == 0
     out = capsys.readouterr().out
     assert "cpu" in out and "paper" in out and "Whole pipeline" in out
@@ -143,3 +143,19 @@ def test_make_dataset_never_writes_over_existing_files(tmp_path, capsys):
     (tmp_path / "f").write_text("x")
     assert main(["make-dataset", "--out", str(tmp_path / "f")], experiments.presets("reward")) == 2
     assert "is a file" in capsys.readouterr().err and (tmp_path / "f").read_text() == "x"
+
+
+def test_train_refuses_a_dataset_of_another_population(tmp_path, capsys):
+    """A simulated dataset in the run dir (e.g. from the README's make-dataset line) must be the population the
+    config draws; otherwise `reward train` says so instead of silently training on it."""
+    from jaxprior.reward.dataset import write_synthetic_dataset
+
+    data = tmp_path / "run" / "dataset"
+    write_synthetic_dataset(data, n_expert=3, n_novice=2, steps=(60, 80), seed=0)
+    (data / "operators.json").write_text(json.dumps({"seed": 0, "params": {"skill": [0.5] * 5}}))
+    before = {p.name: p.read_bytes() for p in data.iterdir()}
+    assert reward("train", "--run-dir", str(tmp_path / "run"), "--no-progress") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "5 operators" in err[0] and "operators=40" in err[0]
+    assert {p.name: p.read_bytes() for p in data.iterdir()} == before
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["dataset"]  # no config.json: no --resume needed

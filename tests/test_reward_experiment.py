@@ -5,7 +5,8 @@ import pytest
 
 import experiments
 from jaxprior.reward.dataset import write_synthetic_dataset
-from jaxprior.reward.experiment import RewardExperimentConfig, expert_ranges, plot_fig_2_12, write_table
+from jaxprior.reward.experiment import (RewardExperimentConfig, _roc_curve, direction_checks, expert_ranges, plot_fig_2_12,
+                                        plot_separation, t_interval, write_table)
 
 
 def test_table_2_6_and_expert_ranges(tmp_path):
@@ -22,6 +23,50 @@ def test_table_2_6_and_expert_ranges(tmp_path):
     assert float(torque[2]) == 41.0 and float(torque[3]) == 1.0  # mean and s.d. over the two seeds
     md = (tmp_path / "t.md").read_text()
     assert "51.73" in md and "Total Infractions" in md  # the thesis values sit beside ours
+    ci = (tmp_path / "t_ci.csv").read_text().splitlines()
+    assert ci[0].startswith("quantity,task_mean,task_ci_lo,task_ci_hi")
+    mean, lo, hi = map(float, ci[1].split(",")[1:4])
+    assert mean == 41.0 and lo == pytest.approx(41.0 - 12.706, abs=1e-3) and hi == pytest.approx(41.0 + 12.706, abs=1e-3)
+
+
+def test_t_interval():
+    m, lo, hi = t_interval([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert m == 3.0 and hi - m == pytest.approx(2.776 * np.std([1, 2, 3, 4, 5], ddof=1) / np.sqrt(5), rel=1e-3)
+    assert t_interval([2.0]) == (2.0, 2.0, 2.0)
+
+
+def test_direction_checks_read_the_sign_and_the_interval():
+    ranges = {"Avg. Torque (in %)": (24.0, 34.0), "Avg. Power (in %)": (10.0, 20.0),
+              "Avg. Fuel Consumption (in %)": (3.0, 5.0), "Total Infractions": (0.0, 0.0)}
+
+    def final(torque, infractions):
+        return {"engine_torque_avg_pct": torque, "engine_avg_power_pct": 15.0, "fuel_rate_avg_pct": 4.0,
+                "total_infractions": infractions}
+
+    finals = {"task": [final(50.0 + k, 30.0 + k) for k in range(5)],
+              "safety": [final(50.0 + k, 0.0 + k % 2) for k in range(5)],  # far fewer infractions
+              "dynamic": [final(40.0 - k, 30.0) for k in range(5)],  # torque nearer the expert range
+              "dynamic_safety": [final(52.0 + 3 * (-1) ** k, 31.0 + 8 * (-1) ** k) for k in range(5)]}
+    checks = {(c["quantity"], c["setting"]): c for c in direction_checks(finals, ranges)}
+    assert checks[("Total Infractions", "safety")]["holds"] is True
+    assert checks[("Total Infractions", "safety")]["setting_minus_task"] == pytest.approx(0.4 - 32.0)
+    assert checks[("Avg. Torque (in %)", "dynamic")]["holds"] is True
+    assert checks[("Avg. Torque (in %)", "dynamic_safety")]["holds"] is None  # interval straddles 0
+    assert checks[("Avg. Power (in %)", "dynamic")]["setting_minus_task"] == 0.0  # both inside the range
+    finals["safety"] = [final(50.0, 60.0 + k) for k in range(5)]
+    checks = {(c["quantity"], c["setting"]): c for c in direction_checks(finals, ranges)}
+    assert checks[("Total Infractions", "safety")]["holds"] is False
+
+
+def test_roc_curve_and_separation_plots(tmp_path):
+    fpr, tpr = _roc_curve(np.array([0.9, 0.8, 0.8, 0.1]), np.array([True, False, True, False]))
+    assert fpr.tolist() == [0.0, 0.0, 0.5, 1.0] and tpr.tolist() == [0.0, 0.5, 1.0, 1.0]  # the tie steps together
+    sessions = {f"s{i}": {"expert": i < 3, "table_2_2_score": -10.0 * i,
+                          "learned": {"combined": -i, "dynamic": -2 * i, "safety": -float(i % 4)}} for i in range(8)}
+    sep = {"n_expert": 3, "n_novice": 5, "aggregate": "total", "spearman": 1.0, "roc_auc": 1.0, "roc_auc_dynamic": 1.0,
+           "roc_auc_safety": 0.7, "roc_auc_ci": [0.9, 1.0]}
+    plot_separation(sessions, sep, tmp_path / "roc.png", tmp_path / "scatter.png")
+    assert (tmp_path / "roc.png").stat().st_size > 1000 and (tmp_path / "scatter.png").stat().st_size > 1000
 
 
 def test_fig_2_12_plot(tmp_path):
@@ -32,10 +77,12 @@ def test_fig_2_12_plot(tmp_path):
 
 
 def test_presets_and_bad_setting():
-    for name in ("cpu", "paper"):
+    for name in ("cpu", "medium", "paper"):
         cfg = experiments.get("reward", name)
         assert set(cfg.settings) == {"task", "dynamic", "safety", "dynamic_safety"}
     assert experiments.get("reward", "paper").prior_epochs == 1000
+    medium = experiments.get("reward", "medium")
+    assert medium.operators >= 200 and len(medium.seeds) >= 5  # issue #12: >= 200 operators, >= 5 seeds
     with pytest.raises(ValueError, match="dynamic_safety"):
         RewardExperimentConfig(settings=("task", "both"))
 

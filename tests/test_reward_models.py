@@ -213,16 +213,46 @@ def test_rewards_prefer_expert_like_inputs(trained):
     assert r_s[0] > r_s[1] > r_s[2] - 1e-6 and r_s[1] >= r_s[3] - 1e-6
 
 
-def test_separation_of_sessions(trained):
+def test_separation_mechanism_on_synthetic_operators(trained):
+    """The scoring mechanism on *synthetic* operators whose feature levels are set from Table 2.6 (expert vs
+    task columns) - not a claim about the simulated excavator population. The real pipeline's separation
+    (200 MJX operators, held-out experts) is measured by `jaxprior reward fit-priors` / the `medium` preset
+    and committed in docs/results/ch2_medium_separation.json; it is too slow for a test."""
     ds, split, prior = trained["ds"], trained["split"], trained["prior"]
-    res = K.evaluate_separation(prior, ds, split.evaluation)
+    res = K.evaluate_separation(prior, ds, split.evaluation, bootstrap=200)
     assert res["n_expert"] == 2 and res["n_novice"] == 8
+    assert res["aggregate"] == "total" and set(res["by_aggregate"]) == {"total", "mean"}
     assert set(res["predicted"]) == set(split.evaluation)
     assert res["roc_auc"] >= 0.9 and res["roc_auc_dynamic"] >= 0.75
     assert res["mean_expert"] > res["mean_novice"]
     assert res["spearman"] > 0.3
+    for key in ("roc_auc", "roc_auc_dynamic", "roc_auc_safety", "spearman"):
+        lo, hi = res[f"{key}_ci"]
+        assert lo <= res[key] <= hi, key
     sid = split.heldout[0]
     assert K.predict_score(prior, ds[sid]) == pytest.approx(res["predicted"][sid]["combined"], abs=1e-6)
+    mean = K.predict_score(prior, ds[sid], aggregate="mean")
+    assert res["by_aggregate"]["mean"]["mean_expert"] != res["mean_expert"] and -1.0 <= mean <= 1.0
+
+
+def test_session_score_aggregates():
+    r = {"dynamic": np.array([1.0, 0.5, -1.0]), "safety": np.array([1.0, 1.0, 0.0, 0.0])}
+    total = K.session_score(r, "total")
+    assert total == {"dynamic": pytest.approx(-2.5), "safety": pytest.approx(-2.0), "combined": pytest.approx(-2.25)}
+    mean = K.session_score(r, "mean")
+    assert mean["dynamic"] == pytest.approx(1 / 6) and mean["safety"] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="aggregate"):
+        K.session_score(r, "median")
+
+
+def test_bootstrap_ci_is_seeded_and_brackets_the_statistic():
+    x = np.random.default_rng(0).normal(size=200)
+    lo, hi = K.bootstrap_ci(np.mean, x, n=300, seed=1)
+    assert lo < x.mean() < hi and hi - lo < 0.4  # ~ 2 x 1.96 / sqrt(200) = 0.28
+    assert K.bootstrap_ci(np.mean, x, n=300, seed=1) == [lo, hi]
+    # stratified: a perfectly separating score keeps AUC 1 in every resample
+    auc = lambda p, q: K.roc_auc(np.r_[p, q], np.r_[np.ones(len(p)), np.zeros(len(q))])  # noqa: E731
+    assert K.bootstrap_ci(auc, np.arange(5) + 10.0, np.arange(7.0), n=50) == [1.0, 1.0]
 
 
 def test_roc_auc_known_cases():

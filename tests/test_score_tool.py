@@ -57,3 +57,32 @@ def test_score_cli_errors_name_the_file(tmp_path, capsys):
     bad.write_text("step,time_s\n0,0\n")
     assert main([str(bad), "--prior", str(tmp_path / "missing.npz")]) == 2
     assert str(bad) in capsys.readouterr().err
+
+
+def test_fit_priors_verb_writes_what_score_needs_and_never_overwrites(prior_and_data, tmp_path, capsys):
+    ds, split, _ = prior_and_data
+    out = tmp_path / "priors"
+    argv = ["fit-priors", "--dataset", str(ds.directory), "--out", str(out), "--no-progress",
+            "prior_epochs=2", "prior_stride=4", "prior_batch_size=32", "bootstrap=50"]
+    assert cli.main(argv, experiments.presets("reward")) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "ROC AUC" in line and "2 experts / 6 novices" in line
+    sep = json.loads((out / "separation.json").read_text())
+    assert sep["n_expert"] == 2 and len(sep["roc_auc_ci"]) == 2 and set(sep["sessions"]) == set(split.evaluation)
+    for name in ("separation_roc.png", "separation_scatter.png"):
+        assert (out / name).stat().st_size > 1000
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert cli.main(argv, experiments.presets("reward")) == 2  # a prior is there: refused, nothing touched
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--force" in err[0] and "prior.npz" in err[0]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    sid = split.heldout[0]
+    assert main([str(ds[sid].path), "--prior", str(out / "prior.npz"), "--plot", str(tmp_path / "e.png")]) == 0
+    assert "learned score" in capsys.readouterr().out
+
+
+def test_score_without_a_prior_says_how_to_make_one(prior_and_data, tmp_path, capsys):
+    ds, split, _ = prior_and_data
+    assert main([str(ds[split.heldout[0]].path), "--prior", str(tmp_path / "none" / "prior.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "prior file not found" in err[0] and "reward fit-priors" in err[0]

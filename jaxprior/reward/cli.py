@@ -1,7 +1,8 @@
 """``jaxprior reward VERB``: the command line of thesis chapter 2 (the reward prior from expert demonstrations).
 
 Verbs (:data:`VERBS`): ``make-dataset`` simulates the operator population (:mod:`jaxprior.reward.operators`),
-``train`` runs the whole chapter (:func:`jaxprior.reward.experiment.run`), ``score`` gives a recorded session
+``train`` runs the whole chapter (:func:`jaxprior.reward.experiment.run`), ``fit-priors`` its priors stage alone
+(:func:`jaxprior.reward.experiment.fit_priors`), ``score`` gives a recorded session
 the trainee feedback of :mod:`jaxprior.reward.score_tool`, ``presets`` lists the named configs. The grammar and
 the error path are those of :mod:`jaxprior.core.commands`: a bad input prints one line and exits with 2.
 """
@@ -21,6 +22,7 @@ PROG = "jaxprior reward"
 VERBS: dict[str, str] = {
     "make-dataset": "simulate the operator population and write its sessions as a dataset directory",
     "train": "dataset -> expert priors -> PPO with the four reward settings -> Table 2.6, Fig. 2.12, report",
+    "fit-priors": "fit the expert priors alone on a dataset -> prior.npz (for `score`), separation with CIs, ROC/scatter",
     "score": "trainee feedback for one recorded session: per-step reward terms, learned score, mistakes, plot",
     "presets": "list the named presets of `reward train`",
 }
@@ -39,9 +41,53 @@ def _make_dataset_args(p: argparse.ArgumentParser) -> None:
 
 def _score_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="a session CSV in the jaxprior dataset format")
-    p.add_argument("--prior", default="runs/reward/prior.npz", help="frozen expert prior (from `make train-reward`)")
+    p.add_argument("--prior", default="runs/reward/prior.npz",
+                   help="frozen expert prior (from `reward fit-priors` or `make train-reward`)")
     p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
     p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
+
+
+def _fit_priors_args(p: argparse.ArgumentParser, presets: Mapping[str, Callable[[], Any]]) -> None:
+    p.add_argument("--dataset", default="runs/reward/dataset", help="dataset directory (from `make-dataset`; "
+                   "default runs/reward/dataset)")
+    p.add_argument("--out", default="runs/reward", help="directory for prior.npz, prior.json, separation.json and "
+                   "the plots (default runs/reward, where `score` looks)")
+    p.add_argument("--force", action="store_true", help="fit again over a prior already in --out")
+    commands.add_run_args(p, presets, default_preset="cpu", run_dir=False)
+
+
+def fit_priors(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
+    """``reward fit-priors [--dataset DIR] [--out DIR] [--preset P] [key=value]``: the priors stage of ``train`` alone
+    (:func:`jaxprior.reward.experiment.fit_priors`, with the preset's prior keys); prints the separation."""
+    cfg = commands.load_config(args, presets)
+    if commands.help_config(args, cfg):
+        return 0
+    from jaxprior.reward.dataset import INDEX_FILE, load_dataset
+    from jaxprior.reward.experiment import PRIOR_FILES, fit_priors as fit
+
+    data_dir = pathlib.Path(args.dataset)
+    if not (data_dir / INDEX_FILE).is_file():
+        raise commands.UsageError(f"--dataset {data_dir} holds no {INDEX_FILE}; expected a dataset directory "
+                                  f"(write one with: jaxprior reward make-dataset --out {data_dir})")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise commands.UsageError(f"--out {out} is a file; expected a directory for the prior files")
+    there = [name for name in PRIOR_FILES if (out / name).exists()]
+    if there and not args.force:
+        raise commands.UsageError(f"--out {out} already holds {', '.join(there)}; pass --force to fit again over "
+                                  "them, or choose another --out")
+    dataset = load_dataset(data_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in there:
+        (out / name).unlink()
+    _, info = fit(dataset, cfg, out, show_progress=not args.no_progress)
+    sep = info["separation"]
+    print(f"priors: {out / 'prior.npz'}; held-out {sep['n_expert']} experts / {sep['n_novice']} novices: ROC AUC "
+          f"{sep['roc_auc']:.3f} (dynamic {sep['roc_auc_dynamic']:.3f}, safety {sep['roc_auc_safety']:.3f}), "
+          f"Spearman {sep['spearman']:.3f}; details in {out / 'separation.json'}")
+    if args.json:
+        print(json.dumps(info, default=float))
+    return 0
 
 
 def make_dataset(args: argparse.Namespace) -> int:
@@ -90,6 +136,14 @@ def score(args: argparse.Namespace) -> int:
     """``reward score SESSION [--prior PATH] [--plot PNG] [--json]``: prints the feedback, writes the plot."""
     from jaxprior.reward.score_tool import feedback, plot_feedback
 
+    from jaxprior.reward.dataset import load_session
+
+    load_session(args.session)  # a bad session file is named first
+    prior = pathlib.Path(args.prior)
+    if not prior.exists():
+        raise commands.UsageError(
+            f"--prior {prior}: prior file not found; fit one with `jaxprior reward fit-priors --dataset DIR --out "
+            f"{prior.parent}` (a dataset comes from `jaxprior reward make-dataset --out DIR`), or run `make train-reward`")
     try:
         fb = feedback(args.session, args.prior)
     except OSError as e:  # those run_verb does not list (e.g. a device error) are still the input's
@@ -97,8 +151,9 @@ def score(args: argparse.Namespace) -> int:
             raise
         raise commands.UsageError(str(e)) from None
     png = plot_feedback(fb, pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png"))
-    print(f"session {fb['session']}: {fb['steps']} steps, learned score {fb['learned_score']:.3f} "
-          f"(mean R_D {fb['mean_dynamic_reward']}, mean R_S {fb['mean_safety_reward']:.3f})"
+    mean_d = "n/a" if fb["mean_dynamic_reward"] is None else f"{fb['mean_dynamic_reward']:.3f}"
+    print(f"session {fb['session']}: {fb['steps']} steps, learned score {fb['learned_score']:.1f} "
+          f"(total shortfall, 0 = expert-like everywhere; per-step mean R_D {mean_d}, R_S {fb['mean_safety_reward']:.3f})"
           + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else ""))
     for m in fb["mistakes"]:
         what = ", ".join(f"{k} {v}" for k, v in m["infractions"].items()) or "no recorded infraction"
@@ -117,6 +172,7 @@ def build_parser(presets: Mapping[str, Callable[[], Any]]) -> argparse.ArgumentP
     _make_dataset_args(sub.add_parser("make-dataset", help=VERBS["make-dataset"], description=VERBS["make-dataset"]))
     commands.add_run_args(sub.add_parser("train", help=VERBS["train"], description=VERBS["train"]), presets,
                           default_preset="cpu", default_run_dir="runs/reward")
+    _fit_priors_args(sub.add_parser("fit-priors", help=VERBS["fit-priors"], description=VERBS["fit-priors"]), presets)
     _score_args(sub.add_parser("score", help=VERBS["score"], description=VERBS["score"]))
     sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
     return parser
@@ -133,6 +189,8 @@ def main(argv: Sequence[str], presets: Mapping[str, Callable[[], Any]]) -> int:
         return commands.run_verb(prog, lambda: make_dataset(args))
     if args.verb == "train":
         return commands.run_verb(prog, lambda: train(args, presets))
+    if args.verb == "fit-priors":
+        return commands.run_verb(prog, lambda: fit_priors(args, presets))
     if args.verb == "score":
         return commands.run_verb(prog, lambda: score(args))
     return commands.run_verb(prog, lambda: commands.list_presets(presets))

@@ -66,6 +66,9 @@ class RewardExperimentConfig:
     prior_lr: float = field(1e-4, doc="Adam step size of both priors (thesis: 1e-4).", low=0.0)
     prior_stride: int = field(1, doc="Use every k-th 32-step training window (1 = all, as the thesis).", low=1)
     settings: tuple[str, ...] = field(tuple(SETTINGS), doc="Reward settings of Table 2.6 to train: task, dynamic, safety, dynamic_safety.")
+    score_aggregate: str = field("total", doc="Session score from per-step rewards: total = sum of (R - 1), mean = mean R.",
+                                 choices=("total", "mean"))
+    bootstrap: int = field(1000, doc="Bootstrap resamples of the separation's 95 % intervals (0 = none).", low=0)
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the deterministic evaluation of each final policy.", low=1)
     ppo: PPOConfig = field(
@@ -135,26 +138,94 @@ def _fmt_range(lo_hi) -> str:
     return f"{lo:.1f}-{hi:.1f}"
 
 
+def t_interval(values) -> tuple[float, float, float]:
+    """Mean and the 95 % Student-t interval ``(mean, lo, hi)`` over seeds (``lo = hi = mean`` for one seed)."""
+    from scipy import stats
+
+    v = np.asarray(values, np.float64)
+    m = float(v.mean())
+    if len(v) < 2:
+        return m, m, m
+    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+    return m, m - half, m + half
+
+
 def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ranges: dict, settings) -> None:
-    rows = []
+    """Table 2.6: ``path_csv`` (mean and s.d. over seeds, the columns of docs/results/ch2_cpu_table_2_6.csv),
+    ``<path_csv stem>_ci.csv`` (mean and 95 % t-interval over seeds) and ``path_md`` (mean [95 % CI], with the
+    success rate and the final goal distance below the thesis' rows)."""
+    rows, ci_rows = [], []
     for label, key in list(TABLE_ROWS.items()) + [("Total Infractions", "total_infractions")]:
         row = {"quantity": label, "expert_range_ours": _fmt_range(ranges[label])}
+        ci = {"quantity": label}
         for s in settings:
             vals = np.asarray([f[key] for f in finals[s]])
             row[f"{s}_mean"] = float(vals.mean())
             row[f"{s}_std"] = float(vals.std())
+            ci[f"{s}_mean"], ci[f"{s}_ci_lo"], ci[f"{s}_ci_hi"] = t_interval(vals)
         rows.append(row)
-    cols = list(rows[0])
-    path_csv.write_text(",".join(cols) + "\n" + "".join(",".join(str(r[c]) for c in cols) + "\n" for r in rows))
-    head = "| | Expert (ours) | " + " | ".join(settings) + " | thesis (Expert / " + " / ".join(settings) + ") |\n"
+        ci_rows.append(ci)
+    for table, path in ((rows, path_csv), (ci_rows, path_csv.with_name(path_csv.stem + "_ci.csv"))):
+        cols = list(table[0])
+        path.write_text(",".join(cols) + "\n" + "".join(",".join(str(r[c]) for c in cols) + "\n" for r in table))
+    n_seeds = min(len(finals[s]) for s in settings)
+    head = (f"| | Expert (ours) | " + " | ".join(settings) + " | thesis (Expert / " + " / ".join(settings) + ") |\n")
     head += "|---" * (len(settings) + 3) + "|\n"
     body = ""
-    for r in rows:
+    for r, c in zip(rows, ci_rows):
         th = THESIS_TABLE_2_6[r["quantity"]]
         thesis = " / ".join(str(th[k]) for k in ["Expert", *settings])
-        cells = " | ".join(f"{r[f'{s}_mean']:.2f} ± {r[f'{s}_std']:.2f}" for s in settings)
+        cells = " | ".join(f"{c[f'{s}_mean']:.2f} [{c[f'{s}_ci_lo']:.2f}, {c[f'{s}_ci_hi']:.2f}]" for s in settings)
         body += f"| {r['quantity']} | {r['expert_range_ours']} | {cells} | {thesis} |\n"
-    path_md.write_text(head + body)
+    has = lambda key: all(key in f for s in settings for f in finals[s])  # noqa: E731
+    for label, key in (("Success rate (goal reached)", "success_rate"), ("Final goal distance (m)", "final_goal_distance")):
+        if has(key):
+            cells = " | ".join(f"{np.mean([f[key] for f in finals[s]]):.2f}" for s in settings)
+            body += f"| {label} | — | {cells} | — |\n"
+    if has("success_rate"):
+        seeds_ok = " | ".join(f"{sum(f['success_rate'] >= 0.5 for f in finals[s])}/{len(finals[s])}" for s in settings)
+        body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | — | {seeds_ok} | — |\n"
+    path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
+
+
+def direction_checks(finals: dict, ranges: dict) -> list[dict]:
+    """The thesis' direction of Table 2.6, each as a difference of seed means with a 95 % Welch interval.
+
+    Fewer infractions than Task for Safety and Dynamic+Safety; torque, power and fuel closer to our expert
+    range than Task for Dynamic and Dynamic+Safety (closeness = distance to the nearest end of the range,
+    0 inside it). ``holds`` is True when the whole interval is on the thesis' side, False when the whole
+    interval is on the other side, None when it contains 0.
+    """
+    from scipy import stats
+
+    def dist(label, v):
+        lo, hi = ranges[label]
+        return np.maximum(0.0, np.maximum(lo - v, v - hi))
+
+    checks = []
+    plan = [("Total Infractions", "total_infractions", s, None) for s in ("safety", "dynamic_safety")]
+    plan += [(label, key, s, label) for label, key in TABLE_ROWS.items() for s in ("dynamic", "dynamic_safety")]
+    for label, key, setting, range_label in plan:
+        if setting not in finals or "task" not in finals:
+            continue
+        a = np.asarray([f[key] for f in finals[setting]], np.float64)
+        b = np.asarray([f[key] for f in finals["task"]], np.float64)
+        if range_label is not None:
+            a, b = dist(range_label, a), dist(range_label, b)
+        diff = float(a.mean() - b.mean())
+        va, vb = a.var(ddof=1) / len(a) if len(a) > 1 else 0.0, b.var(ddof=1) / len(b) if len(b) > 1 else 0.0
+        se = float(np.sqrt(va + vb))
+        if se > 0 and len(a) > 1 and len(b) > 1:
+            dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if (va + vb) > 0 else 1.0
+            half = float(stats.t.ppf(0.975, dof) * se)
+        else:
+            half = 0.0
+        lo, hi = diff - half, diff + half
+        checks.append({"quantity": label, "setting": setting,
+                       "measure": "distance to the expert range" if range_label else "value",
+                       "setting_minus_task": diff, "ci": [lo, hi],
+                       "holds": True if hi < 0 else (False if lo > 0 else None)})
+    return checks
 
 
 def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
@@ -190,6 +261,20 @@ def progress_label(setting: str, seed: int) -> str:
 #: ``dataset/`` alone is not one: a dataset written there by ``jaxprior reward make-dataset`` is the run's input.
 RUN_CONFIG = "config.json"
 STARTED_MARKS = (RUN_CONFIG, "prior.npz", "ppo")
+
+
+def check_population(data_dir: pathlib.Path, cfg: RewardExperimentConfig) -> None:
+    """A simulated dataset already in ``data_dir`` (its ``operators.json``) must be the population ``cfg`` draws."""
+    made = data_dir / "operators.json"
+    if not (data_dir / "index.csv").exists() or not made.exists():
+        return
+    meta = json.loads(made.read_text())
+    drawn = len(meta.get("params", {}).get("skill", []))
+    if (drawn, meta.get("seed")) != (cfg.operators, cfg.dataset_seed):
+        raise ValueError(
+            f"{data_dir} holds a population of {drawn} operators with seed {meta.get('seed')}, but the config "
+            f"asks for operators={cfg.operators}, dataset_seed={cfg.dataset_seed}; move that dataset away, "
+            "or set operators/dataset_seed to match it")
 
 
 def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *, resume: bool) -> pathlib.Path:
@@ -246,13 +331,14 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     the steps there are.
     """
     resume = resume or resume_step is not None
+    check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
     out = open_experiment(out_dir, cfg, resume=resume)
     from jaxprior.core.driver import runs_holding_step
     from jaxprior.core.driver import run_ppo
     from jaxprior.core.reporting import read_metrics
     from jaxprior.envs.excavator.env import ExcavatorEnv
     from jaxprior.reward import kl_reward, operators
-    from jaxprior.reward.dataset import load_dataset, split_experts
+    from jaxprior.reward.dataset import load_dataset
 
     t0 = time.perf_counter()
     timings = {}
@@ -263,32 +349,9 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     else:
         dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress)
     timings["dataset_s"] = time.perf_counter() - t0
-    if len(dataset.expert_ids) < cfg.n_train_experts + 1:
-        raise ValueError(
-            f"the dataset in {data_dir} has {len(dataset.expert_ids)} expert sessions (score > -25); "
-            f"{cfg.n_train_experts} are needed for training and at least one more for evaluation"
-        )
-    split = split_experts(dataset, cfg.n_train_experts, seed=cfg.dataset_seed)
 
     t1 = time.perf_counter()
-    prior_path = out / "prior.npz"
-    if prior_path.exists() and (out / "prior.json").exists():
-        prior = kl_reward.load_prior(prior_path)
-        prior_info = json.loads((out / "prior.json").read_text())
-    else:
-        prior, hist = kl_reward.fit_expert_prior(dataset, split, key=jax.random.PRNGKey(cfg.dataset_seed), epochs=cfg.prior_epochs,
-                                                 batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride)
-        sep = kl_reward.evaluate_separation(prior, dataset, split.evaluation)
-        prior_info = {
-            "train_experts": list(split.train),
-            "heldout_experts": list(split.heldout),
-            "novices": len(split.novices),
-            "separation": {k: v for k, v in sep.items() if k != "predicted"},
-            "final_losses": {name: {k: float(np.asarray(v)[-1]) for k, v in h.items() if len(np.asarray(v))}
-                             for name, h in hist.items()},
-        }
-        (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
-        kl_reward.save_prior(prior_path, prior)  # last: a prior.npz means both files are complete
+    prior, prior_info = fit_priors(dataset, cfg, out, show_progress=show_progress)
     timings["prior_s"] = time.perf_counter() - t1
 
     env = ExcavatorEnv(env_config) if env_config is not None else ExcavatorEnv()
@@ -324,18 +387,139 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
 
     ranges = expert_ranges(dataset, dataset.expert_ids)
     write_table(out / "table_2_6.csv", out / "table_2_6.md", finals, ranges, cfg.settings)
+    checks = direction_checks(finals, ranges)
     plot_fig_2_12(curves, out / "fig_2_12.png")
     timings["total_s"] = time.perf_counter() - t0
     summary = {"config": to_dict(cfg), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
-               "prior": prior_info, "finals": finals, "expert_ranges": ranges, "timings": timings,
+               "prior": prior_info, "finals": finals, "expert_ranges": ranges, "direction_checks": checks, "timings": timings,
                "device": jax.devices()[0].device_kind}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     _write_report(out, summary, cfg)
     return summary
 
 
+PRIOR_FILES = ("prior.npz", "prior.json", "separation.json", "separation_roc.png", "separation_scatter.png")
+
+
+def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_progress: bool = True):
+    """The priors stage (§2.2.5) into ``out``; returns ``(prior, prior_info)``.
+
+    Trains both priors on ``cfg.n_train_experts`` experts drawn by :func:`~jaxprior.reward.dataset.split_experts`
+    (split by session, i.e. by operator: one session per simulated operator), measures the separation of the
+    held-out experts from every novice (:func:`~jaxprior.reward.kl_reward.evaluate_separation`, with
+    ``cfg.bootstrap`` resamples) and writes ``prior.npz``, ``prior.json`` (split, losses, separation),
+    ``separation.json`` (the separation with every held-out session's scores) and the ROC and scatter plots
+    ``separation_roc.png`` / ``separation_scatter.png``. Files already there from a complete earlier fit
+    (``prior.npz`` and ``prior.json``) are loaded instead; ``prior.npz`` is written last.
+    """
+    from jaxprior.reward import kl_reward
+    from jaxprior.reward.dataset import split_experts
+
+    prior_path = out / "prior.npz"
+    if prior_path.exists() and (out / "prior.json").exists():
+        return kl_reward.load_prior(prior_path), json.loads((out / "prior.json").read_text())
+    if len(dataset.expert_ids) < cfg.n_train_experts + 1:
+        raise ValueError(
+            f"the dataset in {dataset.directory} has {len(dataset.expert_ids)} expert sessions (score > -25); "
+            f"n_train_experts={cfg.n_train_experts} are needed for training and at least one more for evaluation"
+        )
+    split = split_experts(dataset, cfg.n_train_experts, seed=cfg.dataset_seed)
+    if show_progress:
+        print(f"priors: training on {len(split.train)} experts for {cfg.prior_epochs} epochs, then scoring "
+              f"{len(split.evaluation)} held-out sessions", flush=True)
+    prior, hist = kl_reward.fit_expert_prior(dataset, split, key=jax.random.PRNGKey(cfg.dataset_seed), epochs=cfg.prior_epochs,
+                                             batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride)
+    sep = kl_reward.evaluate_separation(prior, dataset, split.evaluation, aggregate=cfg.score_aggregate,
+                                        bootstrap=cfg.bootstrap, seed=cfg.dataset_seed)
+    prior_info = {
+        "train_experts": list(split.train),
+        "heldout_experts": list(split.heldout),
+        "novices": len(split.novices),
+        "separation": {k: v for k, v in sep.items() if k != "predicted"},
+        "final_losses": {name: {k: float(np.asarray(v)[-1]) for k, v in h.items() if len(np.asarray(v))}
+                         for name, h in hist.items()},
+    }
+    heldout = {sid: {"expert": bool(dataset.index[sid].expert), "table_2_2_score": float(dataset.index[sid].score),
+                     "steps": int(dataset.index[sid].steps), "learned": sep["predicted"][sid]}
+               for sid in split.evaluation}
+    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout}, indent=1,
+                                                    default=float) + "\n")
+    plot_separation(heldout, sep, out / "separation_roc.png", out / "separation_scatter.png")
+    (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
+    kl_reward.save_prior(prior_path, prior)  # last: a prior.npz means every file above is complete
+    return prior, prior_info
+
+
+def _roc_curve(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """False- and true-positive rates at every threshold, highest score first (ties stepped together)."""
+    order = np.argsort(-scores, kind="mergesort")
+    s, y = scores[order], labels[order]
+    keep = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]  # last index of each tied run
+    tp, fp = np.cumsum(y)[keep], np.cumsum(~y)[keep]
+    return np.r_[0.0, fp / max(1, (~y).sum())], np.r_[0.0, tp / max(1, y.sum())]
+
+
+def plot_separation(sessions: dict, sep: dict, roc_path: pathlib.Path, scatter_path: pathlib.Path) -> None:
+    """ROC curves of the three learned scores and a scatter of the combined score against Table 2.2's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ids = list(sessions)
+    labels = np.array([sessions[i]["expert"] for i in ids], bool)
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    for kind, suffix in (("combined", ""), ("dynamic", "_dynamic"), ("safety", "_safety")):
+        fpr, tpr = _roc_curve(np.array([sessions[i]["learned"][kind] for i in ids]), labels)
+        ci = sep.get(f"roc_auc{suffix}_ci")
+        extra = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
+        ax.step(fpr, tpr, where="post", label=f"{kind}: AUC {sep[f'roc_auc{suffix}']:.2f}{extra}")
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false-positive rate (novices)")
+    ax.set_ylabel("true-positive rate (experts)")
+    ax.set_title(f"held-out: {sep['n_expert']} experts, {sep['n_novice']} novices", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(roc_path, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5.2, 4.2))
+    x = np.array([sessions[i]["table_2_2_score"] for i in ids])
+    yv = np.array([sessions[i]["learned"]["combined"] for i in ids])
+    ax.scatter(x[~labels], yv[~labels], s=12, c="tab:red", label="novice")
+    ax.scatter(x[labels], yv[labels], s=12, c="tab:blue", label="expert")
+    ax.axvline(-25, color="k", lw=0.6, ls="--")
+    ax.set_xlabel("Table 2.2 score")
+    ax.set_ylabel(f"learned score ({sep['aggregate']})")
+    ax.set_title(f"Spearman {sep['spearman']:.2f}", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(scatter_path, dpi=110)
+    plt.close(fig)
+
+
 def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> None:
     sep = s["prior"]["separation"]
+
+    def ci(key):
+        v = sep.get(key)
+        return f" [{v[0]:.3f}, {v[1]:.3f}]" if v else ""
+
+    lines = [
+        "| score | aggregate | ROC AUC [95 % CI] | Spearman with Table 2.2 [95 % CI] |",
+        "|---|---|---|---|",
+    ]
+    for agg, st in sep.get("by_aggregate", {}).items():
+        for kind, suffix in (("combined", ""), ("dynamic", "_dynamic"), ("safety", "_safety")):
+            a = st.get(f"roc_auc{suffix}_ci")
+            r = st.get(f"spearman{suffix}_ci")
+            lines.append(f"| {kind} | {agg}{' (default)' if agg == sep.get('aggregate') else ''} | "
+                         f"{st[f'roc_auc{suffix}']:.3f}" + (f" [{a[0]:.3f}, {a[1]:.3f}]" if a else "") +
+                         f" | {st[f'spearman{suffix}']:.3f}" + (f" [{r[0]:.3f}, {r[1]:.3f}]" if r else "") + " |")
+    checks = s.get("direction_checks", [])
+    verdict = {True: "yes", False: "no (the opposite)", None: "not resolved (CI contains 0)"}
+    direction = "".join(
+        f"| {c['quantity']} ({c['measure']}) | {c['setting']} | {c['setting_minus_task']:+.2f} "
+        f"[{c['ci'][0]:+.2f}, {c['ci'][1]:+.2f}] | {verdict[c['holds']]} |\n" for c in checks)
     text = (
         "# Chapter 2 — reward prior from expert demonstrations (our run)\n\n"
         f"Device: {s['device']}; total {s['timings']['total_s']:.0f} s "
@@ -343,10 +527,17 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
         f"Dataset: {s['dataset']['sessions']} simulated operator sessions on the MJX excavator, "
         f"{s['dataset']['experts']} experts (score > -25). Priors trained on {len(s['prior']['train_experts'])} experts "
         f"for {cfg.prior_epochs} epochs.\n\n"
-        f"Expert/novice separation on held-out sessions: ROC AUC {sep.get('roc_auc', float('nan')):.3f} "
-        f"(dynamic {sep.get('roc_auc_dynamic', float('nan')):.3f}, safety {sep.get('roc_auc_safety', float('nan')):.3f}).\n\n"
-        f"## Table 2.6 (ours: mean ± s.d. over seeds {list(cfg.seeds)}; thesis values in the last column)\n\n"
+        f"## Expert/novice separation on held-out sessions ({sep.get('n_expert')} experts, {sep.get('n_novice')} novices)\n\n"
+        f"ROC AUC {sep.get('roc_auc', float('nan')):.3f}{ci('roc_auc_ci')} (dynamic {sep.get('roc_auc_dynamic', float('nan')):.3f}"
+        f"{ci('roc_auc_dynamic_ci')}, safety {sep.get('roc_auc_safety', float('nan')):.3f}{ci('roc_auc_safety_ci')}); "
+        f"Spearman {sep.get('spearman', float('nan')):.3f}{ci('spearman_ci')}.\n\n"
+        + "\n".join(lines) + "\n\n"
+        "![ROC](separation_roc.png) ![scatter](separation_scatter.png)\n\n"
+        f"## Table 2.6 (ours over seeds {list(cfg.seeds)}; thesis values in the last column)\n\n"
         + (out / "table_2_6.md").read_text()
+        + ("\n## The thesis' direction (setting − Task, mean over seeds, 95 % Welch interval)\n\n"
+           "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
+           if direction else "")
         + "\n## Fig. 2.12\n\n![fig 2.12](fig_2_12.png)\n"
     )
     (out / "report.md").write_text(text)

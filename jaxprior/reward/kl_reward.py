@@ -30,9 +30,19 @@ of the current window (dynamics) or current safety vector (infractions) under th
 (edge-padded with the first value of an episode until 32 steps exist) and the last W counter increments
 (zeros before the episode start), so that the hook inside the jitted rollout sees exactly what the
 priors were trained on. :func:`predict_score` aggregates the per-step rewards of a recorded session into
-a predicted score (its mean reward); :func:`evaluate_separation` measures how well that separates expert
-from novice sessions (ROC AUC, Mann-Whitney form, ties counted one half; Spearman correlation with the
-Table 2.2 score).
+a learned session score (:func:`session_score`); :func:`evaluate_separation` measures how well that
+separates expert from novice sessions (ROC AUC, Mann-Whitney form, ties counted one half; Spearman
+correlation with the Table 2.2 score; stratified bootstrap confidence intervals).
+
+**Session score** (the thesis predicts a trainee's score from the per-step terms but prints no
+aggregation rule; both of ours are named by ``aggregate``):
+
+* ``"total"`` (default): Σ_t (R_t − 1) ≤ 0, the summed shortfall of every step from the best reward.
+  Table 2.2's score is a *sum* of per-infraction penalties over the session (0 when clean, lower with
+  every infraction), so its learned counterpart sums per-step penalties too; it also grows (more
+  negative) with the length of a non-expert-like session.
+* ``"mean"``: the mean R_t, a per-step rate independent of session length (the only rule before
+  2026-12-17; it is still reported beside the total in every separation file).
 """
 
 from __future__ import annotations
@@ -70,7 +80,9 @@ __all__ = [
     "features_from_info",
     "increments_from_info",
     "session_rewards",
+    "session_score",
     "predict_score",
+    "bootstrap_ci",
     "roc_auc",
     "spearman",
     "evaluate_separation",
@@ -386,6 +398,8 @@ def increments_from_info(prior: ExpertPrior, info: Mapping[str, jax.Array]) -> j
 # ----------------------------------------------------------------------------------------------------
 
 SCORE_KINDS = ("combined", "dynamic", "safety")
+#: How per-step rewards become a session score (module docstring).
+SCORE_AGGREGATES = ("total", "mean")
 
 
 def session_rewards(prior: ExpertPrior, session: Session, batch: int = 1024) -> dict[str, np.ndarray]:
@@ -400,14 +414,30 @@ def session_rewards(prior: ExpertPrior, session: Session, batch: int = 1024) -> 
     }
 
 
-def predict_score(prior: ExpertPrior, session: Session, kind: str = "combined") -> float:
-    """Learned score of a session: its mean R_D (``"dynamic"``), mean R_S (``"safety"``) or the average
-    of both (``"combined"``). Higher = more expert-like; range [1 − c, 1]."""
+def session_score(rewards: Mapping[str, np.ndarray], aggregate: str = "total") -> dict[str, float]:
+    """Learned scores of one session from its per-step rewards (:func:`session_rewards`).
+
+    ``aggregate="total"``: Σ_t (R_t − 1) of each term (≤ 0, 0 = every step as expert-like as it gets);
+    ``"mean"``: the mean R_t (in [1 − c, 1]). ``combined`` is the average of the dynamic and the safety
+    score. Higher = more expert-like either way.
+    """
+    if aggregate not in SCORE_AGGREGATES:
+        raise ValueError(f"session_score: aggregate {aggregate!r} not in {SCORE_AGGREGATES}")
+    d = np.asarray(rewards["dynamic"], np.float64)
+    s = np.asarray(rewards["safety"], np.float64)
+    if aggregate == "total":
+        dv, sv = float(np.sum(d - 1.0)), float(np.sum(s - 1.0))
+    else:
+        dv, sv = float(np.mean(d)), float(np.mean(s))
+    return {"dynamic": dv, "safety": sv, "combined": 0.5 * (dv + sv)}
+
+
+def predict_score(prior: ExpertPrior, session: Session, kind: str = "combined", aggregate: str = "total") -> float:
+    """Learned score of a session: ``kind`` ``"dynamic"``, ``"safety"`` or ``"combined"`` (the average of
+    both) under ``aggregate`` (:func:`session_score`). Higher = more expert-like."""
     if kind not in SCORE_KINDS:
         raise ValueError(f"predict_score: kind {kind!r} not in {SCORE_KINDS}")
-    r = session_rewards(prior, session)
-    d, s = float(np.mean(r["dynamic"])), float(np.mean(r["safety"]))
-    return {"dynamic": d, "safety": s, "combined": 0.5 * (d + s)}[kind]
+    return session_score(session_rewards(prior, session), aggregate)[kind]
 
 
 def _average_ranks(x: np.ndarray) -> np.ndarray:
@@ -454,29 +484,70 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> float:
     return float((rx * ry).sum() / denom) if denom > 0 else 0.0
 
 
-def evaluate_separation(prior: ExpertPrior, dataset: Dataset, ids: Sequence[str] | None = None) -> dict[str, Any]:
-    """How well the predicted scores separate expert from novice sessions among ``ids`` (default: all).
+def bootstrap_ci(stat, *samples: np.ndarray, n: int = 1000, seed: int = 0, level: float = 0.95) -> list[float]:
+    """Percentile bootstrap interval ``[lo, hi]`` of ``stat(*samples)``.
 
-    Returns ``roc_auc`` (combined score), ``roc_auc_dynamic``, ``roc_auc_safety``, ``spearman*`` (rank
-    correlation of each predicted score with the Table 2.2 score), class sizes, class means and
-    ``predicted`` = {session id: {kind: score}}. Label: expert (score > -25) is the positive class.
+    Each sample array is resampled with replacement on its own (a stratified bootstrap when the samples
+    are the two classes; pass one array of row indices to resample pairs together). ``n`` resamples.
     """
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(n):
+        values.append(stat(*(np.asarray(x)[rng.integers(0, len(x), len(x))] for x in samples)))
+    lo, hi = np.quantile(values, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return [float(lo), float(hi)]
+
+
+def _separation_stats(values: Mapping[str, np.ndarray], labels: np.ndarray, true_scores: np.ndarray,
+                      bootstrap: int, seed: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for kind in SCORE_KINDS:
+        v = values[kind]
+        suffix = "" if kind == "combined" else f"_{kind}"
+        out[f"roc_auc{suffix}"] = roc_auc(v, labels)
+        out[f"spearman{suffix}"] = spearman(v, true_scores)
+        out[f"mean_expert{suffix}"] = float(v[labels].mean())
+        out[f"mean_novice{suffix}"] = float(v[~labels].mean())
+        if bootstrap:
+            pos, neg = v[labels], v[~labels]
+            out[f"roc_auc{suffix}_ci"] = bootstrap_ci(
+                lambda p, q: roc_auc(np.r_[p, q], np.r_[np.ones(len(p), bool), np.zeros(len(q), bool)]),
+                pos, neg, n=bootstrap, seed=seed)
+            out[f"spearman{suffix}_ci"] = bootstrap_ci(
+                lambda idx: spearman(v[idx], true_scores[idx]), np.arange(len(v)), n=bootstrap, seed=seed)
+    return out
+
+
+def evaluate_separation(prior: ExpertPrior, dataset: Dataset, ids: Sequence[str] | None = None, *,
+                        aggregate: str = "total", bootstrap: int = 0, seed: int = 0) -> dict[str, Any]:
+    """How well the learned session scores separate expert from novice sessions among ``ids`` (default: all).
+
+    Returns, for ``aggregate`` (:func:`session_score`): ``roc_auc`` (combined score), ``roc_auc_dynamic``,
+    ``roc_auc_safety``, ``spearman*`` (rank correlation of each score with the Table 2.2 score), class
+    sizes ``n_expert``/``n_novice``, class means, and with ``bootstrap`` > 0 resamples the 95 % intervals
+    ``roc_auc*_ci`` (experts and novices resampled separately) and ``spearman*_ci`` (sessions resampled);
+    ``by_aggregate`` = the same statistics under every aggregate; ``predicted`` = {session id: {kind:
+    score}} under ``aggregate``. Label: expert (score > -25) is the positive class.
+    """
+    if aggregate not in SCORE_AGGREGATES:
+        raise ValueError(f"evaluate_separation: aggregate {aggregate!r} not in {SCORE_AGGREGATES}")
     ids = tuple(dataset.ids if ids is None else ids)
-    predicted: dict[str, dict[str, float]] = {}
+    scores = {agg: {} for agg in SCORE_AGGREGATES}
     for sid in ids:
         r = session_rewards(prior, dataset[sid])
-        d, s = float(np.mean(r["dynamic"])), float(np.mean(r["safety"]))
-        predicted[sid] = {"dynamic": d, "safety": s, "combined": 0.5 * (d + s)}
+        for agg in SCORE_AGGREGATES:
+            scores[agg][sid] = session_score(r, agg)
     labels = np.array([dataset.index[i].expert for i in ids], bool)
     true_scores = np.array([dataset.index[i].score for i in ids], np.float64)
-    out: dict[str, Any] = {"n_expert": int(labels.sum()), "n_novice": int((~labels).sum()), "predicted": predicted}
-    for kind in SCORE_KINDS:
-        values = np.array([predicted[i][kind] for i in ids])
-        suffix = "" if kind == "combined" else f"_{kind}"
-        out[f"roc_auc{suffix}"] = roc_auc(values, labels)
-        out[f"spearman{suffix}"] = spearman(values, true_scores)
-        out[f"mean_expert{suffix}"] = float(values[labels].mean())
-        out[f"mean_novice{suffix}"] = float(values[~labels].mean())
+    by_aggregate = {
+        agg: _separation_stats({k: np.array([scores[agg][i][k] for i in ids]) for k in SCORE_KINDS}, labels,
+                               true_scores, bootstrap, seed)
+        for agg in SCORE_AGGREGATES
+    }
+    out: dict[str, Any] = {"n_expert": int(labels.sum()), "n_novice": int((~labels).sum()), "aggregate": aggregate}
+    out.update(by_aggregate[aggregate])
+    out["by_aggregate"] = by_aggregate
+    out["predicted"] = scores[aggregate]
     return out
 
 

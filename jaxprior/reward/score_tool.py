@@ -4,7 +4,9 @@ their scores"), behind ``jaxprior reward score SESSION_FILE [--prior PATH] [--js
 
 For a recorded session (our dataset format, :mod:`jaxprior.reward.dataset`; real simulator logs in the
 same format work too) it prints the per-step dynamic and safety reward terms of the frozen expert prior,
-the learned score of the session (mean of R_D and R_S, in [-1, 1]; higher is more expert-like), the
+the learned score of the session (:func:`jaxprior.reward.kl_reward.session_score`, aggregate ``total``: the
+average of Σ_t (R_D − 1) and Σ_t (R_S − 1), 0 at best, more negative for every step away from the experts,
+as Table 2.2 loses points per infraction; the per-step means are given beside it), the
 Table 2.2 score from the session's own counters when it has them, and the moments where the trainee went
 wrong: maximal runs of steps where R_D or R_S fell below 0 (outside what 95 % of expert windows reach,
 see :mod:`jaxprior.reward.kl_reward`), each with the infractions recorded there. A plot of both terms
@@ -52,11 +54,17 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
             mistakes.append({"term": term, "start_step": a, "end_step": b,
                              "min_reward": float(values[a - offset : b - offset + 1].min()), "infractions": hit})
     mistakes.sort(key=lambda m: m["start_step"])
-    learned = 0.5 * (float(dyn.mean()) + float(saf.mean())) if dyn.size else float(saf.mean())
+    if dyn.size:
+        learned = kl_reward.session_score(r, "total")["combined"]
+        learned_mean = kl_reward.session_score(r, "mean")["combined"]
+    else:  # a session shorter than one dynamics window: the safety term alone
+        learned, learned_mean = float(np.sum(saf - 1.0)), float(saf.mean())
     return {
         "session": session.session_id,
         "steps": session.steps,
         "learned_score": learned,
+        "learned_score_aggregate": "total",
+        "learned_score_mean": learned_mean,
         "mean_dynamic_reward": float(dyn.mean()) if dyn.size else None,
         "mean_safety_reward": float(saf.mean()),
         "table_2_2_score": table_score(counts) if counts else None,
@@ -81,7 +89,7 @@ def plot_feedback(fb: dict, path: pathlib.Path) -> pathlib.Path:
     ax.axhline(0.0, color="k", lw=0.5)
     ax.set_xlabel("step (60 Hz)")
     ax.set_ylim(-1.05, 1.05)
-    ax.set_title(f"session {fb['session']}: learned score {fb['learned_score']:.2f}"
+    ax.set_title(f"session {fb['session']}: learned score {fb['learned_score']:.1f} (total)"
                  + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else ""))
     ax.legend(loc="lower left")
     fig.tight_layout()
