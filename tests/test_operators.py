@@ -109,6 +109,8 @@ def test_make_dataset_files_load_and_agree(tmp_path, capsys):
     data = ds.load_dataset(out)
     assert len(data.ids) == N_OPS
     assert (out / "operators.json").is_file()
+    for name in ("fig_2_6.png", "fig_2_7.png", "fig_2_7_pearson.json"):  # the dataset figures (thesis §2.2.3)
+        assert (out / name).stat().st_size > 0 and name in text
     index = ds.load_index(out / ds.INDEX_FILE)
     for sid, row in index.items():
         session = ds.load_session(out / f"{sid}.csv")

@@ -20,7 +20,7 @@ PROG = "jaxprior reward"
 
 #: verb -> one-line help.
 VERBS: dict[str, str] = {
-    "make-dataset": "simulate the operator population and write its sessions as a dataset directory",
+    "make-dataset": "simulate the operator population and write its sessions as a dataset directory (+ Fig. 2.6, 2.7)",
     "train": "dataset -> expert priors -> PPO with the four reward settings -> Table 2.6, Fig. 2.12, report",
     "fit-priors": "fit the expert priors alone on a dataset -> prior.npz (for `score`), separation with CIs, ROC/scatter",
     "score": "trainee feedback for one recorded session: per-step reward terms, learned score, mistakes, plot",
@@ -108,11 +108,15 @@ def make_dataset(args: argparse.Namespace) -> int:
                                   "directory, or pass --force to write over it")
     data = operators.make_dataset(args.out, operators=args.operators, seed=args.seed, progress=not args.no_progress,
                                   max_steps=args.max_steps)
+    from jaxprior.reward.figures import write_dataset_figures
+
+    figures = write_dataset_figures(data)
     s = operators.dataset_summary(data)
     print(
         f"{args.out}: {s['sessions']} sessions, {s['experts']} experts (score > {events.EXPERT_THRESHOLD:g}), "
         f"score {s['score_min']:g} .. {s['score_max']:g} (mean {s['score_mean']:.1f}), "
-        f"steps {s['min_steps']} .. {s['max_steps']} (mean {s['mean_steps']:.0f})"
+        f"steps {s['min_steps']} .. {s['max_steps']} (mean {s['mean_steps']:.0f}); figures: "
+        + ", ".join(p.name for p in figures)
     )
     return 0
 
