@@ -5,6 +5,11 @@
 * ``medium``: the chapter's claims at a budget the 2-core CPU runs in <= 90 min — 200 operators (about 40
   experts), priors on 20 of them (the other experts and every novice are held out), 5 PPO seeds per setting
   of 98,304 env steps each, staggered episode starts.
+* ``paper-literal``: ``medium`` with Eq. 2.1-2.9 as printed — no decoder-input dropout, no level-skip term,
+  β_I = 1 and no count grid in the infraction VAE, the KL reward R = 1 − KL (no scale κ, no clip), actor
+  3e-4 / critic 1e-3, and the thesis' budget of 500 episodes of 280 steps (140,000 env steps) per policy.
+  Beside ``medium`` it is the ablation of our deviations (docs/results/ch2_*). Kept from ``medium``: the
+  dataset (200 simulated operators, 20 training experts), the prior epochs, the 64 parallel worlds of PPO.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
   PPO with a 2-layer ELU MLP, lr 3e-4, 280-step episodes; 5 seeds; GPU-sized world count and budget.
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; our PPO shares one Adam, so 3e-4.)
@@ -13,8 +18,15 @@
   (off there so its committed figures in docs/results/ch2_cpu.md stay reproducible).
 """
 
+import dataclasses
+
 from jaxprior.core.ppo import PPOConfig
 from jaxprior.reward.experiment import RewardExperimentConfig
+from jaxprior.reward.kl_reward import RewardConfig
+from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
+
+#: §2.2.5: "the networks are trained for 500 episodes" of at most 280 steps.
+THESIS_EPISODES = 500
 
 
 def cpu() -> RewardExperimentConfig:
@@ -47,6 +59,18 @@ def medium() -> RewardExperimentConfig:
     )
 
 
+def paper_literal() -> RewardExperimentConfig:
+    """The medium preset with Eq. 2.1-2.9 exactly as printed: no dropout, no level skip, beta_I = 1, R = 1 - KL, critic 1e-3."""
+    base = medium()
+    return dataclasses.replace(
+        base,
+        dynamics=DynamicsVAEConfig(decoder_input_dropout=0.0, level_skip=False),
+        infraction=InfractionVAEConfig(beta=1.0, grid_max=0),
+        reward=RewardConfig(form="literal"),
+        ppo=dataclasses.replace(base.ppo, learning_rate=3e-4, value_learning_rate=1e-3, total_env_steps=THESIS_EPISODES * 280),
+    )
+
+
 def paper() -> RewardExperimentConfig:
     """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds and 20M env steps per PPO run."""
     return RewardExperimentConfig(
@@ -64,4 +88,4 @@ def paper() -> RewardExperimentConfig:
     )
 
 
-PRESETS = {"cpu": cpu, "medium": medium, "paper": paper}
+PRESETS = {"cpu": cpu, "medium": medium, "paper-literal": paper_literal, "paper": paper}

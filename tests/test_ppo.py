@@ -178,3 +178,19 @@ def test_stagger_starts_spreads_time_limit_resets():
     # the switch changes nothing else: same params and env states
     for x, y in zip(jax.tree.leaves((a.params, a.worlds.env)), jax.tree.leaves((b.params, b.worlds.env))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_value_learning_rate_steps_the_critic_at_its_own_rate():
+    """Thesis ch. 2: actor 3e-4, critic 1e-3. Adam's first step moves each parameter by its step size."""
+    from jaxprior.core.ppo import make_optimizer
+
+    params = {"actor": {"w": jnp.ones(3)}, "critic": {"w": jnp.ones(2)}}
+    grads = jax.tree.map(lambda x: 0.01 * jnp.ones_like(x), params)
+    opt = make_optimizer(PPOConfig(learning_rate=3e-4, value_learning_rate=1e-3))
+    updates, _ = opt.update(grads, opt.init(params), params)
+    assert np.allclose(updates["actor"]["w"], -3e-4, rtol=1e-2) and np.allclose(updates["critic"]["w"], -1e-3, rtol=1e-2)
+    shared = make_optimizer(PPOConfig(learning_rate=3e-4))
+    updates, _ = shared.update(grads, shared.init(params), params)
+    assert np.allclose(updates["critic"]["w"], -3e-4, rtol=1e-2)
+    with pytest.raises(ValueError, match="critic"):
+        make_optimizer(PPOConfig(value_learning_rate=1e-3)).init({"net": jnp.ones(2)})

@@ -77,10 +77,14 @@ def test_fig_2_12_plot(tmp_path):
 
 
 def test_presets_and_bad_setting():
-    for name in ("cpu", "medium", "paper"):
+    for name in ("cpu", "medium", "paper-literal", "paper"):
         cfg = experiments.get("reward", name)
         assert set(cfg.settings) == {"task", "dynamic", "safety", "dynamic_safety"}
     assert experiments.get("reward", "paper").prior_epochs == 1000
+    literal = experiments.get("reward", "paper-literal")  # Eq. 2.1-2.9 as printed, §2.2.5's budget
+    assert (literal.dynamics.decoder_input_dropout, literal.dynamics.level_skip) == (0.0, False)
+    assert (literal.infraction.beta, literal.infraction.grid_max, literal.reward.form) == (1.0, 0, "literal")
+    assert (literal.ppo.learning_rate, literal.ppo.value_learning_rate, literal.ppo.total_env_steps) == (3e-4, 1e-3, 140_000)
     medium = experiments.get("reward", "medium")
     assert medium.operators >= 200 and len(medium.seeds) >= 5  # issue #12: >= 200 operators, >= 5 seeds
     with pytest.raises(ValueError, match="dynamic_safety"):

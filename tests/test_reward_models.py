@@ -235,6 +235,12 @@ def test_separation_mechanism_on_synthetic_operators(trained):
     assert res["by_aggregate"]["mean"]["mean_expert"] != res["mean_expert"] and -1.0 <= mean <= 1.0
 
 
+def test_literal_reward_form_is_one_minus_kl():
+    kl = jnp.asarray([0.0, 0.5, 7.0])
+    assert np.allclose(K.kl_to_reward(kl, jnp.asarray(0.25), 2.0, "literal"), [1.0, 0.5, -6.0])  # Eq. 2.8, unbounded
+    assert np.allclose(K.kl_to_reward(kl, jnp.asarray(0.25), 2.0), [1.0, -1.0, -1.0])  # bounded: 1 - min(KL/κ, c)
+
+
 def test_session_score_aggregates():
     r = {"dynamic": np.array([1.0, 0.5, -1.0]), "safety": np.array([1.0, 1.0, 0.0, 0.0])}
     total = K.session_score(r, "total")

@@ -25,7 +25,7 @@ own parameters (the chapter-2 reward prior, the chapter-4 AMP discriminator).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, Optional, Sequence
+from typing import Any, Literal, Mapping, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +57,9 @@ class PPOConfig:
     num_minibatches: int = field(8, doc="Minibatches per epoch; num_envs * rollout_length must divide by it.", low=1)
     update_epochs: int = field(4, doc="Passes over each rollout batch.", low=1)
     learning_rate: float = field(3e-4, doc="Adam step size.", low=0.0)
+    value_learning_rate: Optional[float] = field(
+        None, doc="Adam step size of the critic (params['critic']) when set; None = learning_rate for every parameter.",
+        low=0.0)
     anneal_lr: bool = field(False, doc="Linearly decay the step size to 0 over the run.")
     max_grad_norm: float = field(0.5, doc="Global-norm gradient clipping threshold.", low=0.0)
     gamma: float = field(0.99, doc="Discount factor.", low=0.0, high=1.0)
@@ -158,6 +161,34 @@ class TrainState:
     update_step: jax.Array  # int32 scalar: completed PPO iterations
 
 
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    """Global-norm clipping, then Adam (eps 1e-5) at ``learning_rate``, linearly decayed to 0 with ``anneal_lr``.
+
+    With ``value_learning_rate`` set, the critic's parameters (the ``"critic"`` subtree of the params, as
+    :class:`~jaxprior.core.networks.ActorCritic` names it) get their own Adam at that step size, the rest
+    at ``learning_rate`` (the thesis' ch. 2 actor 3e-4 / critic 1e-3); the clip still sees one global norm.
+    A params tree without a ``"critic"`` entry is refused at ``init``.
+    """
+    total = config.num_updates * config.update_epochs * config.num_minibatches
+
+    def rate(value):
+        return optax.linear_schedule(value, 0.0, total) if config.anneal_lr else value
+
+    # (optax.flatten, one vector for clip + Adam, cut the op count but made the CPU SGD step ~1.4x slower:
+    # measured with benchmarks/profile_steps.py; not used.)
+    adam = optax.adam(rate(config.learning_rate), eps=1e-5)
+    if config.value_learning_rate is not None:
+        def labels(params):
+            if not isinstance(params, Mapping) or "critic" not in params:
+                raise ValueError("PPOConfig.value_learning_rate needs a policy network whose params hold a 'critic' "
+                                 f"entry (as ActorCritic's); got top-level keys {list(params) if isinstance(params, Mapping) else type(params).__name__}")
+            return {k: jax.tree.map(lambda _, lab="critic" if k == "critic" else "rest": lab, v) for k, v in params.items()}
+
+        adam = optax.multi_transform(
+            {"rest": adam, "critic": optax.adam(rate(config.value_learning_rate), eps=1e-5)}, labels)
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), adam)
+
+
 class PPO:
     """Compiled PPO for one (config, env, hooks, network); see the module docstring."""
 
@@ -177,14 +208,7 @@ class PPO:
             activation=config.activation,
             distribution=config.distribution,
         )
-        if config.anneal_lr:
-            total = config.num_updates * config.update_epochs * config.num_minibatches
-            lr = optax.linear_schedule(config.learning_rate, 0.0, total)
-        else:
-            lr = config.learning_rate
-        # (optax.flatten, one vector for clip + Adam, cut the op count but made the CPU SGD step ~1.4x slower:
-        # measured with benchmarks/profile_steps.py; not used.)
-        self.optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
+        self.optimizer = make_optimizer(config)
         trainable = getattr(self.network, "trainable_mask", None)
         if trainable is not None:
             # Adam moments only for the trainable leaves: frozen ones get a zero gradient and keep their value

@@ -38,6 +38,8 @@ from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.rollout import policy_rollout
 from jaxprior.envs.excavator.events import COUNTERS
 from jaxprior.reward.hook import SETTINGS, RewardPriorHook
+from jaxprior.reward.kl_reward import RewardConfig
+from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
 
 #: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode).
 TABLE_ROWS = {
@@ -66,6 +68,9 @@ class RewardExperimentConfig:
     prior_lr: float = field(1e-4, doc="Adam step size of both priors (thesis: 1e-4).", low=0.0)
     prior_stride: int = field(1, doc="Use every k-th 32-step training window (1 = all, as the thesis).", low=1)
     settings: tuple[str, ...] = field(tuple(SETTINGS), doc="Reward settings of Table 2.6 to train: task, dynamic, safety, dynamic_safety.")
+    dynamics: DynamicsVAEConfig = field(factory=DynamicsVAEConfig, doc="The dynamics LSTM-VAE (Fig. 2.3, Eq. 2.1).")
+    infraction: InfractionVAEConfig = field(factory=InfractionVAEConfig, doc="The infraction VAE (Fig. 2.9, Eq. 2.4).")
+    reward: RewardConfig = field(factory=RewardConfig, doc="How the priors' KL terms become rewards (Eq. 2.8, 2.9).")
     score_aggregate: str = field("total", doc="Session score from per-step rewards: total = sum of (R - 1), mean = mean R.",
                                  choices=("total", "mean"))
     bootstrap: int = field(1000, doc="Bootstrap resamples of the separation's 95 % intervals (0 = none).", low=0)
@@ -428,7 +433,8 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
         print(f"priors: training on {len(split.train)} experts for {cfg.prior_epochs} epochs, then scoring "
               f"{len(split.evaluation)} held-out sessions", flush=True)
     prior, hist = kl_reward.fit_expert_prior(dataset, split, key=jax.random.PRNGKey(cfg.dataset_seed), epochs=cfg.prior_epochs,
-                                             batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride)
+                                             batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=cfg.prior_stride,
+                                             dyn_config=cfg.dynamics, inf_config=cfg.infraction, reward_config=cfg.reward)
     sep = kl_reward.evaluate_separation(prior, dataset, split.evaluation, aggregate=cfg.score_aggregate,
                                         bootstrap=cfg.bootstrap, seed=cfg.dataset_seed)
     prior_info = {

@@ -98,6 +98,8 @@ class RewardConfig:
     kappa_quantile: float = field(0.95, doc="Quantile of the training-expert KLs used as the scale κ.", low=0.5, high=1.0)
     kappa_floor: float = field(0.05, doc="Smallest κ in nats (when expert KLs are all ~0).", low=1e-6)
     clip: float = field(2.0, doc="c in R = 1 − min(KL/κ, c); rewards lie in [1 − c, 1].", low=0.0)
+    form: str = field("bounded", doc="bounded: R = 1 − min(KL/κ, c); literal: R = 1 − KL, Eq. 2.8/2.9 as printed.",
+                      choices=("bounded", "literal"))
 
     def __post_init__(self):
         cfglib.validate(self)
@@ -146,8 +148,11 @@ def moment_match(mu: np.ndarray, logvar: np.ndarray) -> tuple[np.ndarray, np.nda
     return m.astype(np.float32), np.log(v).astype(np.float32)
 
 
-def kl_to_reward(kl: jax.Array, kappa: jax.Array, clip: float) -> jax.Array:
-    """R = 1 − min(KL/κ, c) ∈ [1 − c, 1] (module docstring)."""
+def kl_to_reward(kl: jax.Array, kappa: jax.Array, clip: float, form: str = "bounded") -> jax.Array:
+    """R = 1 − min(KL/κ, c) ∈ [1 − c, 1] (module docstring); ``form="literal"``: R = 1 − KL, unscaled and
+    unbounded below, as Eq. 2.8 and 2.9 print it (the ``paper-literal`` preset)."""
+    if form == "literal":
+        return 1.0 - kl
     return 1.0 - jnp.minimum(kl / kappa, clip)
 
 
@@ -170,12 +175,12 @@ def safety_kl(prior: ExpertPrior, safety: jax.Array) -> jax.Array:
 
 def dynamic_reward(prior: ExpertPrior, window: jax.Array) -> jax.Array:
     """R_D of Eq. 2.8, bounded: ``(B,)`` in [1 − c, 1]."""
-    return kl_to_reward(dynamic_kl(prior, window), prior.dyn_kappa, prior.reward_config.clip)
+    return kl_to_reward(dynamic_kl(prior, window), prior.dyn_kappa, prior.reward_config.clip, prior.reward_config.form)
 
 
 def safety_reward(prior: ExpertPrior, safety: jax.Array) -> jax.Array:
     """R_S of Eq. 2.9, bounded: ``(B,)`` in [1 − c, 1]. ``safety`` as :func:`models.safety_inputs` makes it."""
-    return kl_to_reward(safety_kl(prior, safety), prior.inf_kappa, prior.reward_config.clip)
+    return kl_to_reward(safety_kl(prior, safety), prior.inf_kappa, prior.reward_config.clip, prior.reward_config.form)
 
 
 def _batched(fn, prior: ExpertPrior, x: np.ndarray, batch: int) -> Any:
@@ -370,8 +375,8 @@ def reward_step(
     pushed = RewardWindows(dynamics, inc, cumulative, windows.steps + 1)
     d_kl = dynamic_kl(prior, dynamics)
     s_kl = safety_kl(prior, _current_safety(prior, pushed))
-    r_d = kl_to_reward(d_kl, prior.dyn_kappa, prior.reward_config.clip)
-    r_s = kl_to_reward(s_kl, prior.inf_kappa, prior.reward_config.clip)
+    r_d = kl_to_reward(d_kl, prior.dyn_kappa, prior.reward_config.clip, prior.reward_config.form)
+    r_s = kl_to_reward(s_kl, prior.inf_kappa, prior.reward_config.clip, prior.reward_config.form)
     out = pushed.replace(steps=jnp.where(jnp.asarray(done, bool), 0, pushed.steps))
     return out, r_d, r_s, {"dynamic_kl": d_kl, "safety_kl": s_kl}
 
