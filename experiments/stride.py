@@ -81,10 +81,12 @@ def paper_amp_config(**overrides: Any) -> AMPConfig:
 
 def paper_stride_config(frame_size: int, goal_size: int, action_size: int, **overrides: Any) -> StrideConfig:
     """Alg. 4.1 / Table 4.1 sizes: h ∈ R^256, z_state, z_task ∈ R^128, d_c = 128, 16 codes per behaviour,
-    8 behaviour slots, union query. MLP widths, activation, β, EMA decay and the window length n + 1 are not
-    given in the thesis: the values here are ours (window 4 frames, decoder and critic 512-256, encoders and
-    composer one hidden layer of 256 / 128 / 128)."""
-    values = dict(frame_size=frame_size, goal_size=goal_size, action_size=action_size, window_frames=4,
+    8 behaviour slots, union query, and each new behaviour in a fresh slot (``grow_copy=False``: its encoders,
+    composer, critic and decoder start from their initialisation, the old ones frozen, as Alg. 4.1 adds them;
+    ``stride.grow_copy=true`` is the copy-initialised warm start of the cpu preset). MLP widths, activation, β,
+    EMA decay and the window length n + 1 are not given in the thesis: the values here are ours (window 4
+    frames, decoder and critic 512-256, encoders and composer one hidden layer of 256 / 128 / 128)."""
+    values = dict(grow_copy=False, frame_size=frame_size, goal_size=goal_size, action_size=action_size, window_frames=4,
                   gru_width=256, state_hidden=(256,), state_latent=128, task_hidden=(128,), task_latent=128,
                   codeword_dim=128, codes_per_behaviour=16, max_behaviours=8, composer_hidden=(128,),
                   decoder_hidden=(512, 256), critic_hidden=(512, 256), query="union")

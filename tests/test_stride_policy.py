@@ -80,7 +80,7 @@ def _brute_best(cb, z_code, allowed):
 def test_config_paper_preset_and_validation():
     p = paper_stride_config(frame_size=10, goal_size=3, action_size=28)
     assert (p.gru_width, p.state_latent, p.task_latent, p.codeword_dim) == (256, 128, 128, 128)
-    assert (p.codes_per_behaviour, p.max_behaviours, p.query) == (16, 8, "union")
+    assert (p.codes_per_behaviour, p.max_behaviours, p.query, p.grow_copy) == (16, 8, "union", False)  # Alg. 4.1
     assert p.observation_size == 4 * 10 + 3 and p.capacity == 128
     assert StridePolicy(p, 1).projection is None  # z_task is already in codebook space (128 = 128)
     ppo = paper_ppo_config()
