@@ -39,7 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
             lines.append(f"      {verb:16s} {help_}")
     lines.append(f"  {'metrics':8s} `jaxprior metrics atari SCORES.csv [--json] [--compare]`: Atari 100k metrics")
     lines.append(f"  {'demo':8s} the core building blocks end to end at CPU size (report in --out)")
-    parser = argparse.ArgumentParser(
+    from jaxprior.core.commands import ArgumentParser
+
+    parser = ArgumentParser(
         prog="jaxprior", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Learnable, discrete, adaptive priors for RL in JAX.\n\ncommands and their verbs:\n" + "\n".join(lines)
         + "\n\n`jaxprior COMMAND --help` and `jaxprior COMMAND VERB --help` say more.")
@@ -51,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _demo(argv: Sequence[str]) -> int:
     from jaxprior.core import commands
 
-    p = argparse.ArgumentParser(prog="jaxprior demo", description="the core building blocks end to end at CPU size")
+    p = commands.ArgumentParser(prog="jaxprior demo", description="the core building blocks end to end at CPU size")
     p.add_argument("--out", default="runs/demo", help="report directory (default runs/demo)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = p.parse_args(list(argv))
@@ -59,20 +61,25 @@ def _demo(argv: Sequence[str]) -> int:
     def run() -> int:
         from jaxprior.demo import run_demo
 
+        commands.check_out_dir("--out", args.out)
         return run_demo(pathlib.Path(args.out), show_progress=not args.no_progress)
 
     return commands.run_verb("jaxprior demo", run)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
+    try:  # argparse's --help (0) and usage errors (2, one line on stderr) are returned as the status
+        return _dispatch(sys.argv[1:] if argv is None else list(argv))
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else 2
+
+
+def _dispatch(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
     if args.command in CHAPTERS:
         import experiments
 
-        try:
-            return _chapter(args.command).main(args.rest, experiments.presets(CHAPTERS[args.command][1]))
-        except SystemExit as e:  # argparse's --help (0) and usage errors (2), returned as the status
-            return e.code if isinstance(e.code, int) else 2
+        return _chapter(args.command).main(args.rest, experiments.presets(CHAPTERS[args.command][1]))
     if args.command == "metrics":
         from jaxprior.core import commands
         from jaxprior.eval.metrics import main as metrics_main

@@ -23,13 +23,15 @@ BUDGET = {"ppo.total_env_steps": "env_steps"}
 def train(args, presets: Mapping[str, Callable[[], Any]]) -> int:
     from jaxprior.brax_ppo.experiment import build_ppo
     from jaxprior.core.config import to_dict
-    from jaxprior.core.driver import run_ppo
+    from jaxprior.core.driver import check_run, run_ppo
     from jaxprior.core.reporting import plot_metrics
 
     cfg = commands.load_config(args, presets)
     if commands.help_config(args, cfg):
         return 0
     run_dir = pathlib.Path(commands.require_run_dir(args))
+    # The run directory (and a damaged checkpoint to resume) is refused before the env and PPO are built and compiled.
+    check_run(run_dir, config_dict=to_dict(cfg), **commands.resume_of(args), budget=BUDGET, verify=True)
     summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), **commands.resume_of(args),
                       budget=BUDGET, checkpoint_every=cfg.checkpoint_every, keep_checkpoints=cfg.keep_checkpoints,
                       show_progress=not args.no_progress, desc=f"ppo {cfg.env}")

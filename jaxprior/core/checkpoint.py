@@ -23,7 +23,7 @@ This module is infrastructure; it implements no thesis equation. Design choices,
   orbax-checkpoint 0.12.13: the damaged array is restored silently). Hence the CRC-32 per leaf, checked
   on every restore; every read failure is turned into :class:`CorruptCheckpointError` naming the path.
 * **Atomicity.** orbax writes into ``<step>.orbax-checkpoint-tmp`` and renames it when complete; an
-  interrupted save therefore never shows up as a step, and leftovers are removed when the next
+  interrupted save therefore never shows up as a step, and leftovers are removed when the next writing
   :class:`Checkpointer` opens the directory. Saves are synchronous (the call returns once written).
 * **Zero-size leaves** (orbax refuses to write them) are described in ``index`` only and rebuilt empty.
 * **Steps increase strictly**, as in orbax: saving a step at or below the latest one is an error, never
@@ -341,7 +341,8 @@ class Checkpointer:
       max_to_keep: how many of the newest steps to keep (older ones are deleted after each save);
         ``None`` keeps all.
       create: create ``directory`` if it does not exist. With ``create=False`` a missing directory reads
-        as "no checkpoint" and saving into it fails.
+        as "no checkpoint" and saving into it fails; such a reader also leaves an interrupted save's
+        leftovers on disk (a writer, ``create=True``, removes them), so reading changes nothing.
 
     Use it as a context manager or call :meth:`close`.
     """
@@ -371,7 +372,7 @@ class Checkpointer:
         )
         options = ocp.CheckpointManagerOptions(
             create=False,
-            cleanup_tmp_directories=self._directory.is_dir(),
+            cleanup_tmp_directories=self._create and self._directory.is_dir(),
             enable_async_checkpointing=False,
             preservation_policy=preservation,
         )
@@ -626,34 +627,20 @@ class Checkpointer:
             ) from err
         return entries
 
-    def restore(self, target: Any, *, step: int | None = None) -> tuple[Any, dict[str, Any]]:
-        """Restores checkpoint ``step`` (default: the latest) into the structure of ``target``.
-
-        ``target`` is a pytree shaped like the saved state; its leaves may be concrete arrays or
-        ``jax.ShapeDtypeStruct`` (e.g. from ``jax.eval_shape``). The result has ``target``'s exact tree
-        structure (dataclasses and named tuples rebuilt) and each leaf the target leaf's kind: a jax
-        array placed on the target leaf's sharding (a ``ShapeDtypeStruct`` without sharding: the
-        default device), a numpy array, a numpy scalar or a Python number. Values are bit-exact.
-
-        Returns:
-          ``(state, metadata)`` with ``metadata`` as from :meth:`restore_metadata`.
-
-        Raises:
-          CheckpointNotFoundError: no checkpoint, or not ``step``.
-          IncompatibleStateError: leaves missing/extra or with another shape/dtype (all are listed).
-          CorruptCheckpointError: files missing, truncated or damaged.
-        """
+    def verify(self, step: int | None = None) -> dict[str, Any]:
+        """Reads every array of checkpoint ``step`` (default: the latest) and checks it against the index
+        (shape, dtype, CRC-32) without a target state, e.g. to refuse a damaged checkpoint before the program
+        that would restore it is built. Returns the metadata; raises :class:`CorruptCheckpointError` (and
+        :class:`CheckpointNotFoundError` for a missing step) as :meth:`restore` does."""
         self._check_open()
         step = self._resolve_step(step)
-        path = self.step_path(step)
         metadata = self._metadata(step)
-        saved = self._read_index(step)
+        self._read_arrays(step, list(self._read_index(step).values()))
+        return metadata
 
-        target_leaves, treedef = _flatten(target, "restore target")
-        specs = [_spec_of(p, leaf, what="restore target", allow_abstract=True) for p, leaf in target_leaves]
-        _check_compatible(specs, saved, path)
-
-        wanted = [saved[spec.path] for spec in specs]
+    def _read_arrays(self, step: int, wanted: list[dict[str, Any]]) -> list[np.ndarray]:
+        """The host arrays of the index entries ``wanted`` of ``step``, each checked against its CRC-32."""
+        path = self.step_path(step)
         stored = [entry for entry in wanted if math.prod(entry["stored_shape"]) > 0]
         arrays: dict[str, np.ndarray] = {}
         if stored:
@@ -707,6 +694,37 @@ class Checkpointer:
                 f"{self._other_steps_hint()}"
             )
 
+        return values
+
+    def restore(self, target: Any, *, step: int | None = None) -> tuple[Any, dict[str, Any]]:
+        """Restores checkpoint ``step`` (default: the latest) into the structure of ``target``.
+
+        ``target`` is a pytree shaped like the saved state; its leaves may be concrete arrays or
+        ``jax.ShapeDtypeStruct`` (e.g. from ``jax.eval_shape``). The result has ``target``'s exact tree
+        structure (dataclasses and named tuples rebuilt) and each leaf the target leaf's kind: a jax
+        array placed on the target leaf's sharding (a ``ShapeDtypeStruct`` without sharding: the
+        default device), a numpy array, a numpy scalar or a Python number. Values are bit-exact.
+
+        Returns:
+          ``(state, metadata)`` with ``metadata`` as from :meth:`restore_metadata`.
+
+        Raises:
+          CheckpointNotFoundError: no checkpoint, or not ``step``.
+          IncompatibleStateError: leaves missing/extra or with another shape/dtype (all are listed).
+          CorruptCheckpointError: files missing, truncated or damaged.
+        """
+        self._check_open()
+        step = self._resolve_step(step)
+        path = self.step_path(step)
+        metadata = self._metadata(step)
+        saved = self._read_index(step)
+
+        target_leaves, treedef = _flatten(target, "restore target")
+        specs = [_spec_of(p, leaf, what="restore target", allow_abstract=True) for p, leaf in target_leaves]
+        _check_compatible(specs, saved, path)
+
+        wanted = [saved[spec.path] for spec in specs]
+        values = self._read_arrays(step, wanted)
         leaves = [
             _like_target(value, entry, leaf, path)
             for value, entry, (_, leaf) in zip(values, wanted, target_leaves)

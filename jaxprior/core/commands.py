@@ -20,6 +20,8 @@ wrong``) and returns 2 with no traceback; a diverged run returns 3 and a Ctrl-C 
 from __future__ import annotations
 
 import argparse
+import os
+import pathlib
 import sys
 from typing import Any, Callable, Mapping, Optional, Sequence
 
@@ -34,14 +36,24 @@ class UsageError(ValueError):
     """A command-line input that cannot be used; the message says what was expected."""
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a malformed command line is one line on stderr (``PROG: what was wrong; see PROG --help``)
+    and exit status 2, like every other bad input (argparse itself prints the whole usage first). Sub-parsers
+    made with ``add_subparsers().add_parser`` are of this class too."""
+
+    def error(self, message: str):  # noqa: D401 - argparse's hook
+        print(f"{self.prog}: {one_line(message)}; see `{self.prog} --help`", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def verb_parser(prog: str, description: str, verbs: Mapping[str, str]) -> tuple[argparse.ArgumentParser, Any]:
     """A parser for ``prog VERB ...`` whose ``--help`` lists every verb with its one-line help.
 
     Returns ``(parser, subparsers)``; add each verb with ``subparsers.add_parser(name, help=verbs[name], ...)``.
     """
     listing = "\n".join(f"  {name:16s} {text}" for name, text in verbs.items())
-    parser = argparse.ArgumentParser(prog=prog, description=f"{description}\n\nverbs:\n{listing}",
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog=prog, description=f"{description}\n\nverbs:\n{listing}",
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     return parser, sub
 
@@ -86,7 +98,13 @@ def load_config(args: argparse.Namespace, presets: Presets, extra: Sequence[str]
     """
     if args.preset not in presets:
         raise cfglib.ConfigError(f"unknown preset {args.preset!r}; expected one of {sorted(presets)}")
-    return cfglib.override(presets[args.preset](), list(extra) + overrides_of(args))
+    words = overrides_of(args)
+    for word in words:
+        key, eq, _ = word.partition("=")
+        if not eq or not all(part.isidentifier() for part in key.strip().split(".")):
+            raise cfglib.ConfigError(f"override {word!r}: expected key=value with a dotted key such as "
+                                     "ppo.num_envs=128 (--help-config lists the keys)")
+    return cfglib.override(presets[args.preset](), list(extra) + words)
 
 
 def help_config(args: argparse.Namespace, cfg: Any) -> bool:
@@ -98,9 +116,18 @@ def help_config(args: argparse.Namespace, cfg: Any) -> bool:
 
 
 def require_run_dir(args: argparse.Namespace) -> str:
+    """``args.run_dir``; refuses a missing option and a path that exists but is not a directory."""
     if not getattr(args, "run_dir", None):
         raise UsageError("--run-dir is required: the directory for the run's metrics, checkpoints and report")
+    check_out_dir("--run-dir", args.run_dir)
     return args.run_dir
+
+
+def check_out_dir(option: str, path: Any) -> None:
+    """Refuse (:class:`UsageError`) an output directory ``path`` that exists as something else than a directory."""
+    p = pathlib.Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{option} {p} is a file; expected a directory (or a path that does not exist yet)")
 
 
 def list_presets(presets: Presets) -> int:
@@ -116,6 +143,30 @@ INPUT_ERRORS: tuple = (cfglib.ConfigError, CheckpointError, UsageError, ValueErr
                        FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError, UnicodeDecodeError)
 
 
+def one_line(text: str) -> str:
+    """A message as one line: a multi-line message's lines (an error listing keys or leaves) joined by "; "."""
+    lines = [line.strip() for line in str(text).splitlines() if line.strip()]
+    out = lines[0] if lines else ""
+    for line in lines[1:]:
+        out += (" " if out.endswith(":") else "; ") + line
+    return out
+
+
+def describe_os_error(e: OSError) -> str:
+    """``PATH: what is wrong`` for an OS error on a path (``[Errno 17] File exists: 'x'`` says neither)."""
+    expected = {FileExistsError: "expected a path that does not exist yet, or a directory",
+                FileNotFoundError: "expected an existing path", IsADirectoryError: "expected a file",
+                NotADirectoryError: "expected a directory", PermissionError: "expected a path it may read and write"}
+    if e.filename is None:
+        return str(e)
+    what = (e.strerror or type(e).__name__).lower()
+    if isinstance(e, FileExistsError) and os.path.isfile(e.filename):
+        what, hint = "is a file", "expected a directory"
+    else:
+        hint = next((v for k, v in expected.items() if isinstance(e, k)), "")
+    return f"{e.filename}: {what}" + (f"; {hint}" if hint else "")
+
+
 def run_verb(prog: str, fn: Callable[[], int]) -> int:
     """Call ``fn()``; turn an input error, a diverged run and a Ctrl-C into one line on stderr and a status."""
     from jaxprior.core.driver import Interrupted, NonFiniteError
@@ -123,10 +174,10 @@ def run_verb(prog: str, fn: Callable[[], int]) -> int:
     try:
         return fn()
     except NonFiniteError as e:
-        print(f"{prog}: training diverged: {e}", file=sys.stderr)
+        print(f"{prog}: training diverged: {one_line(e)}", file=sys.stderr)
         return 3
     except Interrupted as e:
-        print(f"{prog}: {e}", file=sys.stderr)
+        print(f"{prog}: {one_line(e)}", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
@@ -135,6 +186,11 @@ def run_verb(prog: str, fn: Callable[[], int]) -> int:
         print(f"{prog}: a file is not text (UTF-8) where text was expected: {e.reason} at byte {e.start}",
               file=sys.stderr)
         return 2
+    except OSError as e:
+        if not isinstance(e, INPUT_ERRORS):
+            raise
+        print(f"{prog}: {one_line(describe_os_error(e))}", file=sys.stderr)
+        return 2
     except INPUT_ERRORS as e:
-        print(f"{prog}: {e}", file=sys.stderr)
+        print(f"{prog}: {one_line(e)}", file=sys.stderr)
         return 2

@@ -85,49 +85,64 @@ def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[
     ``budget`` maps config keys that set the run's length (``{"ppo.total_env_steps": "env_steps"}``) to the
     checkpoint-metadata key of how much of it is done. Such a key may differ on resume, so a finished run can be
     extended, but not fall below what was done: that raises :class:`RunDirError` naming both numbers.
+
+    Every check (:func:`check_run`) comes before anything is written: a refused call leaves ``run_dir`` as it was.
+    """
+    metadata = check_run(run_dir, resume=resume, config_dict=config_dict, ignore=ignore, checkpoints=checkpoints,
+                         resume_step=resume_step, budget=budget)
+    run_dir = pathlib.Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = Checkpointer(run_dir / checkpoints, max_to_keep=max_to_keep)
+    if metadata is not None and resume_step is not None:
+        for step in ckpt.all_steps():
+            if step > resume_step:
+                ckpt.delete(step)
+    return ckpt, metadata
+
+
+def check_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[str, Any],
+              ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE, checkpoints: str = "checkpoints",
+              resume_step: Optional[int] = None, budget: Optional[Mapping[str, str]] = None,
+              verify: bool = False) -> Optional[dict]:
+    """Every refusal of :func:`open_run` (same arguments), writing nothing: a verb can call it before it builds
+    and compiles its trainer, so that a bad run directory is refused at once. Returns the metadata of the
+    checkpoint a resume continues from, or ``None`` for a fresh run. With ``verify`` that checkpoint's arrays
+    are also read and checked (:meth:`~jaxprior.core.checkpoint.Checkpointer.verify`), so a damaged one is
+    refused (:class:`~jaxprior.core.checkpoint.CorruptCheckpointError`) before the program restoring it exists.
     """
     run_dir = pathlib.Path(run_dir)
     if resume_step is not None:
         resume = True
     if run_dir.exists() and not run_dir.is_dir():
         raise RunDirError(f"run directory {run_dir} is a file; expected a directory (or a path that does not exist)")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    ckpt = Checkpointer(run_dir / checkpoints, max_to_keep=max_to_keep)
-    latest = ckpt.latest_step()
-    if not resume:
-        if latest is not None:
-            ckpt.close()
-            raise RunDirError(f"{ckpt.directory} already holds a started run (latest checkpoint {latest}); pass "
-                              "--resume to continue it, or choose another --run-dir")
-        if (run_dir / "metrics.jsonl").exists():  # an earlier run's log (killed before its first checkpoint)
-            ckpt.close()
-            raise RunDirError(f"{run_dir} holds an earlier run's metrics.jsonl but no checkpoint to resume; choose "
-                              "another --run-dir (or delete that directory) to start a new run")
-        return ckpt, None
-    if latest is None:
-        ckpt.close()
-        raise RunDirError(f"nothing to resume: {ckpt.directory} holds no checkpoint; start the run without --resume")
-    steps = ckpt.all_steps()
-    if resume_step is not None and resume_step not in steps:
-        ckpt.close()
-        raise RunDirError(f"--resume-step {resume_step}: {ckpt.directory} holds no checkpoint {resume_step}; "
-                          f"expected one of the available steps {steps}")
-    budget = dict(budget or {})
-    try:
-        metadata = ckpt.restore_metadata(resume_step)
-        check_config(metadata, dict(config_dict), ignore=tuple(ignore) + tuple(budget))
-        _check_budget(metadata, config_dict, budget, ckpt.directory)
-    except ConfigMismatchError as err:
-        ckpt.close()
-        raise RunDirError(f"cannot resume {ckpt.directory} under another config: {err}; resume with the run's own "
-                          "config, or choose another --run-dir") from None
-    except BaseException:
-        ckpt.close()
-        raise
-    for step in steps:
-        if resume_step is not None and step > resume_step:
-            ckpt.delete(step)
-    return ckpt, metadata
+    with Checkpointer(run_dir / checkpoints, create=False) as ckpt:
+        latest = ckpt.latest_step()
+        if not resume:
+            if latest is not None:
+                raise RunDirError(f"{ckpt.directory} already holds a started run (latest checkpoint {latest}); pass "
+                                  "--resume to continue it, or choose another --run-dir")
+            if (run_dir / "metrics.jsonl").exists():  # an earlier run's log (killed before its first checkpoint)
+                raise RunDirError(f"{run_dir} holds an earlier run's metrics.jsonl but no checkpoint to resume; "
+                                  "choose another --run-dir (or delete that directory) to start a new run")
+            return None
+        if latest is None:
+            raise RunDirError(f"nothing to resume: {ckpt.directory} holds no checkpoint; start the run without --resume")
+        steps = ckpt.all_steps()
+        if resume_step is not None and resume_step not in steps:
+            raise RunDirError(f"--resume-step {resume_step}: {ckpt.directory} holds no checkpoint {resume_step}; "
+                              f"expected one of the available steps {steps}")
+        budget = dict(budget or {})
+        try:
+            metadata = ckpt.restore_metadata(resume_step)
+            check_config(metadata, dict(config_dict), ignore=tuple(ignore) + tuple(budget))
+            _check_budget(metadata, config_dict, budget, ckpt.directory)
+        except ConfigMismatchError as err:
+            differences = str(err).replace("\nresume with the saved config, or start a new run directory", "")
+            raise RunDirError(f"cannot resume {ckpt.directory} under another config: {differences}\nresume with "
+                              "the run's own config, or choose another --run-dir") from None
+        if verify:
+            ckpt.verify(metadata["step"])
+    return metadata
 
 
 def _check_budget(metadata: Mapping[str, Any], config_dict: Mapping[str, Any], budget: Mapping[str, str],

@@ -61,9 +61,30 @@ def _train(args, presets: commands.Presets) -> int:
     return 0
 
 
+def _check_dart_checkpoint(path: str) -> None:
+    """Refuse (:class:`~jaxprior.core.commands.UsageError`) a checkpoint whose metadata holds no DART config (a PPO
+    run, a STRIDE policy) before a DART agent is built from it; missing and damaged checkpoints raise the
+    :class:`~jaxprior.core.checkpoint.CheckpointError` of :class:`~jaxprior.core.checkpoint.Checkpointer`."""
+    from jaxprior.core import config as cfglib
+    from jaxprior.core.checkpoint import Checkpointer
+    from jaxprior.dart import experiment
+    from jaxprior.dart.agent import DartConfig
+
+    with Checkpointer(experiment._checkpoint_dir(path), create=False) as ckpt:
+        meta = ckpt.restore_metadata()
+    try:
+        cfglib.from_dict(DartConfig, meta.get("config"))
+    except (cfglib.ConfigError, TypeError, AttributeError) as e:
+        reason = str(e).split(";")[0]
+        raise commands.UsageError(f"{path}: not a DART checkpoint (the config of {meta['checkpoint_path']} is not "
+                                  f"a DART config: {reason}); expected the run directory of `jaxprior dart train` "
+                                  "or its checkpoints/") from None
+
+
 def _attention(args) -> int:
     from jaxprior.dart import experiment
 
+    _check_dart_checkpoint(args.checkpoint_dir)
     out = experiment.attention(args.checkpoint_dir, args.out, states=args.states)
     print(f"attention map of {out['states']} states written to {out['png']}; MEM share {out['mem_share']:.4f}")
     if args.json:

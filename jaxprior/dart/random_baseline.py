@@ -216,7 +216,9 @@ def crafter_random_baseline(
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    from jaxprior.core.commands import ArgumentParser  # a malformed command line is one line, as for every verb
+
+    p = ArgumentParser(
         prog="jaxprior dart random-baseline",
         description="Uniform-random policy on an Atari 100k game in test mode (no life-loss termination, "
         "108k-frame cap, frame-skip 4, no-op starts).",

@@ -172,6 +172,16 @@ def load_scores_csv(path: str | os.PathLike) -> ScoreTable:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ScoresFileError(f"{path}: no such file; expected a CSV with columns game, seed, score")
+    try:
+        return _read_scores_csv(path)
+    except UnicodeDecodeError as err:
+        raise ScoresFileError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); expected a CSV with "
+                              "columns game, seed, score") from None
+    except csv.Error as err:
+        raise ScoresFileError(f"{path}: not a readable CSV ({err}); expected columns game, seed, score") from None
+
+
+def _read_scores_csv(path: pathlib.Path) -> ScoreTable:
     with open(path, newline="", encoding="utf-8-sig") as f:
         reader = csv.reader(f)
         header = next(reader, None)
@@ -588,8 +598,17 @@ def _print_report(summary: dict[str, Any], compare: bool, published: dict[str, d
         print(f"  P(ours > {m:9s}) = {p:.3f}   [{lo:.3f}, {hi:.3f}]", file=out)
 
 
+class _Parser(argparse.ArgumentParser):
+    """A malformed command line is one line on stderr and status 2, as for every ``jaxprior`` verb (eval imports
+    nothing of jaxprior outside itself, so this mirrors :class:`jaxprior.core.commands.ArgumentParser`)."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: {message}; see `{self.prog} --help`", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="jaxprior metrics",
         description="Atari 100k metrics (thesis §3.4, Agarwal et al. 2021): HNS, mean/median/IQM/optimality "
         "gap/#superhuman with stratified-bootstrap CIs, performance profiles, probability of improvement.",
@@ -619,6 +638,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.reps < 1:
             raise ValueError(f"--reps must be a positive integer, got {args.reps}")
+        if args.out is not None and os.path.exists(args.out) and not os.path.isdir(args.out):
+            raise ValueError(f"--out {args.out} is a file; expected a directory for the plots (or a new path)")
         table = load_scores_csv(args.scores)
         if table.off_protocol and not args.allow_capped:
             where, what = table.off_protocol[0]

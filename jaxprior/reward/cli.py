@@ -77,6 +77,7 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
     if commands.help_config(args, cfg):
         return 0
     run_dir = commands.require_run_dir(args)
+    _check_inputs(pathlib.Path(run_dir), **commands.resume_of(args))
     from jaxprior.reward.experiment import run
 
     summary = run(cfg, run_dir, **commands.resume_of(args), show_progress=not args.no_progress)
@@ -84,6 +85,33 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}, default=float))
     return 0
+
+
+def _check_inputs(run_dir: pathlib.Path, *, resume: bool, resume_step: int | None) -> None:
+    """Refuse, before :func:`jaxprior.reward.experiment.run` writes anything or simulates a dataset, what it would
+    refuse only later: an unreadable ``config.json`` of the run to resume, a damaged ``dataset/`` and a
+    ``--resume-step`` that no sub-run holds (the run directory rules themselves are
+    :func:`~jaxprior.reward.experiment.open_experiment`'s)."""
+    from jaxprior.core.driver import RunDirError, runs_holding_step
+    from jaxprior.reward.dataset import INDEX_FILE, load_dataset
+    from jaxprior.reward.experiment import RUN_CONFIG, STARTED_MARKS
+
+    if not run_dir.is_dir():
+        return
+    config = run_dir / RUN_CONFIG
+    if resume and config.is_file():
+        try:
+            json.loads(config.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as e:
+            raise RunDirError(f"{config}: not UTF-8 text ({e.reason} at byte {e.start}); expected the JSON config "
+                              "that `jaxprior reward train` wrote there") from None
+        except ValueError as e:
+            raise RunDirError(f"{config}: not valid JSON ({e}); expected the JSON config that `jaxprior reward "
+                              "train` wrote there") from None
+    if (run_dir / "dataset" / INDEX_FILE).exists():
+        load_dataset(run_dir / "dataset")  # DatasetError names the file and what is wrong with it
+    if resume_step is not None and any((run_dir / m).exists() for m in STARTED_MARKS):
+        runs_holding_step(sorted(p for p in (run_dir / "ppo").glob("*/seed*") if p.is_dir()), resume_step)
 
 
 def score(args: argparse.Namespace) -> int:

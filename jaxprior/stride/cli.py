@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 import sys
 import time
 from typing import Any, Callable, Mapping, Sequence
@@ -68,6 +69,14 @@ def _json(summary: dict) -> None:
     print(json.dumps(summary, default=json_default))
 
 
+def _require_started(run_dir: pathlib.Path, a, started: bool) -> None:
+    """``--resume`` / ``--resume-step`` need a started run in ``run_dir`` (the curriculum itself would start one)."""
+    from jaxprior.core.driver import RunDirError
+
+    if commands.resume_of(a)["resume"] and not started:
+        raise RunDirError(f"nothing to resume: {run_dir} holds no started run; start the run without --resume")
+
+
 def _train(a, presets) -> int:
     from jaxprior.stride import experiment as E
 
@@ -79,6 +88,8 @@ def _train(a, presets) -> int:
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
+    root = pathlib.Path(run_dir)
+    _require_started(root, a, any((root / m).is_dir() and any((root / m).iterdir()) for m in cfg.methods))
     t0 = time.perf_counter()
     s = E.train(cfg, run_dir, **commands.resume_of(a), show_progress=not a.no_progress, preset=a.preset)
     wall = time.perf_counter() - t0
@@ -104,6 +115,8 @@ def _adapt(a, presets) -> int:
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
+    root = pathlib.Path(run_dir)
+    _require_started(root, a, (root / "adaptation_config.json").exists() or (root / "base").exists())
     s = E.adapt(cfg, run_dir, base=a.base, targets=a.targets, **commands.resume_of(a), show_progress=not a.no_progress,
                 preset=a.preset)
     print(f"stride adapt: task {s['task']}, {len(s['methods'])} methods in {s['wall_s']:.0f} s; outputs in {run_dir}")
