@@ -171,7 +171,7 @@ def stride_config():
 
 
 def policy_checkpoint(root: pathlib.Path, name: str = "policy") -> pathlib.Path:
-    """A STRIDE ``policy/`` checkpoint of two behaviours (its writer :func:`save_policy`)."""
+    """A STRIDE ``policy/`` checkpoint of two behaviours (its writer :func:`save_policy`), parameters all zero."""
     from jaxprior.core import rl
     from jaxprior.stride.policy import StridePolicy
     from jaxprior.stride.surgery import save_policy
@@ -179,7 +179,9 @@ def policy_checkpoint(root: pathlib.Path, name: str = "policy") -> pathlib.Path:
     if "params" not in _POLICY:
         config = stride_config()
         policy = StridePolicy(config, 2)
-        _POLICY.update(config=config, params=policy.init(jax.random.PRNGKey(0), config.observation_size),
+        # zeros of the parameter shapes (jax.eval_shape: nothing is computed or compiled)
+        shapes = jax.eval_shape(lambda key: policy.init(key, config.observation_size), jax.random.PRNGKey(0))
+        _POLICY.update(config=config, params=jax.tree.map(lambda a: np.zeros(a.shape, a.dtype), shapes),
                        stats=rl.running_stats_init((config.observation_size,)))
     return save_policy(root / name, _POLICY["params"], _POLICY["stats"], _POLICY["config"], 2,
                        behaviours=["run", "walk"])
@@ -389,6 +391,9 @@ CASES += [
          setup=_valid_session_then(lambda r: write(r / "prior.npz", BINARY))),
     Case("score-prior-wrong-kind", lambda r: _score(r, _session(r)), lambda r: [r / "prior.npz", "not a jaxprior prior"],
          setup=_valid_session_then(lambda r: np.savez(r / "prior.npz", x=np.zeros(3)))),
+    Case("score-plot-exists", lambda r: [*_SCORE, _session(r), "--prior", r / "prior.npz"],
+         lambda r: [_session(r).with_suffix(".feedback.png"), "--force"],
+         setup=lambda r: write(session_and_prior(r).with_suffix(".feedback.png"), b"\x89PNG kept")),
     Case("score-prior-is-a-directory", lambda r: _score(r, _session(r)), lambda r: [r / "prior.npz"],
          setup=_valid_session_then(lambda r: (r / "prior.npz").mkdir())),
 ]
@@ -406,6 +411,10 @@ CASES += [
          setup=lambda r: policy_checkpoint(r)),
     Case("attention-truncated-metadata", lambda r: [*_ATT, r / "run"], lambda r: [r / "run", "corrupted"],
          setup=lambda r: truncate(meta_file(toy_run(r, config_of("dart", "cpu", "game=Pong")) / "checkpoints" / "5"))),
+    Case("attention-png-exists", lambda r: [*_ATT, r / "run"], lambda r: [r / "run" / "attention.png", "--force"],
+         setup=lambda r: (_dart_started(r), write(r / "run" / "attention.png", b"\x89PNG kept"))),
+    Case("attention-out-exists", lambda r: [*_ATT, r / "run", "--out", r / "a.png"], lambda r: [r / "a.png", "--force"],
+         setup=lambda r: (_dart_started(r), write(r / "a.png", b"\x89PNG kept"))),
     Case("attention-states-zero", lambda r: [*_ATT, r / "run", "--states", "0"], ["states", ">= 1"],
          setup=_dart_started),
 ]
@@ -462,6 +471,11 @@ CASES += [
          setup=lambda r: policy_checkpoint(r)),
     Case("trace-behaviour-missing", lambda r: [*_TRACE, r / "policy"], ["--behaviour", "required"],
          setup=lambda r: policy_checkpoint(r)),
+    Case("trace-csv-exists", lambda r: [*_TRACE, r / "policy", "--behaviour", "1"],
+         lambda r: [r / "skill_trace_b1.csv", "--force"],
+         setup=lambda r: (policy_checkpoint(r), write(r / "skill_trace_b1.csv", "kept\n"))),
+    Case("trace-png-of-out-exists", lambda r: [*_TRACE, r / "policy", "--behaviour", "1", "--out", r / "t.csv"],
+         lambda r: [r / "t.png", "--force"], setup=lambda r: (policy_checkpoint(r), write(r / "t.png", "kept\n"))),
     Case("trace-without-curriculum", lambda r: [*_TRACE, r / "policy", "--behaviour", "1"], ["curriculum"],
          setup=lambda r: policy_checkpoint(r)),
     Case("stride-train-order-out-of-choices", lambda r: ["stride", "train", "--run-dir", r / "run", "--order", "3"],
@@ -491,6 +505,9 @@ CASES += [
          setup=lambda r: scores_csv(r, _valid_scores())),
     Case("metrics-unknown-suite", lambda r: ["metrics", "mujoco", r / "scores.csv"], ["mujoco", "atari"],
          setup=lambda r: scores_csv(r, _valid_scores())),
+    Case("metrics-out-plot-exists", lambda r: [*_MET, r / "scores.csv", "--reps", "5", "--out", r / "plots"],
+         lambda r: [r / "plots" / "aggregates.png", "--force"],
+         setup=lambda r: (scores_csv(r, _valid_scores()), write(r / "plots" / "aggregates.png", b"\x89PNG kept"))),
     Case("metrics-out-is-a-file", lambda r: [*_MET, r / "scores.csv", "--reps", "5", "--out", r / "plots"],
          lambda r: [r / "plots", "directory"],
          setup=lambda r: (scores_csv(r, _valid_scores()), write(r / "plots", "kept\n"))),

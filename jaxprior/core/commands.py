@@ -143,6 +143,14 @@ INPUT_ERRORS: tuple = (cfglib.ConfigError, CheckpointError, UsageError, ValueErr
                        FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError, UnicodeDecodeError)
 
 
+def refuse_overwrite(paths: Sequence[Any], force: bool, option: str = "--out") -> None:
+    """An existing output file is overwritten only with ``--force``: refuse (:class:`UsageError`) otherwise."""
+    existing = [str(p) for p in paths if pathlib.Path(p).exists()]
+    if existing and not force:
+        raise UsageError(f"{', '.join(existing)} already exists; pass --force to overwrite it, or choose another "
+                         f"{option}")
+
+
 def one_line(text: str) -> str:
     """A message as one line: a multi-line message's lines (an error listing keys or leaves) joined by "; "."""
     lines = [line.strip() for line in str(text).splitlines() if line.strip()]

@@ -4,8 +4,9 @@ Verbs (:data:`VERBS`), each with the grammar of :mod:`jaxprior.core.commands`:
 
 * ``train --game G [--preset cpu|paper] --run-dir DIR [--resume] [key=value ...] [--set key=value ...]``:
   :func:`jaxprior.dart.experiment.train`; ``--help-config`` lists every key of the (overridden) preset;
-* ``attention RUN_OR_CHECKPOINT_DIR [--out PNG] [--states N] [--json]``: the Fig. 3.3 heat map
-  (:func:`jaxprior.dart.experiment.attention`; default PNG: ``attention.png`` in the run directory);
+* ``attention RUN_OR_CHECKPOINT_DIR [--out PNG] [--states N] [--json] [--force]``: the Fig. 3.3 heat map
+  (:func:`jaxprior.dart.experiment.attention`; default PNG: ``attention.png`` in the run directory, overwritten
+  only with ``--force``);
 * ``random-baseline ...``: the uniform-random policy's test-mode returns (:mod:`jaxprior.dart.random_baseline`,
   which parses its own arguments);
 * ``presets``: the named presets, one line each.
@@ -40,6 +41,7 @@ def _parser(presets: commands.Presets):
     a.add_argument("--out", default=None, help="PNG path of the heat map (default: attention.png in the run directory)")
     a.add_argument("--states", type=int, default=20, help="replayed states to average over")
     a.add_argument("--json", action="store_true", help="print the map as JSON (mem_share last)")
+    a.add_argument("--force", action="store_true", help="overwrite the PNG if it already exists")
     sub.add_parser("random-baseline", help=VERBS["random-baseline"], add_help=False)
     sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
     return parser
@@ -84,6 +86,7 @@ def _check_dart_checkpoint(path: str) -> None:
 def _attention(args) -> int:
     from jaxprior.dart import experiment
 
+    commands.refuse_overwrite([args.out or experiment.default_attention_png(args.checkpoint_dir)], args.force)
     _check_dart_checkpoint(args.checkpoint_dir)
     out = experiment.attention(args.checkpoint_dir, args.out, states=args.states)
     print(f"attention map of {out['states']} states written to {out['png']}; MEM share {out['mem_share']:.4f}")

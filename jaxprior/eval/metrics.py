@@ -607,6 +607,10 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+#: The files ``--out`` receives.
+PLOTS = ("performance_profile.png", "probability_of_improvement.png", "aggregates.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="jaxprior metrics",
@@ -623,16 +627,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory for performance_profile.png, probability_of_improvement.png, aggregates.png")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replicates (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("--force", action="store_true", help="overwrite the plots in --out if they already exist")
     p.add_argument("--allow-capped", action="store_true",
                    help="accept scores whose protocol column is not atari100k (e.g. capped test episodes); flagged")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``jaxprior metrics atari SCORES.csv [--json] [--compare] [--out DIR] [--reps N] [--seed S]``.
+    """``jaxprior metrics atari SCORES.csv [--json] [--compare] [--out DIR [--force]] [--reps N] [--seed S]``.
 
     ``argv`` is everything after ``jaxprior metrics``. Returns 0, or 2 with one line on stderr for a
-    bad scores file or argument.
+    bad scores file or argument (plots already in ``--out`` are kept unless ``--force``).
     """
     args = build_parser().parse_args(argv)
     try:
@@ -640,6 +645,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--reps must be a positive integer, got {args.reps}")
         if args.out is not None and os.path.exists(args.out) and not os.path.isdir(args.out):
             raise ValueError(f"--out {args.out} is a file; expected a directory for the plots (or a new path)")
+        existing = [str(pathlib.Path(args.out) / n) for n in PLOTS if (pathlib.Path(args.out) / n).exists()] if args.out else []
+        if existing and not args.force:
+            raise ValueError(f"{', '.join(existing)} already exists; pass --force to overwrite, or choose another --out")
         table = load_scores_csv(args.scores)
         if table.off_protocol and not args.allow_capped:
             where, what = table.off_protocol[0]

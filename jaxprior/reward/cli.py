@@ -42,6 +42,7 @@ def _score_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prior", default="runs/reward/prior.npz", help="frozen expert prior (from `make train-reward`)")
     p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
     p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
+    p.add_argument("--force", action="store_true", help="overwrite the plot if it already exists")
 
 
 def make_dataset(args: argparse.Namespace) -> int:
@@ -115,16 +116,19 @@ def _check_inputs(run_dir: pathlib.Path, *, resume: bool, resume_step: int | Non
 
 
 def score(args: argparse.Namespace) -> int:
-    """``reward score SESSION [--prior PATH] [--plot PNG] [--json]``: prints the feedback, writes the plot."""
+    """``reward score SESSION [--prior PATH] [--plot PNG] [--json] [--force]``: prints the feedback, writes the plot
+    (an existing one only with ``--force``)."""
     from jaxprior.reward.score_tool import feedback, plot_feedback
 
+    png = pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png")
+    commands.refuse_overwrite([png], args.force, "--plot")
     try:
         fb = feedback(args.session, args.prior)
     except OSError as e:  # those run_verb does not list (e.g. a device error) are still the input's
         if isinstance(e, commands.INPUT_ERRORS):
             raise
         raise commands.UsageError(str(e)) from None
-    png = plot_feedback(fb, pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png"))
+    png = plot_feedback(fb, png)
     print(f"session {fb['session']}: {fb['steps']} steps, learned score {fb['learned_score']:.3f} "
           f"(mean R_D {fb['mean_dynamic_reward']}, mean R_S {fb['mean_safety_reward']:.3f})"
           + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else ""))

@@ -9,9 +9,9 @@
   every method of the preset; ``table42.csv`` and curves in DIR (default ``runs/stride_adapt``).
 * ``surgery CHECKPOINT --out NEW [--disable CODE]... [--rename CODE NAME]... [--swap A B]...``: codeword
   surgery on a ``policy/`` checkpoint, written to NEW.
-* ``trace CHECKPOINT --behaviour B [--out FILE.csv|FILE.png] [--steps T]``: the skill trace of the checkpoint's
-  policy for behaviour B, CSV and PNG next to each other (default: ``skill_trace_b<B>.csv/png`` in the
-  checkpoint's behaviour directory).
+* ``trace CHECKPOINT --behaviour B [--out FILE.csv|FILE.png] [--steps T] [--force]``: the skill trace of the
+  checkpoint's policy for behaviour B, CSV and PNG next to each other (default: ``skill_trace_b<B>.csv/png`` in
+  the checkpoint's behaviour directory); an existing CSV or PNG is overwritten only with ``--force``.
 * ``presets``: the named presets, one line each.
 """
 
@@ -59,6 +59,7 @@ def _parser(presets: Mapping[str, Callable[[], Any]]):
     p.add_argument("--out", default=None, help="FILE.csv or FILE.png (both are written; default: "
                    "skill_trace_b<B>.csv/png next to the checkpoint, in its behaviour's run directory)")
     p.add_argument("--steps", type=int, default=None, help="steps to roll out (default: the run's trace_steps)")
+    p.add_argument("--force", action="store_true", help="overwrite the CSV and PNG if they already exist")
     sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
     return parser
 
@@ -145,6 +146,8 @@ def _surgery(a) -> int:
 def _trace(a) -> int:
     from jaxprior.stride import experiment as E
 
+    out = pathlib.Path(a.out) if a.out is not None else E.default_trace_path(a.checkpoint, a.behaviour)
+    commands.refuse_overwrite([out.with_suffix(".csv"), out.with_suffix(".png")], a.force)
     t = E.trace(a.checkpoint, a.behaviour, a.out, a.steps)
     segs = t["segments"]
     print(f"trace: {len(t['records'])} steps, {len(segs)} segments: " + " → ".join(s["code_name"] for s in segs[:12]))
