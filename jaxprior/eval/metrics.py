@@ -171,7 +171,8 @@ def load_scores_csv(path: str | os.PathLike) -> ScoreTable:
     """
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ScoresFileError(f"{path}: no such file; expected a CSV with columns game, seed, score")
+        what = "is a directory" if path.is_dir() else "no such file"
+        raise ScoresFileError(f"{path}: {what}; expected a CSV file with columns game, seed, score")
     try:
         return _read_scores_csv(path)
     except UnicodeDecodeError as err:

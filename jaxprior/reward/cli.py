@@ -120,6 +120,9 @@ def score(args: argparse.Namespace) -> int:
     (an existing one only with ``--force``)."""
     from jaxprior.reward.score_tool import feedback, plot_feedback
 
+    for what, path in (("a session CSV file", args.session), ("a prior .npz file", args.prior)):
+        if pathlib.Path(path).is_dir():
+            raise commands.UsageError(f"{path} is a directory; expected {what}")
     png = pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png")
     commands.refuse_overwrite([png], args.force, "--plot")
     try:

@@ -138,6 +138,7 @@ def _surgery(a) -> int:
         renames = [(int(c), n) for c, n in a.rename]
     except ValueError:
         raise commands.UsageError(f"--rename expects CODE NAME with an integer CODE, got {a.rename}") from None
+    commands.check_out_dir("--out", a.out)
     out = E.surgery(a.checkpoint, a.out, disable=a.disable, rename=renames, swap=a.swap)
     print(f"surgery: wrote {out}")
     return 0
