@@ -14,7 +14,10 @@ config reads it the same way:
   :func:`jaxprior.core.driver.open_run`).
 
 :func:`run_verb` is the one error path: a bad input prints one line (``jaxprior <chapter> <verb>: what was
-wrong``) and returns 2 with no traceback; a diverged run returns 3 and a Ctrl-C 130, each with one line.
+wrong``) and returns 2 with no traceback; a diverged run returns 3 and a Ctrl-C 130, each with one line. A
+malformed command line is one line too (:class:`ArgumentParser`). An existing output file is overwritten only
+with ``--force`` (:func:`refuse_overwrite`), and a refused call leaves the files it was given as they were
+(``tests/test_bad_input.py``).
 """
 
 from __future__ import annotations
