@@ -171,7 +171,18 @@ def load_scores_csv(path: str | os.PathLike) -> ScoreTable:
     """
     path = pathlib.Path(path)
     if not path.is_file():
-        raise ScoresFileError(f"{path}: no such file; expected a CSV with columns game, seed, score")
+        what = "is a directory" if path.is_dir() else "no such file"
+        raise ScoresFileError(f"{path}: {what}; expected a CSV file with columns game, seed, score")
+    try:
+        return _read_scores_csv(path)
+    except UnicodeDecodeError as err:
+        raise ScoresFileError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start}); expected a CSV with "
+                              "columns game, seed, score") from None
+    except csv.Error as err:
+        raise ScoresFileError(f"{path}: not a readable CSV ({err}); expected columns game, seed, score") from None
+
+
+def _read_scores_csv(path: pathlib.Path) -> ScoreTable:
     with open(path, newline="", encoding="utf-8-sig") as f:
         reader = csv.reader(f)
         header = next(reader, None)
@@ -588,8 +599,21 @@ def _print_report(summary: dict[str, Any], compare: bool, published: dict[str, d
         print(f"  P(ours > {m:9s}) = {p:.3f}   [{lo:.3f}, {hi:.3f}]", file=out)
 
 
+class _Parser(argparse.ArgumentParser):
+    """A malformed command line is one line on stderr and status 2, as for every ``jaxprior`` verb (eval imports
+    nothing of jaxprior outside itself, so this mirrors :class:`jaxprior.core.commands.ArgumentParser`)."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: {message}; see `{self.prog} --help`", file=sys.stderr)
+        raise SystemExit(2)
+
+
+#: The files ``--out`` receives.
+PLOTS = ("performance_profile.png", "probability_of_improvement.png", "aggregates.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="jaxprior metrics",
         description="Atari 100k metrics (thesis §3.4, Agarwal et al. 2021): HNS, mean/median/IQM/optimality "
         "gap/#superhuman with stratified-bootstrap CIs, performance profiles, probability of improvement.",
@@ -604,21 +628,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory for performance_profile.png, probability_of_improvement.png, aggregates.png")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap replicates (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("--force", action="store_true", help="overwrite the plots in --out if they already exist")
     p.add_argument("--allow-capped", action="store_true",
                    help="accept scores whose protocol column is not atari100k (e.g. capped test episodes); flagged")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``jaxprior metrics atari SCORES.csv [--json] [--compare] [--out DIR] [--reps N] [--seed S]``.
+    """``jaxprior metrics atari SCORES.csv [--json] [--compare] [--out DIR [--force]] [--reps N] [--seed S]``.
 
     ``argv`` is everything after ``jaxprior metrics``. Returns 0, or 2 with one line on stderr for a
-    bad scores file or argument.
+    bad scores file or argument (plots already in ``--out`` are kept unless ``--force``).
     """
     args = build_parser().parse_args(argv)
     try:
         if args.reps < 1:
             raise ValueError(f"--reps must be a positive integer, got {args.reps}")
+        if args.out is not None and os.path.exists(args.out) and not os.path.isdir(args.out):
+            raise ValueError(f"--out {args.out} is a file; expected a directory for the plots (or a new path)")
+        existing = [str(pathlib.Path(args.out) / n) for n in PLOTS if (pathlib.Path(args.out) / n).exists()] if args.out else []
+        if existing and not args.force:
+            raise ValueError(f"{', '.join(existing)} already exists; pass --force to overwrite, or choose another --out")
         table = load_scores_csv(args.scores)
         if table.off_protocol and not args.allow_capped:
             where, what = table.off_protocol[0]

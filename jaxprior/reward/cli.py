@@ -45,6 +45,7 @@ def _score_args(p: argparse.ArgumentParser) -> None:
                    help="frozen expert prior (from `reward fit-priors` or `make train-reward`)")
     p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
     p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
+    p.add_argument("--force", action="store_true", help="overwrite the plot if it already exists")
 
 
 def _fit_priors_args(p: argparse.ArgumentParser, presets: Mapping[str, Callable[[], Any]]) -> None:
@@ -77,6 +78,11 @@ def fit_priors(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]
         raise commands.UsageError(f"--out {out} already holds {', '.join(there)}; pass --force to fit again over "
                                   "them, or choose another --out")
     dataset = load_dataset(data_dir)
+    if len(dataset.expert_ids) < cfg.n_train_experts + 1:
+        raise commands.UsageError(
+            f"--dataset {data_dir} has {len(dataset.expert_ids)} expert sessions (score > -25); n_train_experts="
+            f"{cfg.n_train_experts} train the priors and at least one more is held out: make a larger dataset "
+            "(make-dataset --operators N) or lower n_train_experts")
     out.mkdir(parents=True, exist_ok=True)
     for name in there:
         (out / name).unlink()
@@ -127,6 +133,7 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
     if commands.help_config(args, cfg):
         return 0
     run_dir = commands.require_run_dir(args)
+    _check_inputs(pathlib.Path(run_dir), **commands.resume_of(args))
     from jaxprior.reward.experiment import run
 
     summary = run(cfg, run_dir, **commands.resume_of(args), show_progress=not args.no_progress)
@@ -136,13 +143,46 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
     return 0
 
 
+def _check_inputs(run_dir: pathlib.Path, *, resume: bool, resume_step: int | None) -> None:
+    """Refuse, before :func:`jaxprior.reward.experiment.run` writes anything or simulates a dataset, what it would
+    refuse only later: an unreadable ``config.json`` of the run to resume, a damaged ``dataset/`` and a
+    ``--resume-step`` that no sub-run holds (the run directory rules themselves are
+    :func:`~jaxprior.reward.experiment.open_experiment`'s)."""
+    from jaxprior.core.driver import RunDirError, runs_holding_step
+    from jaxprior.reward.dataset import INDEX_FILE, load_dataset
+    from jaxprior.reward.experiment import RUN_CONFIG, STARTED_MARKS
+
+    if not run_dir.is_dir():
+        return
+    config = run_dir / RUN_CONFIG
+    if resume and config.is_file():
+        try:
+            json.loads(config.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as e:
+            raise RunDirError(f"{config}: not UTF-8 text ({e.reason} at byte {e.start}); expected the JSON config "
+                              "that `jaxprior reward train` wrote there") from None
+        except ValueError as e:
+            raise RunDirError(f"{config}: not valid JSON ({e}); expected the JSON config that `jaxprior reward "
+                              "train` wrote there") from None
+    if (run_dir / "dataset" / INDEX_FILE).exists():
+        load_dataset(run_dir / "dataset")  # DatasetError names the file and what is wrong with it
+    if resume_step is not None and any((run_dir / m).exists() for m in STARTED_MARKS):
+        runs_holding_step(sorted(p for p in (run_dir / "ppo").glob("*/seed*") if p.is_dir()), resume_step)
+
+
 def score(args: argparse.Namespace) -> int:
-    """``reward score SESSION [--prior PATH] [--plot PNG] [--json]``: prints the feedback, writes the plot."""
+    """``reward score SESSION [--prior PATH] [--plot PNG] [--json] [--force]``: prints the feedback, writes the plot
+    (an existing one only with ``--force``)."""
     from jaxprior.reward.score_tool import feedback, plot_feedback
 
+    for what, path in (("a session CSV file", args.session), ("a prior .npz file", args.prior)):
+        if pathlib.Path(path).is_dir():
+            raise commands.UsageError(f"{path} is a directory; expected {what}")
+    png = pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png")
+    commands.refuse_overwrite([png], args.force, "--plot")
     from jaxprior.reward.dataset import load_session
 
-    load_session(args.session)  # a bad session file is named first
+    load_session(args.session)  # a bad session file is named before a missing prior
     prior = pathlib.Path(args.prior)
     if not prior.exists():
         raise commands.UsageError(
@@ -154,7 +194,7 @@ def score(args: argparse.Namespace) -> int:
         if isinstance(e, commands.INPUT_ERRORS):
             raise
         raise commands.UsageError(str(e)) from None
-    png = plot_feedback(fb, pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png"))
+    png = plot_feedback(fb, png)
     mean_d = "n/a" if fb["mean_dynamic_reward"] is None else f"{fb['mean_dynamic_reward']:.3f}"
     print(f"session {fb['session']}: {fb['steps']} steps, learned score {fb['learned_score']:.1f} "
           f"(total shortfall, 0 = expert-like everywhere; per-step mean R_D {mean_d}, R_S {fb['mean_safety_reward']:.3f})"

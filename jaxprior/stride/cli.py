@@ -9,15 +9,16 @@
   every method of the preset; ``table42.csv`` and curves in DIR (default ``runs/stride_adapt``).
 * ``surgery CHECKPOINT --out NEW [--disable CODE]... [--rename CODE NAME]... [--swap A B]...``: codeword
   surgery on a ``policy/`` checkpoint, written to NEW.
-* ``trace CHECKPOINT --behaviour B [--out FILE.csv|FILE.png] [--steps T]``: the skill trace of the checkpoint's
-  policy for behaviour B, CSV and PNG next to each other (default: ``skill_trace_b<B>.csv/png`` in the
-  checkpoint's behaviour directory).
+* ``trace CHECKPOINT --behaviour B [--out FILE.csv|FILE.png] [--steps T] [--force]``: the skill trace of the
+  checkpoint's policy for behaviour B, CSV and PNG next to each other (default: ``skill_trace_b<B>.csv/png`` in
+  the checkpoint's behaviour directory); an existing CSV or PNG is overwritten only with ``--force``.
 * ``presets``: the named presets, one line each.
 """
 
 from __future__ import annotations
 
 import json
+import pathlib
 import sys
 import time
 from typing import Any, Callable, Mapping, Sequence
@@ -58,6 +59,7 @@ def _parser(presets: Mapping[str, Callable[[], Any]]):
     p.add_argument("--out", default=None, help="FILE.csv or FILE.png (both are written; default: "
                    "skill_trace_b<B>.csv/png next to the checkpoint, in its behaviour's run directory)")
     p.add_argument("--steps", type=int, default=None, help="steps to roll out (default: the run's trace_steps)")
+    p.add_argument("--force", action="store_true", help="overwrite the CSV and PNG if they already exist")
     sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
     return parser
 
@@ -66,6 +68,14 @@ def _json(summary: dict) -> None:
     from jaxprior.stride.curriculum import json_default
 
     print(json.dumps(summary, default=json_default))
+
+
+def _require_started(run_dir: pathlib.Path, a, started: bool) -> None:
+    """``--resume`` / ``--resume-step`` need a started run in ``run_dir`` (the curriculum itself would start one)."""
+    from jaxprior.core.driver import RunDirError
+
+    if commands.resume_of(a)["resume"] and not started:
+        raise RunDirError(f"nothing to resume: {run_dir} holds no started run; start the run without --resume")
 
 
 def _train(a, presets) -> int:
@@ -79,6 +89,8 @@ def _train(a, presets) -> int:
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
+    root = pathlib.Path(run_dir)
+    _require_started(root, a, any((root / m).is_dir() and any((root / m).iterdir()) for m in cfg.methods))
     t0 = time.perf_counter()
     s = E.train(cfg, run_dir, **commands.resume_of(a), show_progress=not a.no_progress, preset=a.preset)
     wall = time.perf_counter() - t0
@@ -104,6 +116,8 @@ def _adapt(a, presets) -> int:
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
+    root = pathlib.Path(run_dir)
+    _require_started(root, a, (root / "adaptation_config.json").exists() or (root / "base").exists())
     s = E.adapt(cfg, run_dir, base=a.base, targets=a.targets, **commands.resume_of(a), show_progress=not a.no_progress,
                 preset=a.preset)
     print(f"stride adapt: task {s['task']}, {len(s['methods'])} methods in {s['wall_s']:.0f} s; outputs in {run_dir}")
@@ -124,6 +138,7 @@ def _surgery(a) -> int:
         renames = [(int(c), n) for c, n in a.rename]
     except ValueError:
         raise commands.UsageError(f"--rename expects CODE NAME with an integer CODE, got {a.rename}") from None
+    commands.check_out_dir("--out", a.out)
     out = E.surgery(a.checkpoint, a.out, disable=a.disable, rename=renames, swap=a.swap)
     print(f"surgery: wrote {out}")
     return 0
@@ -132,6 +147,8 @@ def _surgery(a) -> int:
 def _trace(a) -> int:
     from jaxprior.stride import experiment as E
 
+    out = pathlib.Path(a.out) if a.out is not None else E.default_trace_path(a.checkpoint, a.behaviour)
+    commands.refuse_overwrite([out.with_suffix(".csv"), out.with_suffix(".png")], a.force)
     t = E.trace(a.checkpoint, a.behaviour, a.out, a.steps)
     segs = t["segments"]
     print(f"trace: {len(t['records'])} steps, {len(segs)} segments: " + " → ".join(s["code_name"] for s in segs[:12]))
