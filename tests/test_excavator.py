@@ -452,3 +452,27 @@ def test_diverged_physics_ends_the_episode_cleanly(env):
     assert float(s2.reward) == 0.0 and not np.any(np.asarray(s2.obs))
     for k in ("bucket_goal_distance", "score", "engine_avg_power_pct"):
         assert np.isfinite(float(s2.info[k])) and float(s2.info[k]) == float(s1.info[k]), k
+
+
+def test_brax_ppo_train_runs_on_the_excavator(env, monkeypatch):
+    """Issue #15: Brax's own trainer (`brax.training.agents.ppo.train`) accepts the stock env end to end -
+    its wrappers, its evaluator's scan and its progress callback - for a few thousand steps.
+
+    Brax 0.14.2 calls `jax.device_put_replicated`, which jax 0.10 removed (an incompatibility between those
+    two packages, not of our env); for this test only it is restored as benchmarks/ppo_vs_brax.py does."""
+    from brax.training.agents.ppo import train as brax_ppo
+
+    if not hasattr(jax, "device_put_replicated"):
+        monkeypatch.setattr(jax, "device_put_replicated",
+                            lambda x, devices: jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x), raising=False)
+
+    evals = []
+    make_policy, params, metrics = brax_ppo.train(
+        environment=BraxExcavatorEnv(env=env), num_timesteps=2_560, episode_length=64, num_envs=8, batch_size=8,
+        num_minibatches=2, unroll_length=16, num_updates_per_batch=1, num_evals=2, num_eval_envs=4,
+        learning_rate=3e-4, seed=0, progress_fn=lambda step, m: evals.append((step, m["eval/episode_reward"])))
+    assert len(evals) == 2 and evals[-1][0] >= 2_560
+    assert all(np.isfinite(float(r)) for _, r in evals)
+    obs = BraxExcavatorEnv(env=env).reset(jax.random.PRNGKey(0)).obs
+    action, _ = make_policy(params, deterministic=True)(obs[None], jax.random.PRNGKey(1))
+    assert action.shape == (1, 4) and bool(jnp.all(jnp.abs(action) <= 1.0))
