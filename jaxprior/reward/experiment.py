@@ -6,15 +6,17 @@
    the same config (:func:`open_experiment`);
 1. ``dataset/``: the simulated operator population on the MJX excavator (:mod:`jaxprior.reward.operators`),
    one CSV per session plus ``index.csv``;
-2. ``prior.npz``: the dynamics LSTM-VAE and the infraction VAE trained on 5 expert sessions (§2.2.5), with
-   held-out losses and the expert/novice separation (ROC AUC) on the other sessions in ``prior.json``;
+2. ``prior.npz``: the dynamics LSTM-VAE and the infraction VAE trained on ``n_train_experts`` expert sessions
+   (§2.2.5: 5), with held-out losses in ``prior.json`` and the expert/novice separation of the other sessions
+   (ROC AUC, Spearman, bootstrap CIs) in ``separation.json`` and its ROC / scatter plots (:func:`fit_priors`);
 3. ``ppo/<setting>/seed<k>/``: PPO runs (:func:`jaxprior.core.driver.run_ppo`: metrics, TensorBoard,
    checkpoints, resume) for each reward setting of Table 2.6 — Task, Task+Dynamic, Task+Safety,
    Task+Dynamic+Safety — and seed;
 4. ``table_2_6.csv|md``: the final policies' average torque %, power %, fuel-consumption %, total
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
-   ``fig_2_12.png``: goal error, dynamic reward and safety reward over training (mean and range over seeds);
-   ``report.md``.
+   ``table_2_6_ci.csv``: the same with 95 % t-intervals; ``fig_2_12.png``: goal error, dynamic reward and safety
+   reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
+   tested setting by setting (:func:`direction_checks`).
 
 The final-policy numbers of Table 2.6 come from a deterministic evaluation episode per world of the trained
 policy (:class:`Evaluator`): the Table 2.1 running averages at the end of the episode (they are averages
