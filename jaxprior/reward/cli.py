@@ -78,13 +78,7 @@ def fit_priors(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]
         raise commands.UsageError(f"--out {out} already holds {', '.join(there)}; pass --force to fit again over "
                                   "them, or choose another --out")
     dataset = load_dataset(data_dir)
-    if len(dataset.expert_ids) < cfg.n_train_experts + 1:
-        raise commands.UsageError(
-            f"--dataset {data_dir} has {len(dataset.expert_ids)} expert sessions (score > -25); n_train_experts="
-            f"{cfg.n_train_experts} train the priors and at least one more is held out: make a larger dataset "
-            "(make-dataset --operators N) or lower n_train_experts")
-    out.mkdir(parents=True, exist_ok=True)
-    for name in there:
+    for name in there:  # --force: fit() writes them again (it checks the dataset before writing anything)
         (out / name).unlink()
     _, info = fit(dataset, cfg, out, show_progress=not args.no_progress)
     sep = info["separation"]

@@ -430,6 +430,7 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
             f"the dataset in {dataset.directory} has {len(dataset.expert_ids)} expert sessions (score > -25); "
             f"n_train_experts={cfg.n_train_experts} are needed for training and at least one more for evaluation"
         )
+    out.mkdir(parents=True, exist_ok=True)
     split = split_experts(dataset, cfg.n_train_experts, seed=cfg.dataset_seed)
     if show_progress:
         print(f"priors: training on {len(split.train)} experts for {cfg.prior_epochs} epochs, then scoring "
