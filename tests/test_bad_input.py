@@ -57,6 +57,9 @@ class Case:
     words: Callable[[pathlib.Path], Sequence[str]] | Sequence[str]
     setup: Callable[[pathlib.Path], None] = lambda root: None
     status: int = 2
+    #: ``"module:name"`` entries the case must refuse without calling (e.g. the chapter's pipeline, which builds
+    #: and compiles the trainer): each is replaced by a function that fails the test when called.
+    before: Sequence[str] = ()
 
 
 def _prog(argv: Sequence[str]) -> str:
@@ -73,6 +76,13 @@ def _prog(argv: Sequence[str]) -> str:
 def run_case(case: Case, root: pathlib.Path, capsys, monkeypatch) -> str:
     root.mkdir(parents=True, exist_ok=True)
     case.setup(root)
+    for target in case.before:
+        module, name = target.split(":")
+
+        def called(*args, _target=target, **kwargs):
+            raise AssertionError(f"{case.id}: {_target} was called; the input should be refused before it")
+
+        monkeypatch.setattr(f"{module}.{name}", called)
     monkeypatch.chdir(root)
     before = snapshot(root)
     argv = [str(a) for a in case.argv(root)]
@@ -149,11 +159,12 @@ def damage_arrays(written: pathlib.Path, step: str, to: pathlib.Path) -> pathlib
     return to
 
 
-def damaged_run(root: pathlib.Path, config: dict) -> pathlib.Path:
-    """``root/run`` holding checkpoint 5 (metadata with ``config``) whose array data files are garbage."""
+def damaged_run(root: pathlib.Path, config: dict, at: str = "run/checkpoints") -> pathlib.Path:
+    """``root/at`` holding checkpoint 5 (metadata with ``config``) whose array data files are garbage; returns
+    ``root/run``."""
     written = root / "written" / "checkpoints"
     save_checkpoint(written, {"x": np.arange(4096, dtype=np.float32)}, {"config": config, "env_steps": 5}, 5)
-    damage_arrays(written, "5", root / "run" / "checkpoints")
+    damage_arrays(written, "5", root / at)
     (root / "written").rmdir()
     return root / "run"
 
@@ -321,6 +332,33 @@ CASES += [
          lambda r: [r / "run" / "checkpoints", "not a directory"],
          setup=lambda r: write(r / "run" / "checkpoints", BINARY)),
 ]
+
+# A damaged checkpoint array of a chapter's run is refused before the chapter's pipeline (which builds and
+# compiles its trainer) is called.
+_DAMAGED = {
+    "dart": ("run/checkpoints", "jaxprior.dart.experiment:train"),
+    "reward": ("run/ppo/task/seed0/checkpoints", "jaxprior.reward.experiment:run"),
+    "stride": ("run/stride/01_run/policy", "jaxprior.stride.experiment:train"),
+    "stride-adapt": ("run/base/stride/01_run/checkpoints", "jaxprior.stride.experiment:adapt"),
+}
+
+
+def _damaged_started(name: str, r: pathlib.Path) -> None:
+    at = _DAMAGED[name][0]
+    if name == "reward":
+        write(r / "run" / "config.json", json.dumps(config_of("reward"), indent=2) + "\n")
+    if name == "stride":
+        toy_run(r / "run" / "stride", config_of("ppo"), name="01_run")
+    if name == "stride-adapt":
+        write(r / "run" / "adaptation_config.json", "{}\n")
+    damaged_run(r, config_of("ppo"), at=at)
+
+
+for _name, (_at, _entry) in _DAMAGED.items():
+    CASES.append(Case(f"{_name}-resume-damaged-arrays",
+                      lambda r, _n=_name: [*TRAIN_VERBS[_n], "--run-dir", r / "run", "--resume", "--no-progress"],
+                      lambda r, _at=_at: [r / _at / "5", "corrupted"],
+                      setup=lambda r, _n=_name: _damaged_started(_n, r), before=(_entry,)))
 
 _REWARD = TRAIN_VERBS["reward"]
 CASES += [

@@ -145,6 +145,34 @@ def check_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping
     return metadata
 
 
+def checkpoint_roots(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
+    """Every directory under ``run_dir`` (itself included) that a :class:`Checkpointer` wrote: one holding a
+    numbered step directory with an ``index`` item. A chapter's run keeps several (a STRIDE behaviour keeps its
+    PPO, policy and discriminator checkpoints, the reward experiment one per setting and seed)."""
+    run_dir = pathlib.Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    candidates = [run_dir, *sorted(p for p in run_dir.rglob("*") if p.is_dir())]
+    return [d for d in candidates
+            if any(c.name.isdigit() and (c / "index").exists() for c in d.iterdir() if c.is_dir())]
+
+
+def verify_run_checkpoints(run_dir: str | pathlib.Path, *, resume_step: Optional[int] = None) -> int:
+    """Read and check (shape, dtype, CRC-32: :meth:`~jaxprior.core.checkpoint.Checkpointer.verify`) the
+    checkpoint a resume of ``run_dir`` would restore from each of its :func:`checkpoint_roots`: step
+    ``resume_step`` where that root holds it, its latest step otherwise. A chapter's ``--resume`` calls this
+    before it builds and compiles anything, so a damaged array costs no compilation; raises
+    :class:`~jaxprior.core.checkpoint.CorruptCheckpointError` naming the file. Returns how many were checked."""
+    checked = 0
+    for root in checkpoint_roots(run_dir):
+        with Checkpointer(root, create=False) as ckpt:
+            steps = ckpt.all_steps()
+            if steps:
+                ckpt.verify(resume_step if resume_step in steps else steps[-1])
+                checked += 1
+    return checked
+
+
 def _check_budget(metadata: Mapping[str, Any], config_dict: Mapping[str, Any], budget: Mapping[str, str],
                   where: pathlib.Path) -> None:
     """Refuse (:class:`RunDirError`) a budget key of ``config_dict`` below what the checkpoint has done."""

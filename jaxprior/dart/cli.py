@@ -48,12 +48,16 @@ def _parser(presets: commands.Presets):
 
 
 def _train(args, presets: commands.Presets) -> int:
+    from jaxprior.core.driver import verify_run_checkpoints
     from jaxprior.dart import experiment
 
     cfg = commands.load_config(args, presets, extra=[f"game={args.game}"] if args.game else [])
     if commands.help_config(args, cfg):
         return 0
     run_dir = commands.require_run_dir(args)
+    resume = commands.resume_of(args)
+    if resume["resume"]:  # a damaged checkpoint is refused before the agent is built and compiled
+        verify_run_checkpoints(run_dir, resume_step=resume["resume_step"])
     summary = experiment.train(cfg, run_dir, **commands.resume_of(args), show_progress=not args.no_progress)
     summary.pop("state")
     print(f"DART {cfg.game}: eval mean return {summary['eval_mean']:.2f} after {summary['env_steps']} env steps "

@@ -140,9 +140,9 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
 def _check_inputs(run_dir: pathlib.Path, *, resume: bool, resume_step: int | None) -> None:
     """Refuse, before :func:`jaxprior.reward.experiment.run` writes anything or simulates a dataset, what it would
     refuse only later: an unreadable ``config.json`` of the run to resume, a damaged ``dataset/`` and a
-    ``--resume-step`` that no sub-run holds (the run directory rules themselves are
-    :func:`~jaxprior.reward.experiment.open_experiment`'s)."""
-    from jaxprior.core.driver import RunDirError, runs_holding_step
+    ``--resume-step`` that no sub-run holds, and a damaged checkpoint of a sub-run (the run directory rules
+    themselves are :func:`~jaxprior.reward.experiment.open_experiment`'s)."""
+    from jaxprior.core.driver import RunDirError, runs_holding_step, verify_run_checkpoints
     from jaxprior.reward.dataset import INDEX_FILE, load_dataset
     from jaxprior.reward.experiment import RUN_CONFIG, STARTED_MARKS
 
@@ -162,6 +162,8 @@ def _check_inputs(run_dir: pathlib.Path, *, resume: bool, resume_step: int | Non
         load_dataset(run_dir / "dataset")  # DatasetError names the file and what is wrong with it
     if resume_step is not None and any((run_dir / m).exists() for m in STARTED_MARKS):
         runs_holding_step(sorted(p for p in (run_dir / "ppo").glob("*/seed*") if p.is_dir()), resume_step)
+    if resume:  # a damaged checkpoint is refused before any trainer is built and compiled
+        verify_run_checkpoints(run_dir, resume_step=resume_step)
 
 
 def score(args: argparse.Namespace) -> int:

@@ -71,11 +71,15 @@ def _json(summary: dict) -> None:
 
 
 def _require_started(run_dir: pathlib.Path, a, started: bool) -> None:
-    """``--resume`` / ``--resume-step`` need a started run in ``run_dir`` (the curriculum itself would start one)."""
-    from jaxprior.core.driver import RunDirError
+    """``--resume`` / ``--resume-step`` need a started run in ``run_dir`` (the curriculum itself would start one),
+    whose checkpoints are readable (:func:`~jaxprior.core.driver.verify_run_checkpoints`)."""
+    from jaxprior.core.driver import RunDirError, verify_run_checkpoints
 
-    if commands.resume_of(a)["resume"] and not started:
+    resume = commands.resume_of(a)
+    if resume["resume"] and not started:
         raise RunDirError(f"nothing to resume: {run_dir} holds no started run; start the run without --resume")
+    if resume["resume"]:  # a damaged checkpoint is refused before any behaviour's trainer is built and compiled
+        verify_run_checkpoints(run_dir, resume_step=resume["resume_step"])
 
 
 def _train(a, presets) -> int:
