@@ -12,6 +12,9 @@
   components start after epochs 1 / 2 / 4 with 40 / 40 / 20 updates per epoch, 2 test episodes capped at 2,000
   frames (a full Pong game lasts ~3-4k frames even when lost 0-21; the cap keeps the evaluation short).
 
+* ``demo``: ``make demo``'s smallest honest size (the cpu preset cut to 5 epochs of 200 steps, one test game capped
+  at 800 frames, so its score is flagged as capped): it shows that every phase runs, not that anything is learnt.
+
 Both take ``--game Crafter`` (Hafner 2021's 64x64 Crafter through the same host-batched env interface):
 episodes are capped at ``crafter_length`` steps (paper: Hafner's 10,000; cpu: 500), and the report adds
 the Crafter score of the test episodes (Eq. 1 of Hafner 2021) to their mean return.
@@ -128,4 +131,13 @@ def cpu() -> DartConfig:
     )
 
 
-PRESETS = {"cpu": cpu, "paper": paper}
+def demo() -> DartConfig:
+    """``make demo``'s DART: the cpu preset cut to 5 epochs of 200 steps, every phase once, one capped test game."""
+    import dataclasses
+
+    return dataclasses.replace(cpu(), epochs=5, collect_steps=200, collect_epochs=5, tokenizer_steps=20,
+                               world_model_steps=20, actor_critic_steps=10, eval_episodes=1, eval_max_frames=800,
+                               eval_chunk=200, checkpoint_every=5)
+
+
+PRESETS = {"cpu": cpu, "paper": paper, "demo": demo}

@@ -10,6 +10,8 @@
   3e-4 / critic 1e-3, and the thesis' budget of 500 episodes of 280 steps (140,000 env steps) per policy.
   Beside ``medium`` it is the ablation of our deviations (docs/results/ch2_*). Kept from ``medium``: the
   dataset (200 simulated operators, 20 training experts), the prior epochs, the 64 parallel worlds of PPO.
+* ``demo``: ``make demo``'s smallest honest size: 24 operators, priors on 2 experts for 5 epochs, Task and
+  Dynamic+Safety for 2 PPO updates each (one seed). It shows every phase running, not the chapter's claims.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
   PPO with a 2-layer ELU MLP, lr 3e-4, 280-step episodes; 5 seeds; GPU-sized world count and budget.
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; our PPO shares one Adam, so 3e-4.)
@@ -88,4 +90,21 @@ def paper() -> RewardExperimentConfig:
     )
 
 
-PRESETS = {"cpu": cpu, "medium": medium, "paper-literal": paper_literal, "paper": paper}
+def demo() -> RewardExperimentConfig:
+    """make demo's size: 24 operators, priors on 2 experts for 5 epochs, Task and Dynamic+Safety for 2 PPO updates."""
+    return RewardExperimentConfig(
+        operators=24,
+        n_train_experts=2,
+        prior_epochs=5,
+        prior_stride=4,
+        settings=("task", "dynamic_safety"),
+        seeds=(0,),
+        eval_envs=4,
+        bootstrap=200,
+        ppo=PPOConfig(num_envs=16, rollout_length=32, total_env_steps=1024, episode_length=280, num_minibatches=4,
+                      update_epochs=2, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3, policy_hidden=(32, 32),
+                      value_hidden=(32, 32), activation="elu", updates_per_chunk=2),
+    )
+
+
+PRESETS = {"cpu": cpu, "medium": medium, "paper-literal": paper_literal, "paper": paper, "demo": demo}

@@ -148,4 +148,19 @@ def paper() -> CurriculumConfig:
     )
 
 
-PRESETS = {"cpu": cpu, "paper": paper}
+def demo() -> CurriculumConfig:
+    """``make demo``'s STRIDE: two behaviours on the pure-JAX StyleToyEnv, STRIDE alone (no baselines), a few updates."""
+    return CurriculumConfig(
+        behaviours=("Run", "Walk"), methods=("stride",), env="toy", max_updates=12, min_updates=4,
+        success_window=2, style_threshold=0.3, task_threshold=0.05, eval_envs=4, eval_steps=16, trace_steps=16,
+        toy_window=2,
+        ppo=PPOConfig(num_envs=16, rollout_length=8, num_minibatches=2, update_epochs=2, episode_length=16,
+                      updates_per_chunk=4, policy_hidden=(32,), value_hidden=(32,)),
+        amp=AMPConfig(hidden=(32,), batch_size=64, disc_steps=1, buffer_size=256),
+        stride=StrideConfig(frame_size=3, goal_size=3, action_size=3, window_frames=2, gru_width=16, state_hidden=(16,),
+                            state_latent=8, task_hidden=(16,), task_latent=8, codeword_dim=8, codes_per_behaviour=8,
+                            max_behaviours=2, composer_hidden=(16,), decoder_hidden=(16,), critic_hidden=(16,)),
+    )
+
+
+PRESETS = {"cpu": cpu, "paper": paper, "demo": demo}

@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
         for verb, help_ in _chapter(command).VERBS.items():
             lines.append(f"      {verb:16s} {help_}")
     lines.append(f"  {'metrics':8s} `jaxprior metrics atari SCORES.csv [--json] [--compare]`: Atari 100k metrics")
-    lines.append(f"  {'demo':8s} the core building blocks end to end at CPU size (report in --out)")
+    lines.append(f"  {'demo':8s} every part end to end at its smallest honest size (report in --out)")
     from jaxprior.core.commands import ArgumentParser
 
     parser = ArgumentParser(
@@ -53,8 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _demo(argv: Sequence[str]) -> int:
     from jaxprior.core import commands
 
-    p = commands.ArgumentParser(prog="jaxprior demo", description="the core building blocks end to end at CPU size")
-    p.add_argument("--out", default="runs/demo", help="report directory (default runs/demo)")
+    sections = ("core", "reward", "dart", "stride")
+    p = commands.ArgumentParser(prog="jaxprior demo", description="every part end to end at its smallest honest size "
+                                "(the core, then chapters 2, 3 and 4)")
+    p.add_argument("--out", default="runs/demo", help="report directory (default runs/demo); its section "
+                   "sub-directories are started over")
+    p.add_argument("--only", nargs="+", choices=sections, default=list(sections), metavar="SECTION",
+                   help=f"run only these sections ({', '.join(sections)}; default: all)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = p.parse_args(list(argv))
 
@@ -62,7 +67,7 @@ def _demo(argv: Sequence[str]) -> int:
         from jaxprior.demo import run_demo
 
         commands.check_out_dir("--out", args.out)
-        return run_demo(pathlib.Path(args.out), show_progress=not args.no_progress)
+        return run_demo(pathlib.Path(args.out), show_progress=not args.no_progress, only=tuple(args.only))
 
     return commands.run_verb("jaxprior demo", run)
 

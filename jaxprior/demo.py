@@ -1,14 +1,21 @@
-"""``make demo``: the core building blocks end to end at CPU size, in ``runs/demo/report.md``.
+"""``make demo``: every part of jaxprior end to end at its smallest honest size, in ``runs/demo/report.md``.
 
-Sections (each computed for real, nothing canned):
+Sections (each computed for real, nothing canned; each says what it shows and what it does not):
 
 1. the core PPO (``experiments.ppo`` preset ``cpu``) learning Brax ``inverted_pendulum``, with its
    learning curve;
 2. the VQ codebook growing slices continually (thesis §4.3.2/§4.4): fit slice 1 on one data cluster
    set by EMA, freeze it, grow slice 2 and fit it on new data; the first slice stays bit-identical;
-3. the transformer's KV-cached decoding against the full causal pass.
+3. the transformer's KV-cached decoding against the full causal pass;
+4. chapter 2 (reward prior) through ``reward train`` at preset ``demo``: simulated operators on the MJX
+   excavator, both priors, the KL rewards inside the compiled PPO, Table 2.6;
+5. chapter 3 (DART) through ``dart train`` at preset ``demo`` on Pong: collection through the emulator's
+   host callbacks, tokenizer, world model, actor-critic in imagination, one (capped, flagged) test game;
+6. chapter 4 (STRIDE) through ``stride train`` at preset ``demo`` on the pure-JAX style toy env: the
+   curriculum with a growing codebook, the frozen check, the speed-up table and the reuse matrix.
 
-The three thesis chapters are not part of it; each has its own ``make train-*`` target (see the README).
+The chapter sections run each chapter's own pipeline into ``runs/demo/<chapter>/`` (with its own
+``report.md``) at sizes far below those at which the thesis' claims are measured (docs/results/).
 """
 
 from __future__ import annotations
@@ -156,20 +163,147 @@ def _transformer_section() -> tuple[str, dict]:
     return text, {"transformer": {"kv_cache_max_abs_error": err}}
 
 
-def run_demo(out: pathlib.Path, *, show_progress: bool = True) -> int:
-    out.mkdir(parents=True, exist_ok=True)
+def _fresh(run_dir: pathlib.Path) -> pathlib.Path:
+    """The chapter's run directory of this demo, emptied (the demo always starts its runs over)."""
+    import shutil
+
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return run_dir
+
+
+def _reward_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
+    import experiments
+    from jaxprior.reward.experiment import run
+
+    cfg = experiments.get("reward", "demo")
+    run_dir = _fresh(out / "reward")
     t0 = time.perf_counter()
-    sections, figures = [], {}
+    s = run(cfg, run_dir, show_progress=show_progress)
+    wall = time.perf_counter() - t0
+    sep = s["prior"]["separation"]
+    rows = []
+    for setting, finals in s["finals"].items():
+        f = finals[0]
+        rows.append(f"| {setting} | {f['total_infractions']:.1f} | {f['final_goal_distance']:.2f} | "
+                    f"{f['engine_avg_power_pct']:.1f} |")
+    text = (
+        "## 4. Chapter 2: reward prior from expert demonstrations (preset `demo`)\n\n"
+        f"`jaxprior reward train --preset demo` in {wall:.0f} s: {s['dataset']['sessions']} simulated operator "
+        f"sessions on the MJX excavator ({s['dataset']['experts']} experts by Table 2.2), the dynamics LSTM-VAE "
+        f"and the infraction VAE trained on {len(s['prior']['train_experts'])} experts for {cfg.prior_epochs} "
+        f"epochs, then PPO for {cfg.ppo.total_env_steps:,} env steps per setting with the priors' KL terms as "
+        "rewards inside the compiled loop.\n\n"
+        f"* held-out sessions scored by the combined prior: {sep.get('n_expert', 0)} experts, "
+        f"{sep.get('n_novice', 0)} novices, ROC AUC {sep.get('roc_auc', float('nan')):.2f}\n\n"
+        "| setting | infractions | goal distance (m) | avg power (%) |\n|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        "**What it shows:** every phase of the chapter runs and writes its outputs (`reward/report.md`, "
+        "`reward/table_2_6.md`, `reward/fig_2_12.png`, `reward/separation_roc.png`). **What it does not show:** "
+        "the chapter's claims. A handful of held-out sessions make the AUC a coin toss, and two PPO updates learn "
+        "nothing; the measured separation and Table 2.6 are in `docs/results/ch2_medium_separation.md` and "
+        "`docs/results/ch2_medium.md`.\n"
+    )
+    return text, {"reward": {"wall_s": wall, "separation": sep, "timings": s["timings"]}}
+
+
+def _dart_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
+    import experiments
+    from jaxprior.dart.experiment import evaluation_protocol, train
+
+    cfg = experiments.get("dart", "demo")
+    run_dir = _fresh(out / "dart")
+    t0 = time.perf_counter()
+    s = train(cfg, run_dir, show_progress=show_progress)
+    s.pop("state")
+    wall = time.perf_counter() - t0
+    text = (
+        f"## 5. Chapter 3: DART on {cfg.game} (preset `demo`)\n\n"
+        f"`jaxprior dart train --preset demo --game {cfg.game}` in {wall:.0f} s: {s['env_steps']:,} agent steps "
+        "collected from the real Atari emulator through host callbacks, the VQ-VAE tokenizer, the GPT world model "
+        f"and the ViT actor-critic (CLS and MEM tokens) trained in imagination over {cfg.epochs} epochs; "
+        f"one test game, protocol `{evaluation_protocol(cfg)}`: return {s['eval_mean']:.1f}.\n\n"
+        "**What it shows:** the whole DART loop runs, with checkpoints, `dart/eval.csv` and `dart/report.md`. "
+        f"**What it does not show:** a score. The test game is cut at {cfg.eval_max_frames:,} frames (the "
+        "protocol allows 108,000), so `jaxprior metrics atari` refuses it without `--allow-capped`; "
+        "1,000 agent steps teach nothing (the Atari 100k budget is 100,000).\n"
+    )
+    return text, {"dart": {"wall_s": wall, "eval_mean": s["eval_mean"], "protocol": evaluation_protocol(cfg),
+                           "env_steps": s["env_steps"]}}
+
+
+def _stride_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
+    import experiments
+    from jaxprior.stride.experiment import train
+
+    cfg = experiments.get("stride", "demo")
+    run_dir = _fresh(out / "stride")
+    t0 = time.perf_counter()
+    s = train(cfg, run_dir, show_progress=show_progress, preset="demo")
+    wall = time.perf_counter() - t0
+    frozen = [f["ok"] for f in s.get("frozen_check") or [] if f]
+    speed = "; ".join(f"{r['behaviour']}: {r.get('stride_epochs')}" for r in s["speedup"])
+    text = (
+        "## 6. Chapter 4: STRIDE curriculum (preset `demo`)\n\n"
+        f"`jaxprior stride train --preset demo` in {wall:.0f} s: behaviours {', '.join(s['behaviours'])} one after "
+        f"the other (methods: {', '.join(s['methods'])}) on the pure-JAX style toy env (a stand-in for the MJX "
+        "humanoid that compiles in seconds), with the AMP discriminator's style reward inside the compiled PPO.\n\n"
+        f"* active codebook slices after each behaviour: {s.get('active_slices')}; earlier slots and slices "
+        f"bit-identical after each new behaviour: **{all(frozen) if frozen else 'n/a'}**\n"
+        f"* PPO updates to the success threshold (or the cap of {cfg.max_updates}): {speed}\n"
+        f"* reuse matrix row Gini: {[round(g, 2) for g in s.get('reuse', {}).get('gini', [])]}\n\n"
+        "**What it shows:** the curriculum, the frozen check, the forgetting table, the reuse matrix and the "
+        "skill trace are produced (`stride/report.md`). **What it does not show:** anything about the humanoid "
+        "or the thesis' speed-ups: the baselines (AMP from scratch, a fine-tuned MLP) are not run here, and the "
+        "toy env and 12 updates are far too small; `make train-stride` runs them, and docs/results/ch4_*.md "
+        "holds the measured curricula.\n"
+    )
+    return text, {"stride": {"wall_s": wall, "frozen_ok": frozen, "speedup": s["speedup"]}}
+
+
+def _core_sections(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
+    texts, figures = [], {}
     for build in (lambda: _ppo_section(out, show_progress), lambda: _vq_section(out), _transformer_section):
         text, fig = build()
+        texts.append(text)
+        figures.update(fig)
+    return "\n".join(texts), figures
+
+
+#: The demo's sections in order: name -> builder(out, show_progress) -> (markdown, figures).
+SECTIONS = {
+    "core": _core_sections,
+    "reward": _reward_section,
+    "dart": _dart_section,
+    "stride": _stride_section,
+}
+
+
+def run_demo(out: pathlib.Path, *, show_progress: bool = True, only: tuple[str, ...] = tuple(SECTIONS)) -> int:
+    """Run the sections named in ``only`` (default: all of :data:`SECTIONS`) and write ``out/report.md``."""
+    unknown = [name for name in only if name not in SECTIONS]
+    if unknown:
+        raise ValueError(f"demo: unknown section(s) {unknown}; expected some of {list(SECTIONS)}")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    sections, figures, walls = [], {}, {}
+    for name in only:
+        if show_progress:
+            print(f"demo: section {name} ({list(only).index(name) + 1}/{len(only)})", flush=True)
+        t = time.perf_counter()
+        text, fig = SECTIONS[name](out, show_progress)
+        walls[name] = time.perf_counter() - t
         sections.append(text)
         figures.update(fig)
-    sections.append("## What this demo does not show\n\nThe thesis chapters (reward prior, DART, STRIDE) are not run "
-                    "here; `make train-reward`, `make train-dart` and `make train-stride` run each at its `cpu` preset.\n")
+    figures["section_wall_s"] = walls
+    skipped = [name for name in SECTIONS if name not in only]
+    if skipped:
+        sections.append(f"## Not run this time\n\nSections {', '.join(skipped)} (`jaxprior demo --only ...`).\n")
     head = (
         "# jaxprior demo report\n\n"
         f"Generated by `make demo` on {jax.devices()[0].device_kind} ({jax.device_count()} device(s)), "
-        f"jax {jax.__version__}, in {time.perf_counter() - t0:.0f} s.\n\n"
+        f"jax {jax.__version__}, in {time.perf_counter() - t0:.0f} s "
+        f"({', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}).\n\n"
+        "Each section runs the real code at its smallest honest size: it shows that the pieces run together and "
+        "what they write, not the thesis' claims; those are measured, with seeds and intervals, in docs/results/.\n\n"
     )
     (out / "report.md").write_text(head + "\n".join(sections))
     (out / "figures.json").write_text(json.dumps(figures, indent=2, default=float) + "\n")

@@ -395,18 +395,6 @@ def test_brax_wrapper_vmaps_64_worlds_under_jit(env):
     assert float(jnp.abs(q - jnp.asarray(benv.env.start_q)).max()) > 1e-4  # the worlds moved
 
 
-def test_brax_eval_wrapper_scans_the_env(env):
-    """Brax's evaluator scans EvalWrapper(wrap(env)).step: the metrics it adds at reset must survive a step."""
-    from brax.envs.wrappers import training
-
-    wrapped = training.EvalWrapper(training.wrap(BraxExcavatorEnv(env=env), episode_length=EPISODE_LENGTH))
-    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
-    actions = jnp.zeros((3, 4, 4))
-    final, _ = jax.jit(lambda s, a: jax.lax.scan(lambda c, x: (wrapped.step(c, x), None), s, a))(state, actions)
-    assert set(final.metrics) == set(state.metrics) and "reward" in final.metrics
-    assert final.info["eval_metrics"].episode_steps.shape == (4,)
-
-
 def test_explicit_servo_damping_is_stable_over_arm_poses():
     """dt * max eig(M^-1 diag(kv)) < 1 over random poses (explicit Euler damping diverges above 2).
 
@@ -455,8 +443,9 @@ def test_diverged_physics_ends_the_episode_cleanly(env):
 
 
 def test_brax_ppo_train_runs_on_the_excavator(env, monkeypatch):
-    """Issue #15: Brax's own trainer (`brax.training.agents.ppo.train`) accepts the stock env end to end -
-    its wrappers, its evaluator's scan and its progress callback - for a few thousand steps.
+    """Brax's own trainer (`brax.training.agents.ppo.train`) accepts the stock env end to end - its training
+    wrappers, its evaluator (which scans `EvalWrapper(wrap(env)).step`, so the metrics the env adds at reset
+    must survive a step) and its progress callback - for a few thousand steps.
 
     Brax 0.14.2 calls `jax.device_put_replicated`, which jax 0.10 removed (an incompatibility between those
     two packages, not of our env); for this test only it is restored as benchmarks/ppo_vs_brax.py does."""
@@ -473,6 +462,6 @@ def test_brax_ppo_train_runs_on_the_excavator(env, monkeypatch):
         learning_rate=3e-4, seed=0, progress_fn=lambda step, m: evals.append((step, m["eval/episode_reward"])))
     assert len(evals) == 2 and evals[-1][0] >= 2_560
     assert all(np.isfinite(float(r)) for _, r in evals)
-    obs = BraxExcavatorEnv(env=env).reset(jax.random.PRNGKey(0)).obs
-    action, _ = make_policy(params, deterministic=True)(obs[None], jax.random.PRNGKey(1))
+    obs = jnp.zeros((1, BraxExcavatorEnv(env=env).observation_size))  # the policy's input shape; no eager reset
+    action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
     assert action.shape == (1, 4) and bool(jnp.all(jnp.abs(action) <= 1.0))
