@@ -429,8 +429,8 @@ def test_explicit_servo_damping_is_stable_over_arm_poses():
 
 def test_diverged_physics_ends_the_episode_cleanly(env):
     """A non-finite simulator state ends the episode: zero obs/reward, last finite info, physics_failure=1."""
-    step = jax.jit(env.step)
-    s0 = env.reset(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)  # the same programs as the Gymnasium adapter's (tests/test_gymnasium_adapter.py)
+    s0 = jax.jit(env.reset)(jax.random.PRNGKey(0))
     s1 = step(s0, jnp.asarray([0.2, 0.5, -0.3, 0.1]))
     assert float(s1.info["physics_failure"]) == 0.0 and float(s1.terminated) == 0.0
     data = s1.inner.data
