@@ -35,6 +35,9 @@ def _make_dataset_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--operators", type=int, default=40, help="number of simulated operators (thesis: 40)")
     p.add_argument("--seed", type=int, default=0, help="population and simulation seed")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="longest session (48..2000)")
+    p.add_argument("--calibration", choices=("thesis", "uncalibrated"), default="thesis",
+                   help="operator population and engine: thesis (calibrated to Table 2.6's expert column, the "
+                        "default) or uncalibrated (the earlier population)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("--force", action="store_true", help="write into --out even if it already holds files")
 
@@ -107,7 +110,7 @@ def make_dataset(args: argparse.Namespace) -> int:
         raise commands.UsageError(f"--out {out} already holds files (an earlier dataset?); choose an empty or new "
                                   "directory, or pass --force to write over it")
     data = operators.make_dataset(args.out, operators=args.operators, seed=args.seed, progress=not args.no_progress,
-                                  max_steps=args.max_steps)
+                                  max_steps=args.max_steps, calibration=args.calibration)
     from jaxprior.reward.figures import write_dataset_figures
 
     figures = write_dataset_figures(data)

@@ -64,6 +64,9 @@ class RewardExperimentConfig:
 
     operators: int = field(40, doc="Simulated operator sessions in the dataset (thesis: 40 students).", low=2)
     dataset_seed: int = field(0, doc="Seed of the operator population.")
+    calibration: str = field("thesis", doc="Operator population and excavator engine: thesis = calibrated to the "
+                             "expert column of Table 2.6 (reward/operators.py), uncalibrated = the earlier one.",
+                             choices=("thesis", "uncalibrated"))
     n_train_experts: int = field(5, doc="Expert sessions used to train the priors (thesis: 5; the rest are held out).", low=1)
     prior_epochs: int = field(100, doc="Training epochs of both priors (thesis: 1000).", low=1)
     prior_batch_size: int = field(8, doc="Minibatch size of both priors (thesis: 8).", low=1)
@@ -282,6 +285,12 @@ def check_population(data_dir: pathlib.Path, cfg: RewardExperimentConfig) -> Non
             f"{data_dir} holds a population of {drawn} operators with seed {meta.get('seed')}, but the config "
             f"asks for operators={cfg.operators}, dataset_seed={cfg.dataset_seed}; move that dataset away, "
             "or set operators/dataset_seed to match it")
+    made_with = meta.get("calibration", "uncalibrated")  # datasets written before the calibration carry no name
+    if made_with != cfg.calibration:
+        raise ValueError(
+            f"{data_dir} holds a population simulated with calibration={made_with}, but the config asks for "
+            f"calibration={cfg.calibration}; move that dataset away (or write a new one with `jaxprior reward "
+            f"make-dataset`), or set calibration={made_with} to use it")
 
 
 def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *, resume: bool) -> pathlib.Path:
@@ -354,14 +363,15 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     if (data_dir / "index.csv").exists():
         dataset = load_dataset(data_dir)
     else:
-        dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress)
+        dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress,
+                                         calibration=cfg.calibration)
     timings["dataset_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
     prior, prior_info = fit_priors(dataset, cfg, out, show_progress=show_progress)
     timings["prior_s"] = time.perf_counter() - t1
 
-    env = ExcavatorEnv(env_config) if env_config is not None else ExcavatorEnv()
+    env = ExcavatorEnv(env_config, engine=operators.engine_params(cfg.calibration))  # the engine the experts drove
     finals: dict = {s: [] for s in cfg.settings}
     curves: dict = {s: [] for s in cfg.settings}
     t2 = time.perf_counter()

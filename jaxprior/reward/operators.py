@@ -62,6 +62,7 @@ command), so ``time_s = (t + 1) · dt``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -99,8 +100,9 @@ __all__ = [
 #: Top of the highest obstacle on the swing path: a tennis ball resting on its pole (m).
 OBSTACLE_TOP = float(spec.ball_rest_height() + spec.BALL_RADIUS)
 
-#: ``name: (value at skill 0 (novice), value at skill 1 (expert))`` of each skill-driven parameter.
-PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
+#: ``name: (value at skill 0 (novice), value at skill 1 (expert))`` of each skill-driven parameter, as before the
+#: Table 2.6 calibration (``calibration="uncalibrated"``).
+UNCALIBRATED_PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
     "reaction_lag": (24.0, 6.0),  # steps at 60 Hz: 0.4 s -> 0.1 s
     "overshoot": (3.0, 0.0),  # gain multiple beyond critical damping
     "jerk_amplitude": (0.30, 0.02),  # set-point units
@@ -111,6 +113,45 @@ PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
     "hesitation_rate_hz": (0.5, 0.02),
     "hesitation_s": (1.5, 0.3),
 }
+
+#: The calibrated population (the default; see "Calibration" in the module docstring): the uncalibrated ranges
+#: with CALIBRATED_CHANGES applied.
+CALIBRATED_CHANGES: Mapping[str, tuple[float, float]] = {
+    "speed": (0.8, 0.25),
+}
+PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {**UNCALIBRATED_PARAMETER_RANGES, **CALIBRATED_CHANGES}
+#: Skill curve of the calibrated population: parameter ``name`` is interpolated at ``eff ** SKILL_CURVE[name]``
+#: (``eff`` = the operator's jittered skill in [0, 1]; 1 = linear, as every parameter of the uncalibrated one).
+SKILL_CURVE: Mapping[str, float] = {
+    "reaction_lag": 0.5,
+    "overshoot": 0.5,
+    "jerk_amplitude": 0.5,
+    "jerk_bandwidth_hz": 0.5,
+    "speed": 0.5,
+}
+
+#: Named populations: operator parameter ranges and the excavator engine they are simulated with.
+CALIBRATIONS = ("thesis", "uncalibrated")
+#: The population ``make_dataset`` draws unless told otherwise.
+DEFAULT_CALIBRATION = "thesis"
+
+
+def _check_calibration(calibration) -> str:
+    if calibration not in CALIBRATIONS:
+        raise ValueError(f"operators: calibration must be one of {', '.join(CALIBRATIONS)}, got {calibration!r}")
+    return calibration
+
+
+def parameter_ranges(calibration: str = DEFAULT_CALIBRATION) -> Mapping[str, tuple[float, float]]:
+    """The ``(novice, expert)`` range of each skill-driven parameter of population ``calibration``."""
+    return PARAMETER_RANGES if _check_calibration(calibration) == "thesis" else UNCALIBRATED_PARAMETER_RANGES
+
+
+def engine_params(calibration: str = DEFAULT_CALIBRATION):
+    """The :class:`~jaxprior.envs.excavator.engine.EngineParams` population ``calibration`` is simulated with."""
+    from jaxprior.envs.excavator.engine import EngineParams
+
+    return EngineParams() if _check_calibration(calibration) == "thesis" else EngineParams.uncalibrated()
 
 #: Beta(a, b) law of the latent skill when :func:`sample_population` is given no skill.
 DEFAULT_SKILL_BETA = (2.0, 3.0)
@@ -195,7 +236,8 @@ _FIELDS = (
 )
 
 
-def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKILL_NOISE) -> OperatorParams:
+def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKILL_NOISE,
+                      calibration: str = DEFAULT_CALIBRATION) -> OperatorParams:
     """Draws ``n`` operators (seeded, numpy RNG, so the draw does not depend on the jax version).
 
     ``skill``: ``None`` draws each operator's skill from Beta(:data:`DEFAULT_SKILL_BETA`); a scalar or
@@ -226,13 +268,15 @@ def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKI
             raise ValueError(f"sample_population: skill must be a scalar or shape ({n},), got shape {s.shape}")
         if not np.all((s >= 0) & (s <= 1)):
             raise ValueError(f"sample_population: skill values must lie in [0, 1], got min {s.min()} max {s.max()}")
-    names = list(PARAMETER_RANGES)
+    ranges = parameter_ranges(calibration)
+    names = list(ranges)
     jitter = rng.normal(0.0, skill_noise, size=(n, len(names)))
     eff = np.clip(s[:, None] + jitter, 0.0, 1.0)
     values = {}
+    curve = SKILL_CURVE if calibration == "thesis" else {}
     for j, name in enumerate(names):
-        lo, hi = PARAMETER_RANGES[name]
-        values[name] = lo + (hi - lo) * eff[:, j]
+        lo, hi = ranges[name]
+        values[name] = lo + (hi - lo) * eff[:, j] ** curve.get(name, 1.0)
     values["reaction_lag"] = np.clip(values["reaction_lag"], 0.0, LAG_BUFFER - 1)
     values["patience_steps"] = np.round(rng.uniform(*PATIENCE_RANGE, size=n))
     values["skill"] = s
@@ -247,15 +291,19 @@ _ENVS: dict[Any, Any] = {}
 _RUNNERS: dict[Any, Any] = {}
 
 
-def _get_env(env_config=None):
+def _get_env(env_config=None, engine=None):
+    from jaxprior.envs.excavator.engine import EngineParams
     from jaxprior.envs.excavator.env import ExcavatorConfig, ExcavatorEnv
 
     cfg = env_config if env_config is not None else ExcavatorConfig()
     if not isinstance(cfg, ExcavatorConfig):
         raise TypeError(f"operators: env_config must be an ExcavatorConfig, got {type(cfg).__name__}")
-    if cfg not in _ENVS:
-        _ENVS[cfg] = ExcavatorEnv(cfg)
-    return _ENVS[cfg]
+    engine = engine if engine is not None else EngineParams()
+    if not isinstance(engine, EngineParams):
+        raise TypeError(f"operators: engine must be an EngineParams, got {type(engine).__name__}")
+    if (cfg, engine) not in _ENVS:
+        _ENVS[(cfg, engine)] = ExcavatorEnv(cfg, engine=engine)
+    return _ENVS[(cfg, engine)]
 
 
 def operator_plan(env, params: OperatorParams) -> tuple[jax.Array, jax.Array]:
@@ -337,11 +385,11 @@ def _operator_step(env, p: OperatorParams, cart, joints, carry: _Carry, t, key, 
 CHUNK = 100
 
 
-def _runner(env_config, max_steps: int):
-    cache_key = (env_config, max_steps)
+def _runner(env_config, max_steps: int, engine=None):
+    cache_key = (env_config, max_steps, engine)
     if cache_key in _RUNNERS:
         return _RUNNERS[cache_key]
-    env = _get_env(env_config)
+    env = _get_env(env_config, engine)
     step = jax.vmap(
         lambda p, c, w, cr, t, k: _operator_step(env, p, c, w, cr, t, k, max_steps), in_axes=(0, 0, 0, 0, None, 0)
     )
@@ -377,7 +425,7 @@ def _runner(env_config, max_steps: int):
 
 
 def run_sessions(
-    params: OperatorParams, key, *, max_steps: int = ds.MAX_STEPS, env_config=None, on_progress=None
+    params: OperatorParams, key, *, max_steps: int = ds.MAX_STEPS, env_config=None, on_progress=None, engine=None
 ) -> dict[str, np.ndarray]:
     """Runs every operator of ``params`` for one session on the MJX excavator.
 
@@ -406,7 +454,7 @@ def run_sessions(
     bad = {f: s for f, s in shapes.items() if s != (params.n,)}
     if bad:
         raise ValueError(f"run_sessions: every OperatorParams field must have shape ({params.n},), got {bad}")
-    init, chunk = _runner(env_config, int(max_steps))
+    init, chunk = _runner(env_config, int(max_steps), engine)
     if isinstance(key, (int, np.integer)):
         key = jax.random.key(int(key))
     k_reset, k_run = jax.random.split(key)
@@ -423,7 +471,7 @@ def run_sessions(
             break
     out = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
     out["length"] = np.asarray(carry.length, np.int64)
-    out["dt"] = np.asarray(_get_env(env_config).dt)
+    out["dt"] = np.asarray(_get_env(env_config, engine).dt)
     return out
 
 
@@ -463,6 +511,7 @@ def make_dataset(
     max_steps: int = ds.MAX_STEPS,
     env_config=None,
     skill=None,
+    calibration: str = DEFAULT_CALIBRATION,
 ) -> ds.Dataset:
     """Simulates ``operators`` sessions and writes them as a dataset directory; returns it loaded.
 
@@ -477,7 +526,8 @@ def make_dataset(
     from jaxprior.core.reporting import progress as progress_bar
 
     out_dir = Path(out_dir)
-    params = sample_population(operators, seed, skill=skill)
+    params = sample_population(operators, seed, skill=skill, calibration=calibration)
+    engine = engine_params(calibration)
     bar = progress_bar(int(max_steps), desc="operators", unit="step", disable=None if progress else True)
     last = [0]
 
@@ -486,7 +536,8 @@ def make_dataset(
         last[0] = done
 
     try:
-        runs = run_sessions(params, jax.random.key(seed), max_steps=max_steps, env_config=env_config, on_progress=on_progress)
+        runs = run_sessions(params, jax.random.key(seed), max_steps=max_steps, env_config=env_config,
+                            on_progress=on_progress, engine=engine)
         bar.update(int(max_steps) - last[0])
     finally:
         bar.close()
@@ -503,8 +554,9 @@ def make_dataset(
         rows.append(ds.summarize(sid, cols))
     ds.write_index(out_dir, rows)
     with open(out_dir / "operators.json", "w", encoding="utf-8") as f:
-        json.dump({"seed": seed, "max_steps": int(max_steps), "params": params.as_dict(),
-                   "dropped_physics_failure": dropped}, f, indent=1)
+        json.dump({"seed": seed, "max_steps": int(max_steps), "calibration": calibration,
+                   "engine": dataclasses.asdict(engine), "parameter_ranges": dict(parameter_ranges(calibration)),
+                   "params": params.as_dict(), "dropped_physics_failure": dropped}, f, indent=1)
     if dropped:
         print(f"make_dataset: dropped {len(dropped)} of {operators} sessions whose simulation diverged "
               f"(physics_failure): {', '.join(dropped)}", file=sys.stderr)

@@ -54,7 +54,7 @@ class EngineParams:
 
     rated_power_kw: float = 119.0
     rated_rpm: float = 1800.0
-    idle_rpm: float = 1000.0
+    idle_rpm: float = 800.0
     torque_rise: float = 1.15
     hydraulic_efficiency: float = 0.6
     aux_power_kw: float = 4.0
@@ -66,6 +66,17 @@ class EngineParams:
     bsfc_curve: float = 30.0
     bsfc_best_load: float = 0.7
     diesel_density_kg_per_l: float = 0.835
+    overrun_share: float = 0.1
+    governor_idle_load: float = 0.25
+    governor_exponent: float = 1.0
+    friction_speed_exponent: float = 1.5
+
+    @classmethod
+    def uncalibrated(cls) -> "EngineParams":
+        """The engine before the Table 2.6 calibration (1,000 rpm idle, square-root governor from idle, overrunning
+        joint power charged in full, speed-independent no-load fuel): experts at 31-85 % power."""
+        return cls(idle_rpm=1000.0, overrun_share=1.0, governor_idle_load=0.0, governor_exponent=0.5,
+                   friction_speed_exponent=0.0)
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -78,6 +89,12 @@ class EngineParams:
             )
         if not 0 < self.hydraulic_efficiency <= 1:
             raise ValueError(f"EngineParams.hydraulic_efficiency: expected in (0, 1], got {self.hydraulic_efficiency}")
+        if self.overrun_share > 1:
+            raise ValueError(f"EngineParams.overrun_share: expected in [0, 1], got {self.overrun_share}")
+        if self.governor_idle_load >= 1:
+            raise ValueError(f"EngineParams.governor_idle_load: expected in [0, 1), got {self.governor_idle_load}")
+        if self.governor_exponent <= 0:
+            raise ValueError(f"EngineParams.governor_exponent: expected > 0, got {self.governor_exponent}")
 
     @property
     def rated_omega(self) -> float:
@@ -87,10 +104,21 @@ class EngineParams:
     def max_torque_nm(self) -> float:
         return self.torque_rise * self.rated_power_kw * 1e3 / self.rated_omega
 
-    def bsfc(self, load):
-        """Brake-specific fuel consumption (g/kWh) at load fraction ``load``."""
+    def bsfc(self, load, rpm=None):
+        """Brake-specific fuel consumption (g/kWh) at load fraction ``load`` and engine speed ``rpm`` (default: rated).
+
+        The no-load (friction and pumping) term scales with ``(rpm / rated_rpm) ** friction_speed_exponent``.
+        """
         load = jnp.asarray(load, jnp.float32)
-        return self.bsfc_base + self.bsfc_low_load / jnp.maximum(load, 0.02) + self.bsfc_curve * (load - self.bsfc_best_load) ** 2
+        speed = 1.0 if rpm is None else (jnp.asarray(rpm, jnp.float32) / self.rated_rpm) ** self.friction_speed_exponent
+        return (self.bsfc_base + self.bsfc_low_load * speed / jnp.maximum(load, 0.02)
+                + self.bsfc_curve * (load - self.bsfc_best_load) ** 2)
+
+    def governor_target(self, p_hyd_kw):
+        """Engine speed (rpm) the governor heads for at hydraulic demand ``p_hyd_kw``."""
+        demand = jnp.clip(jnp.asarray(p_hyd_kw, jnp.float32) / self.rated_power_kw, 0.0, 1.0)
+        rise = jnp.clip((demand - self.governor_idle_load) / (1.0 - self.governor_idle_load), 0.0, 1.0)
+        return self.idle_rpm + (self.rated_rpm - self.idle_rpm) * rise**self.governor_exponent
 
     @property
     def max_fuel_rate_lph(self) -> float:
@@ -154,15 +182,19 @@ def engine_init(p: EngineParams) -> EngineState:
     )
 
 
-def _instant(p: EngineParams, rpm, mech_power_w):
-    """Instantaneous power (kW), torque (N m) and fuel rate (L/h) at engine speed ``rpm``."""
+def _hydraulic_kw(p: EngineParams, mech_power_w, overrun_power_w):
+    """Pump power (kW) for driving joint power ``mech_power_w`` and overrunning joint power ``overrun_power_w`` (W)."""
+    return (mech_power_w + p.overrun_share * overrun_power_w) / 1e3 / p.hydraulic_efficiency
+
+
+def _instant(p: EngineParams, rpm, p_hyd):
+    """Instantaneous power (kW), torque (N m) and fuel rate (L/h) at engine speed ``rpm`` and pump power ``p_hyd``."""
     omega = rpm * (2 * math.pi / 60)
-    p_hyd = mech_power_w / 1e3 / p.hydraulic_efficiency
     p_aux = p.aux_power_kw * rpm / p.idle_rpm
     p_avail = jnp.minimum(p.rated_power_kw, p.max_torque_nm * omega / 1e3)
     power = jnp.minimum(p_hyd + p_aux, p_avail)
     torque = power * 1e3 / omega
-    fuel = power * p.bsfc(power / p.rated_power_kw) / 1e3 / p.diesel_density_kg_per_l
+    fuel = power * p.bsfc(power / p.rated_power_kw, rpm) / 1e3 / p.diesel_density_kg_per_l
     return power, torque, fuel
 
 
@@ -204,19 +236,23 @@ def engine_outputs(p: EngineParams, s: EngineState) -> dict:
     return _outputs(p, s, zero, power, torque, fuel, jnp.ones((), bool))
 
 
-def engine_step(p: EngineParams, s: EngineState, mech_power_w, dt: float) -> tuple[EngineState, dict]:
+def engine_step(p: EngineParams, s: EngineState, mech_power_w, dt: float, overrun_power_w=0.0) -> tuple[EngineState, dict]:
     """Advance the engine by one control step of ``dt`` seconds at joint power ``mech_power_w`` (W).
 
-    ``mech_power_w`` is ``Σ_j |τ_j ω_j|`` averaged over the step.  Returns the new state and the
-    Table 2.1 features (:data:`ENGINE_KEYS`) after the step; the running averages include this step.
+    ``mech_power_w`` is the driving joint power ``Σ_j max(τ_j ω_j, 0)`` and ``overrun_power_w`` the overrunning
+    one ``Σ_j max(-τ_j ω_j, 0)``, both averaged over the step (a caller with only ``Σ_j |τ_j ω_j|`` passes it as
+    ``mech_power_w``).  Returns the new state and the Table 2.1 features (:data:`ENGINE_KEYS`) after the step;
+    the running averages include this step.
     """
     mech_power_w = jnp.maximum(jnp.asarray(mech_power_w, jnp.float32), 0.0)
-    p_hyd = mech_power_w / 1e3 / p.hydraulic_efficiency
-    target = p.idle_rpm + (p.rated_rpm - p.idle_rpm) * jnp.sqrt(jnp.clip(p_hyd / p.rated_power_kw, 0.0, 1.0))
+    overrun_power_w = jnp.maximum(jnp.asarray(overrun_power_w, jnp.float32), 0.0)
+    p_hyd = _hydraulic_kw(p, mech_power_w, overrun_power_w)
+    target = p.governor_target(p_hyd)
     alpha = 1.0 - math.exp(-dt / p.rpm_tau_s)
     rpm = s.rpm + alpha * (target - s.rpm)
-    power, torque, fuel = _instant(p, rpm, mech_power_w)
-    idle = mech_power_w < p.idle_threshold_kw * 1e3
+    power, torque, fuel = _instant(p, rpm, p_hyd)
+    joint_power_w = mech_power_w + overrun_power_w
+    idle = joint_power_w < p.idle_threshold_kw * 1e3
     idle_run = jnp.where(idle, s.idle_run_s + dt, 0.0)
     left_idling = idle & (s.idle_run_s < p.idle_min_s) & (idle_run >= p.idle_min_s)
     s = EngineState(
@@ -231,4 +267,4 @@ def engine_step(p: EngineParams, s: EngineState, mech_power_w, dt: float) -> tup
         idle_time_s=s.idle_time_s + jnp.where(idle, dt, 0.0),
         idle_run_s=idle_run,
     )
-    return s, _outputs(p, s, mech_power_w, power, torque, fuel, idle)
+    return s, _outputs(p, s, joint_power_w, power, torque, fuel, idle)

@@ -432,8 +432,9 @@ class ExcavatorEnv:
             data = data.replace(ctrl=q_ref + self._ff * v_ff)
             data = self._mjx.step(self.model, data)
             d_obj, d_ground, d_self = self._distances(data)
-            tau = data.qfrc_actuator[self._dadr]
-            power = power + jnp.sum(jnp.abs(tau * data.qvel[self._dadr]))
+            joint_power = data.qfrc_actuator[self._dadr] * data.qvel[self._dadr]
+            # [driving, overrunning] joint power: the engine charges the two differently (engine.engine_step)
+            power = power + jnp.stack([jnp.sum(jnp.maximum(joint_power, 0.0)), jnp.sum(jnp.maximum(-joint_power, 0.0))])
             return (
                 data,
                 q_ref,
@@ -447,7 +448,7 @@ class ExcavatorEnv:
 
         big = jnp.asarray(_BIG, jnp.float32)
         far = jnp.full((self.n_objects,), _BIG, jnp.float32)
-        init = (s.data, s.q_ref, s.v_ref, far, big, big, jnp.zeros((), jnp.float32), (far, big, big))
+        init = (s.data, s.q_ref, s.v_ref, far, big, big, jnp.zeros((2,), jnp.float32), (far, big, big))
         (data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last), _ = jax.lax.scan(
             substep, init, None, length=self.n_physics
         )
@@ -492,7 +493,8 @@ class ExcavatorEnv:
         inc = inc.at[ci["balls_knocked"]].set(jnp.sum(new_down[np_ + nr :]))
         inc = inc.at[ci["environment_collisions"]].set(rise_ground)
 
-        es, engine_out = eng.engine_step(self.engine_params, s.engine, power / self.n_physics, self.dt)
+        power = power / self.n_physics
+        es, engine_out = eng.engine_step(self.engine_params, s.engine, power[0], self.dt, power[1])
         inner = ExcavatorState(
             data=data,
             q_ref=q_ref,
