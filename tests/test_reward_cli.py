@@ -159,3 +159,27 @@ def test_train_refuses_a_dataset_of_another_population(tmp_path, capsys):
     assert len(err) == 1 and "5 operators" in err[0] and "operators=40" in err[0]
     assert {p.name: p.read_bytes() for p in data.iterdir()} == before
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["dataset"]  # no config.json: no --resume needed
+
+
+def test_train_refuses_a_dataset_simulated_before_the_calibration(tmp_path, capsys):
+    """Same operator count and seed, but an operators.json without a calibration name (written before the operators
+    were calibrated to Table 2.6) or with another one: `reward train` refuses it in one line naming both."""
+    from jaxprior.reward.dataset import write_synthetic_dataset
+
+    data = tmp_path / "run" / "dataset"
+    write_synthetic_dataset(data, n_expert=3, n_novice=2, steps=(60, 80), seed=0)
+    cases = (({"seed": 0, "params": {"skill": [0.5] * 40}}, (), "calibration=uncalibrated", "calibration=thesis"),
+             ({"seed": 0, "calibration": "thesis", "params": {"skill": [0.5] * 40}}, ("calibration=uncalibrated",),
+              "calibration=thesis", "calibration=uncalibrated"))
+    for meta, keys, made, asked in cases:
+        (data / "operators.json").write_text(json.dumps(meta))
+        before = {p.name: p.read_bytes() for p in data.iterdir()}
+        assert reward("train", "--run-dir", str(tmp_path / "run"), "--no-progress", *keys) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"simulated with {made}" in err[0] and f"asks for {asked}" in err[0], err
+        assert {p.name: p.read_bytes() for p in data.iterdir()} == before
+        assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["dataset"]
+    # a dataset is the run's input once the config names its calibration
+    from jaxprior.reward.experiment import RewardExperimentConfig, check_population
+
+    check_population(data, RewardExperimentConfig(calibration="thesis"))

@@ -14,7 +14,7 @@ def test_table_2_6_and_expert_ranges(tmp_path):
     ranges = expert_ranges(ds, ds.expert_ids)
     torque_end = [float(ds[i]["engine_torque_avg_pct"][-1]) for i in ds.expert_ids]
     assert ranges["Avg. Torque (in %)"] == (min(torque_end), max(torque_end))
-    finals = {s: [{"engine_torque_avg_pct": 40.0 + k, "engine_avg_power_pct": 20.0, "fuel_rate_avg_pct": 5.0,
+    finals = {s: [{"engine_torque_avg_pct": 40.0 + k, "engine_avg_power_pct": 20.0, "fuel_rate_avg_lph": 5.0,
                    "total_infractions": float(k)} for k in (0, 2)] for s in ("task", "safety")}
     write_table(tmp_path / "t.csv", tmp_path / "t.md", finals, ranges, ("task", "safety"))
     rows = (tmp_path / "t.csv").read_text().splitlines()
@@ -40,7 +40,7 @@ def test_direction_checks_read_the_sign_and_the_interval():
               "Avg. Fuel Consumption (in %)": (3.0, 5.0), "Total Infractions": (0.0, 0.0)}
 
     def final(torque, infractions):
-        return {"engine_torque_avg_pct": torque, "engine_avg_power_pct": 15.0, "fuel_rate_avg_pct": 4.0,
+        return {"engine_torque_avg_pct": torque, "engine_avg_power_pct": 15.0, "fuel_rate_avg_lph": 4.0,
                 "total_infractions": infractions}
 
     finals = {"task": [final(50.0 + k, 30.0 + k) for k in range(5)],

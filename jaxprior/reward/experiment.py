@@ -12,7 +12,7 @@
 3. ``ppo/<setting>/seed<k>/``: PPO runs (:func:`jaxprior.core.driver.run_ppo`: metrics, TensorBoard,
    checkpoints, resume) for each reward setting of Table 2.6 — Task, Task+Dynamic, Task+Safety,
    Task+Dynamic+Safety — and seed;
-4. ``table_2_6.csv|md``: the final policies' average torque %, power %, fuel-consumption %, total
+4. ``table_2_6.csv|md``: the final policies' average torque %, power %, fuel-consumption rate (L/h), total
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
    ``table_2_6_ci.csv``: the same with 95 % t-intervals; ``fig_2_12.png``: goal error, dynamic reward and safety
    reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
@@ -43,11 +43,13 @@ from jaxprior.reward.hook import SETTINGS, RewardPriorHook
 from jaxprior.reward.kl_reward import RewardConfig
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
 
-#: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode).
+#: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode). The thesis labels its fuel
+#: row "in %", but its values (experts 3-5) are the L/h of Table 2.1's fuel-rate average: the engine module's
+#: docstring (jaxprior/envs/excavator/engine.py, "How our features map onto Table 2.6's columns") gives why.
 TABLE_ROWS = {
     "Avg. Torque (in %)": "engine_torque_avg_pct",
     "Avg. Power (in %)": "engine_avg_power_pct",
-    "Avg. Fuel Consumption (in %)": "fuel_rate_avg_pct",
+    "Avg. Fuel Consumption (in %)": "fuel_rate_avg_lph",
 }
 #: The thesis' Table 2.6 (Vortex simulator, 40 students; for reference beside ours, never mixed in).
 THESIS_TABLE_2_6 = {

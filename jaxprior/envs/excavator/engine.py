@@ -2,40 +2,79 @@
 
 The thesis' simulator reports engine power, torque, speed and fuel use (Table 2.1) and three of them,
 averaged since the start of the session, are the inputs of the dynamics reward model (Table 2.3:
-average engine torque, average engine power, average fuel consumption; Table 2.6 reports them in % of
-the maximum).  Vortex' engine model is not published; this one is a small, documented stand-in with
-the machine's public numbers:
+average engine torque, average engine power, average fuel consumption).  Vortex' engine model is not
+published; this one is a small, documented stand-in with the machine's public numbers, calibrated so that
+the simulated experts of :mod:`jaxprior.reward.operators` land in the expert column of Table 2.6
+(section "Calibration" below; :meth:`EngineParams.uncalibrated` keeps the engine as it was before):
 
-1. **Hydraulic demand.**  The mechanical power at the four joints, ``P_mech = Σ_j |τ_j ω_j|`` (joint
-   torque from the actuators, including the load-holding part, times joint speed), over a hydraulic
-   efficiency ``η`` (pump, valves, lines, cylinders/motor; 0.6 here): ``P_hyd = P_mech / η``.  Taking
-   the absolute value means that lowering a load still costs power - metering flow out of a cylinder
-   is throttling, not recovery, on a conventional excavator.
+1. **Hydraulic demand.**  The joint power ``τ_j ω_j`` (actuator torque, including the load-holding part,
+   times joint speed) is split into a *driving* part ``P_drive = Σ_j max(τ_j ω_j, 0)`` (the pump pushes
+   the load) and an *overrunning* part ``P_over = Σ_j max(-τ_j ω_j, 0)`` (the load drives the actuator:
+   boom lowering under gravity, swing braking).  The pump delivers ``P_hyd = (P_drive + c_o P_over) / η``
+   with a hydraulic efficiency ``η = 0.6`` (pump, valves, lines, cylinders/motor) and an overrunning share
+   ``c_o = 0.1``: an overrunning load is metered out through the valve (its energy heats the oil in the
+   meter-out orifice or the swing relief valves), and the pump only refills the growing chamber, at the
+   stand-by / back pressure of about 3 MPa against the ~32 MPa of working pressure, i.e. ~1/10 of the
+   power of driving the same motion.  (Uncalibrated: ``c_o = 1``, ``P_hyd = Σ_j |τ_j ω_j| / η``.)
 2. **Auxiliary load** (fan, alternator, charge pump, pump stand-by losses): ``P_aux = 4 kW`` at low idle,
    growing in proportion to engine speed.  At rest the engine therefore delivers ``P_aux`` only: the
-   *idle power*.
-3. **Governor.**  The engine speed follows a target between low idle (1,000 rpm) and the rated speed
-   (1,800 rpm, CAT 320 sheet) that rises with the hydraulic demand, ``n* = n_idle + (n_rated - n_idle)
-   sqrt(clip(P_hyd / P_rated, 0, 1))``, through a first-order lag of 0.4 s (the speed-sensing
-   power-on-demand behaviour of modern excavators; the square root makes the engine speed up at light
-   loads already).
+   *idle power* (3.4 % of rated power, 6.6 % of peak torque at 800 rpm).
+3. **Governor.**  The engine speed follows a target between low idle ``n_idle = 800`` rpm and the rated
+   speed (1,800 rpm, CAT 320 sheet), through a first-order lag of 0.4 s.  Power on demand: light work is
+   done at low idle, where the engine has the torque for it (``T_max ω_idle`` = 61 kW) and burns least,
+   and the speed rises linearly once the demand ``l_d = P_hyd / P_rated`` exceeds ``l_0 = 0.25``:
+   ``n* = n_idle + (n_rated - n_idle) clip((l_d - l_0) / (1 - l_0), 0, 1) ** γ`` with ``γ = 1``.
+   (Uncalibrated: ``n_idle = 1000`` rpm, ``l_0 = 0``, ``γ = 1/2``: the engine sped up at any load.)
 4. **Power and torque.**  The delivered power is ``P = min(P_hyd + P_aux, P_rated, T_max ω)`` with
    ``P_rated = 119 kW`` (thesis §2.2.2) and a peak torque ``T_max = 1.15 P_rated / ω_rated`` (a
    typical 15 % torque rise, ~725 N·m); the engine torque is ``T = P / ω``.  Demand above the available
    power is not fed back into the joints (the hydraulics are not slowed down) - a simplification.
-5. **Fuel.**  Brake-specific fuel consumption as a function of the load fraction ``l = P / P_rated``:
-   ``BSFC(l) = 185 + 12 / max(l, 0.02) + 30 (l - 0.7)²`` g/kWh - about 200 g/kWh from 70 % to full
-   load, 210 g/kWh at half load, 240 g/kWh at a quarter and ~480 g/kWh at idle, the usual shape of a
-   modern 7 L diesel's map along its operating line.  Fuel rate ``= P BSFC / ρ`` with diesel density
-   ``ρ = 0.835 kg/L`` (EN 590: 0.820-0.845 kg/L at 15 °C): ~2.9 L/h at idle, 28.5 L/h at rated power
-   (the *maximum rate* that the percentage refers to).
-6. **Idling.**  The machine is idling while ``P_mech`` is below 1 kW.  ``idle_time_s`` adds up the idle
-   time; ``idle_count`` counts the times the machine was *left idling*, i.e. an idle spell reaching 1 s.
+5. **Fuel.**  Brake-specific fuel consumption as a function of the load fraction ``l = P / P_rated`` and
+   the speed ``n``: ``BSFC(l, n) = 185 + 12 (n / n_rated) ** 1.5 / max(l, 0.02) + 30 (l - 0.7)²`` g/kWh.
+   The middle term is the no-load fuel (friction and pumping losses): friction power is speed times a
+   friction mean effective pressure that itself grows with speed (Chen & Flynn, SAE 650733, 1965), hence
+   the exponent 1.5 (uncalibrated: 0, the same no-load fuel at every speed).  At rated speed the map is
+   about 200 g/kWh from 70 % to full load, 210 g/kWh at half load and 240 g/kWh at a quarter, the usual
+   shape of a modern 7 L diesel's map along its operating line.  Fuel rate ``= P BSFC / ρ`` with diesel
+   density ``ρ = 0.835 kg/L`` (EN 590: 0.820-0.845 kg/L at 15 °C): 1.5 L/h at low idle (uncalibrated:
+   2.7 L/h at 1,000 rpm), 28.5 L/h at rated power (the *maximum rate* of ``fuel_rate_pct``).
+6. **Idling.**  The machine is idling while the joint power ``Σ_j |τ_j ω_j|`` is below 1 kW.
+   ``idle_time_s`` adds up the idle time; ``idle_count`` counts the times the machine was *left idling*,
+   i.e. an idle spell reaching 1 s.
 
 Averages are plain running means over the control steps since the episode start (all steps have the
 same duration), exactly the "average over the elapsed time" of Table 2.1.  Percentages are of the
 maximum: power of ``P_rated``, torque of ``T_max``, speed of ``n_rated``, fuel rate of the rated-power
 fuel rate.
+
+How our features map onto Table 2.6's columns
+----------------------------------------------
+* "Avg. Torque (in %)" is ``engine_torque_avg_pct`` (running mean of ``T / T_max``).
+* "Avg. Power (in %)" is ``engine_avg_power_pct`` (running mean of ``P / P_rated``, 119 kW).
+* "Avg. Fuel Consumption (in %)" is ``fuel_rate_avg_lph``, in **L/h**, not ``fuel_rate_avg_pct``.  The
+  thesis' only fuel average (Table 2.1) is "Fuel-consumption rate average (L h⁻¹)", and its expert values
+  3-5 fit L/h: at the experts' 10-20 % of 119 kW (12-24 kW) they are 175-210 g/kWh, near a diesel's
+  best, while 3-5 % of the rated-power fuel rate (0.85-1.4 L/h) would be 50-60 g/kWh (3 % at 10 % power,
+  5 % at 20 %), a quarter of any diesel's best BSFC and less than the engine burns idling.
+
+Calibration (the defaults; ``EngineParams.uncalibrated()`` is the earlier engine)
+---------------------------------------------------------------------------------
+With the earlier engine the simulated experts averaged 31-85 % power and 36-81 % torque
+(docs/results/ch2_medium_separation.md), against the thesis' 10-20 % and 24-34 %.  Each change above has a
+physical reason, and two of them were chosen where the physics leaves room, looking at Table 2.6:
+
+* ``n_idle = 800`` rpm, the low end of 20-t excavators' 800-1,000 rpm.  In our model
+  ``torque % / power % = n_rated / (1.15 n)``; every row of Table 2.6 has a ratio near 2 (experts 24-34
+  vs 10-20; Task 51.73 / 26.77 = 1.93, Dynamic 2.02, Safety 1.91, Dynamic+Safety 1.96), which this model
+  gives at ``n ≈ 800`` rpm: the thesis' machine did the course near low idle.  ``l_0 = 0.25`` keeps it
+  there for the experts' light loads.
+* ``c_o = 0.1`` and the friction exponent 1.5 follow from the reasons given in 1. and 5.; the value of
+  ``c_o`` (0.1, not the 0.15 first tried) and the exponent (1.5, not 1) were settled while comparing the
+  simulated experts' fuel with the thesis' 3-5 L/h: both are inside their physical range, but the choice
+  was not blind to the result.
+* No BSFC constant was changed: our map cannot give the thesis' fuel slope (Table 2.6's four policies
+  differ by 0.15 L/h per kW, i.e. 130 g/kWh at the margin, below any diesel's), so our experts meet
+  3-5 L/h only in the lower half of the 10-20 % power range.
 """
 
 from __future__ import annotations
