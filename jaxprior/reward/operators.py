@@ -49,10 +49,37 @@ per-operator :class:`OperatorParams`:
 * **patience**: the session is cut at ``patience_steps`` (<= 2000) when the goal is not reached.
 
 A latent **skill** ``s ∈ [0, 1]`` per operator sets every parameter: ``p = p_novice + (p_expert -
-p_novice) · clip(s + noise_i, 0, 1)`` with an independent Gaussian ``noise_i`` per parameter and
-operator (:data:`PARAMETER_RANGES`), so skill maps monotonically to better parameters while operators
+p_novice) · e_i ** k_i`` with ``e_i = clip(s + noise_i, 0, 1)``, an independent Gaussian ``noise_i`` per
+parameter and operator (:data:`PARAMETER_RANGES`) and a skill-curve exponent ``k_i``
+(:data:`SKILL_CURVE`, 1 where not listed), so skill maps monotonically to better parameters while operators
 of equal skill still differ.  The default skill distribution is a Beta law calibrated (by running the
 population, see :func:`sample_population`) to give about 7 experts in 40.
+
+Calibration to Table 2.6's expert column
+----------------------------------------
+The population (``calibration="thesis"``, the default) is calibrated so that the experts' session averages
+of torque, power and fuel rate fall in the expert column of Table 2.6 (torque 24-34 %, power 10-20 %, fuel
+3-5, read as L/h: :mod:`jaxprior.envs.excavator.engine` says why and how our features map onto the
+columns), that novices exceed them and that infractions grow as skill falls.  Most of the way is the engine
+(the overrunning share of the joint power, low idle, power on demand; see that module).  The operators
+add two changes to the earlier population (``calibration="uncalibrated"``: :data:`UNCALIBRATED_PARAMETER_RANGES`,
+every parameter linear in skill), each an assumption of this model, not something the thesis reports:
+
+* **speed** ``(0.8, 0.25)`` instead of ``(0.7, 0.4)``: experts drive the levers at a quarter of the joint
+  rates, novices at 80 %.  The thesis' sessions last 600 steps (10 s) on average; our experts' sessions
+  grow from ~360 to ~400 steps.
+* **skill curve** ``k = 1/2`` for the *dynamic* parameters (reaction lag, overshoot, set-point noise and its
+  bandwidth, speed), 1 for the route (clearance, corner cutting) and the pauses: lever control becomes
+  smooth earlier in training than the route becomes safe, so a mid-skill operator (``s = 0.5``) is already
+  71 % of the way to an expert's smoothness but only half way to an expert's clearance.  Without it the
+  experts of the Table 2.2 score (most of whom have mid skill: the score counts only infractions) moved
+  like novices: in one 40-operator draw (seed 0, sessions capped at 1,000 steps) with the calibrated engine
+  and the new speeds, the 5 experts averaged 22 % power (11-39 %); with the curve too, the 6 experts of the
+  same draw averaged 16 % (8-26 %), the 34 novices 27 %.
+
+Both were chosen while looking at simulated experts' averages against the thesis' ranges (two 40-operator
+draws with sessions capped at 1,000 steps); the results on the 200-operator dataset are in
+docs/results/ch2_calibrated_dataset.md.
 
 Deviations from the thesis (all forced by the thesis' data being private): the operators are scripted
 controllers, not people; a session is one attempt of the course (the thesis' sessions are whole
