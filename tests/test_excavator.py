@@ -340,6 +340,52 @@ def test_engine_model_curves():
         eng.EngineParams(hydraulic_efficiency=1.5)
 
 
+def test_engine_calibration_overrun_share_governor_and_the_uncalibrated_engine():
+    """The Table 2.6 calibration (engine module docstring): overrunning joint power costs c_o of driving power, the
+    engine stays at low idle under light demand (torque % / power % near 2, as every row of Table 2.6), a light
+    load burns the thesis' expert fuel rate; EngineParams.uncalibrated() is the earlier engine."""
+    cal, old = eng.EngineParams(), eng.EngineParams.uncalibrated()
+    dt = 1 / 60
+
+    run = jax.jit(lambda p, drive_w, over_w: jax.lax.scan(lambda s, _: eng.engine_step(p, s, drive_w, dt, over_w),
+                                                         eng.engine_init(p), None, length=240)[1], static_argnums=0)
+
+    def steady(p, drive_w, over_w=0.0):  # 4 s at a constant load: the outputs of the last step
+        return {k: float(v[-1]) for k, v in run(p, drive_w, over_w).items()}
+
+    def pump_kw(p, out):  # delivered power minus the auxiliary load at that speed
+        return out["engine_power_kw"] - p.aux_power_kw * out["engine_rpm"] / p.idle_rpm
+
+    # overrunning power: c_o of driving power in the calibrated engine, all of it in the uncalibrated one
+    drive, over = steady(cal, 7.2e3), steady(cal, 0.0, 7.2e3)
+    assert pump_kw(cal, drive) == pytest.approx(7.2 / cal.hydraulic_efficiency, rel=1e-3)
+    assert pump_kw(cal, over) == pytest.approx(cal.overrun_share * 7.2 / cal.hydraulic_efficiency, rel=1e-3)
+    assert 0 < cal.overrun_share < 1 and old.overrun_share == 1.0
+    assert steady(old, 12e3)["engine_power_kw"] == pytest.approx(steady(old, 0.0, 12e3)["engine_power_kw"], rel=1e-5)
+    # governor: low idle up to l_0 of rated demand, rated speed at full demand; the old one sped up at any load
+    light = cal.governor_idle_load * cal.rated_power_kw
+    assert float(cal.governor_target(0.99 * light)) == pytest.approx(cal.idle_rpm)
+    assert float(cal.governor_target(1.2 * light)) > cal.idle_rpm + 10
+    assert float(cal.governor_target(cal.rated_power_kw)) == pytest.approx(cal.rated_rpm)
+    assert float(old.governor_target(0.05 * old.rated_power_kw)) > old.idle_rpm + 100
+    assert drive["engine_rpm"] == pytest.approx(cal.idle_rpm, rel=1e-4)
+    # at low idle torque % / power % = n_rated / (1.15 n_idle): 1.96, Table 2.6's rows are 1.91-2.02
+    ratio = drive["engine_torque_pct"] / drive["engine_power_pct"]
+    assert 1.9 < ratio < 2.05, ratio
+    assert 1.0 < steady(old, 12e3)["engine_torque_pct"] / steady(old, 12e3)["engine_power_pct"] < 1.6
+    # fuel: a light load (here 16 kW, 13 % of rated) burns 3-5 L/h (the thesis' experts), near a diesel's best
+    # BSFC; idling burns less than the uncalibrated engine did (speed-dependent friction, lower idle)
+    assert 10.0 < drive["engine_power_pct"] < 20.0
+    assert 3.0 < drive["fuel_rate_lph"] < 5.0, drive["fuel_rate_lph"]
+    bsfc = drive["fuel_rate_lph"] * cal.diesel_density_kg_per_l / drive["engine_power_kw"] * 1e3
+    assert 180 < bsfc < 300, bsfc
+    assert steady(cal, 0.0)["fuel_rate_lph"] < 0.7 * steady(old, 0.0)["fuel_rate_lph"]
+    with pytest.raises(ValueError, match="overrun_share"):
+        eng.EngineParams(overrun_share=1.5)
+    with pytest.raises(ValueError, match="governor_idle_load"):
+        eng.EngineParams(governor_idle_load=1.0)
+
+
 def test_track_pressures_balance_the_weight():
     area = 2 * spec.TRACK_SHOE_WIDTH * spec.TRACK_CONTACT_LENGTH
     centred = np.asarray(track_pressures(jnp.zeros(2)))

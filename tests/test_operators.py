@@ -18,8 +18,11 @@ from jaxprior.envs.excavator import events
 XLA_FULL_OPTIMISATION = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
 
 N_OPS = 6
-MAX_STEPS = 400
+MAX_STEPS = 500  # the calibrated experts drive at a quarter of the joint rates: a skill-1 session lasts ~400 steps
 SKILLS = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+#: Table 2.6's expert column: torque %, power %, fuel (L/h; the engine module says why not %).
+THESIS_EXPERT_RANGES = {"engine_torque_avg_pct": (24.0, 34.0), "engine_avg_power_pct": (10.0, 20.0),
+                        "fuel_rate_avg_lph": (3.0, 5.0)}
 
 
 def _totals(runs, i):
@@ -50,6 +53,18 @@ def test_sample_population_monotone_and_seeded():
         np.testing.assert_allclose(v[[0, -1]], [min(novice, op.LAG_BUFFER - 1), expert], rtol=1e-5)
         d = np.diff(v) * np.sign(expert - novice)
         assert np.all(d > 0), name
+    # the skill curve: the dynamic parameters are half way to the expert at skill 1/4, the route at 1/2
+    for name, (novice, expert) in op.PARAMETER_RANGES.items():
+        at = 0.25 if op.SKILL_CURVE.get(name, 1.0) == 0.5 else 0.5
+        half = np.asarray(getattr(op.sample_population(1, 0, skill=at, skill_noise=0.0), name))[0]
+        assert half == pytest.approx(min(novice + (expert - novice) / 2, op.LAG_BUFFER - 1), rel=1e-5), name
+    # the uncalibrated population: the earlier ranges, every parameter linear in skill
+    old = op.sample_population(1, 0, skill=0.5, skill_noise=0.0, calibration="uncalibrated")
+    for name, (novice, expert) in op.UNCALIBRATED_PARAMETER_RANGES.items():
+        assert float(getattr(old, name)[0]) == pytest.approx((novice + expert) / 2, rel=1e-5), name
+    assert op.UNCALIBRATED_PARAMETER_RANGES["speed"] == (0.7, 0.4) and op.PARAMETER_RANGES["speed"] == (0.8, 0.25)
+    with pytest.raises(ValueError, match="calibration"):
+        op.sample_population(3, 0, calibration="vortex")
     with pytest.raises(ValueError, match="skill"):
         op.sample_population(3, 0, skill=[0.5, 1.5, 0.2])
 
@@ -71,6 +86,25 @@ def test_skill_orders_scores_and_infractions(runs):
     # the low-clearance plan sends the bucket below the top of the poles, the careful one stays above
     lo = min(r["bucket_height_m"][i, : r["length"][i]].min() for i in range(3, N_OPS))
     assert lo < 1.8
+
+
+def test_calibrated_experts_average_in_the_thesis_expert_ranges_and_novices_exceed_them(runs):
+    """Table 2.6's expert column on sessions of the real operator code and engine (the default calibration).
+
+    Operators of the skill that most experts of the 200-operator dataset have (0.6-0.7; skill 1 is an ideal
+    operator, more economical than the thesis' experts) average inside each range; the skill-0 novices of the
+    module fixture exceed every upper bound. Reuses the fixture's compiled runner (same shapes)."""
+    _, novices = runs
+    params = op.sample_population(N_OPS, 4, skill=np.array([0.6, 0.6, 0.6, 0.7, 0.7, 0.7]))
+    r = op.run_sessions(params, jax.random.key(8), max_steps=MAX_STEPS)
+    last = r["length"] - 1
+    experts = [i for i in range(N_OPS) if events.is_expert(events.score(_totals(r, i)))]
+    assert len(experts) >= 4, [events.score(_totals(r, i)) for i in range(N_OPS)]
+    for key, (lo, hi) in THESIS_EXPERT_RANGES.items():
+        avg = float(np.mean([r[key][i, last[i]] for i in experts]))
+        assert lo <= avg <= hi, (key, avg, [float(r[key][i, last[i]]) for i in experts])
+        for i in range(3, N_OPS):  # the novices of the fixture
+            assert novices[key][i, novices["length"][i] - 1] > hi, (key, i)
 
 
 def test_session_lengths_and_masking(runs):
@@ -108,7 +142,9 @@ def test_make_dataset_files_load_and_agree(tmp_path, capsys):
     assert f"{N_OPS} sessions" in text and "experts" in text
     data = ds.load_dataset(out)
     assert len(data.ids) == N_OPS
-    assert (out / "operators.json").is_file()
+    meta = json.loads((out / "operators.json").read_text())
+    assert meta["calibration"] == op.DEFAULT_CALIBRATION == "thesis"  # what reward train's check_population reads
+    assert meta["engine"]["idle_rpm"] == op.engine_params().idle_rpm and meta["parameter_ranges"]["speed"] == [0.8, 0.25]
     for name in ("fig_2_6.png", "fig_2_7.png", "fig_2_7_pearson.json"):  # the dataset figures (thesis §2.2.3)
         assert (out / name).stat().st_size > 0 and name in text
     index = ds.load_index(out / ds.INDEX_FILE)

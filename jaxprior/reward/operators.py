@@ -413,6 +413,9 @@ CHUNK = 100
 
 
 def _runner(env_config, max_steps: int, engine=None):
+    from jaxprior.envs.excavator.engine import EngineParams
+
+    engine = engine if engine is not None else EngineParams()  # one compiled runner for "default" and its value
     cache_key = (env_config, max_steps, engine)
     if cache_key in _RUNNERS:
         return _RUNNERS[cache_key]
@@ -467,6 +470,9 @@ def run_sessions(
     chunks.  (An in-scan ``jax.debug.callback`` for the progress bar deadlocked the MJX rollout on the
     CPU backend of jax 0.10.2.)  The results are identical to one long scan: the per-step keys are
     ``fold_in(key, t)`` of the global step ``t``.
+
+    ``engine``: the :class:`~jaxprior.envs.excavator.engine.EngineParams` of the excavator (default: the
+    calibrated engine; :func:`engine_params` gives each population's).
 
     Returns numpy arrays: every env info key with shape ``(n, T)``; ``action`` and ``q`` (joint
     angles after the step) ``(n, T, 4)``; ``phase`` (waypoint index); ``valid`` ``(n, T)`` bool;
@@ -546,6 +552,9 @@ def make_dataset(
     ``out_dir/index.csv`` (:func:`dataset.write_index`) and ``out_dir/operators.json`` (each
     operator's parameters, for analysis; not a CSV so the loader ignores it), then reloads the
     directory with :func:`dataset.load_dataset`, which re-checks every file against the index.
+    ``calibration`` names the population (:data:`CALIBRATIONS`): its parameter ranges and engine; the name, the
+    engine constants and the ranges are written into ``operators.json``, where ``reward train`` checks them
+    (:func:`jaxprior.reward.experiment.check_population`).
     A session whose simulation diverged (the env's ``physics_failure`` guard; 1 of 200 operators of seed 1
     before the guard existed) is not written: it is listed under ``dropped_physics_failure`` in
     ``operators.json`` and reported on stderr.
