@@ -24,7 +24,7 @@ column                     unit   meaning
 ``engine_avg_power_pct``   %      engine power averaged over the elapsed session time / max power
 ``engine_torque_avg_pct``  %      engine torque averaged over the elapsed session time / max torque
 ``fuel_rate_avg_lph``      L/h    fuel-consumption rate averaged over the elapsed session time
-``fuel_rate_avg_pct``      %      the same average relative to the maximum fuel rate (Table 2.6 unit)
+``fuel_rate_avg_pct``      %      the same average relative to the maximum (rated-power) fuel rate
 ``current_power_kw``       kW     instantaneous engine power
 ``engine_torque_nm``       N m    instantaneous engine torque
 ``fuel_used_l``            L      fuel consumed since the start of the session (cumulative)
@@ -130,8 +130,9 @@ FEATURE_COLUMNS = tuple(FEATURE_UNITS)
 
 DYNAMIC_FEATURES = ("engine_avg_power_pct", "engine_torque_avg_pct", "fuel_rate_avg_lph")
 """Inputs of the dynamics prior (Table 2.3): average engine power, average engine torque and average
-fuel-consumption rate. The rate in L/h is the Table 2.1 feature; ``fuel_rate_avg_pct`` is the same
-quantity in the unit of Table 2.6, so either serves (the prior standardises its inputs anyway)."""
+fuel-consumption rate. The rate in L/h is the Table 2.1 feature, and Table 2.6's fuel row ("in %", experts 3-5)
+reads as the same L/h (jaxprior/envs/excavator/engine.py says why); ``fuel_rate_avg_pct`` is the same quantity
+as a percentage of the rated-power rate, so either serves the prior (it standardises its inputs anyway)."""
 
 SESSION_COLUMNS = ("step", "time_s", *FEATURE_COLUMNS, *events.COUNTERS, "bucket_goal_distance")
 """Columns every session file must have."""
