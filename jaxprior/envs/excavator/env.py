@@ -85,7 +85,8 @@ contact events between the bucket and the tracks, the house front or the cab.
 **Info** (fixed keys, every step, also at reset): for each counter name ``c`` of ``COUNTERS`` and for
 ``bucket_self_contact``, ``c`` is this step's increment and ``total_c`` the count since the episode
 start; ``score`` is the running Table 2.2 score ``max(-100, Σ penalty_c total_c)``; the engine features
-of :data:`engine.ENGINE_KEYS` (see :mod:`.engine`); ``bucket_angle_deg`` (elevation of the bucket's
+of :data:`engine.ENGINE_KEYS` (see :mod:`.engine`: the default engine is calibrated to Table 2.6's expert
+column, ``ExcavatorEnv(engine=EngineParams.uncalibrated())`` is the earlier one); ``bucket_angle_deg`` (elevation of the bucket's
 pin-to-teeth line, positive with the teeth above the pin), ``bucket_height_m`` (teeth height above the
 ground); ``track_pressure_{fl,fr,rl,rr}_kpa`` (see :func:`track_pressures`); ``bucket_goal_distance``,
 ``start_goal_distance``, ``task_reward`` and ``success``.
