@@ -18,7 +18,7 @@ from jaxprior.envs.excavator import events
 XLA_FULL_OPTIMISATION = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
 
 N_OPS = 6
-MAX_STEPS = 500  # the calibrated experts drive at a quarter of the joint rates: a skill-1 session lasts ~400 steps
+MAX_STEPS = 600  # the calibrated experts drive at a quarter of the joint rates: skill-1 sessions last 370-510 steps
 SKILLS = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
 #: Table 2.6's expert column: torque %, power %, fuel (L/h; the engine module says why not %).
 THESIS_EXPERT_RANGES = {"engine_torque_avg_pct": (24.0, 34.0), "engine_avg_power_pct": (10.0, 20.0),
