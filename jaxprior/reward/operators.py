@@ -78,8 +78,10 @@ every parameter linear in skill), each an assumption of this model, not somethin
   same draw averaged 16 % (8-26 %), the 34 novices 27 %.
 
 Both were chosen while looking at simulated experts' averages against the thesis' ranges (two 40-operator
-draws with sessions capped at 1,000 steps); the results on the 200-operator dataset are in
-docs/results/ch2_calibrated_dataset.md.
+draws with sessions capped at 1,000 steps).  On the 200-operator dataset (seed 0,
+docs/results/ch2_calibrated_dataset.md) the 47 experts average 29.0 % torque, 16.2 % power and 4.9 L/h
+(95 % intervals 25.7-32.2, 13.8-18.5, 4.3-5.6), the 153 novices 42.2 %, 26.5 % and 7.8 L/h; one by one the
+experts spread wider than the thesis' ranges (28 % of them inside all three).
 
 Deviations from the thesis (all forced by the thesis' data being private): the operators are scripted
 controllers, not people; a session is one attempt of the course (the thesis' sessions are whole
@@ -280,7 +282,9 @@ def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKI
     experts 0.4 of the max rate, so that skill shows in the dynamic features: Pearson correlation
     of skill and session-average power -0.27, was 0.00), the same law gives 7 experts of 40.
     The expert count of one 40-operator draw is noisy (binomial, ~±2.5): operators of low skill
-    sometimes get through cleanly and skilled ones sometimes clip a barrel.
+    sometimes get through cleanly and skilled ones sometimes clip a barrel.  The calibrated population
+    (``calibration="thesis"``) with the same law gives 47 experts of 200 (23.5 %; uncalibrated 39 of 199) in
+    ``make_dataset(operators=200, seed=0)``; the law was not re-tuned (docs/results/ch2_calibrated_dataset.md).
     """
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
         raise ValueError(f"sample_population: n must be a positive integer, got {n!r}")
