@@ -179,7 +179,18 @@ def test_train_refuses_a_dataset_simulated_before_the_calibration(tmp_path, caps
         assert len(err) == 1 and f"simulated with {made}" in err[0] and f"asks for {asked}" in err[0], err
         assert {p.name: p.read_bytes() for p in data.iterdir()} == before
         assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["dataset"]
-    # a dataset is the run's input once the config names its calibration
+    # a dataset is the run's input once the config names its calibration, with the constants the code has now
+    import dataclasses
+
+    from jaxprior.reward import operators
     from jaxprior.reward.experiment import RewardExperimentConfig, check_population
 
+    engine = dataclasses.asdict(operators.engine_params("thesis"))
+    meta = {"seed": 0, "calibration": "thesis", "engine": engine, "params": {"skill": [0.5] * 40},
+            "parameter_ranges": {k: list(v) for k, v in operators.parameter_ranges("thesis").items()}}
+    (data / "operators.json").write_text(json.dumps(meta))
     check_population(data, RewardExperimentConfig(calibration="thesis"))
+    meta["engine"] = {**engine, "idle_rpm": 900.0}  # same name, other constants: refused, naming the constant
+    (data / "operators.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"other engine \(idle_rpm: 900.0 there, 800.0 now\)"):
+        check_population(data, RewardExperimentConfig(calibration="thesis"))

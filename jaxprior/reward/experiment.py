@@ -276,7 +276,9 @@ STARTED_MARKS = (RUN_CONFIG, "prior.npz", "ppo")
 
 
 def check_population(data_dir: pathlib.Path, cfg: RewardExperimentConfig) -> None:
-    """A simulated dataset already in ``data_dir`` (its ``operators.json``) must be the population ``cfg`` draws."""
+    """A simulated dataset already in ``data_dir`` (its ``operators.json``) must be the population ``cfg`` draws:
+    operator count, seed, calibration name (none recorded: ``uncalibrated``) and, where recorded, the engine
+    constants and operator parameter ranges of that calibration as the code has them now."""
     made = data_dir / "operators.json"
     if not (data_dir / "index.csv").exists() or not made.exists():
         return
@@ -293,6 +295,20 @@ def check_population(data_dir: pathlib.Path, cfg: RewardExperimentConfig) -> Non
             f"{data_dir} holds a population simulated with calibration={made_with}, but the config asks for "
             f"calibration={cfg.calibration}; move that dataset away (or write a new one with `jaxprior reward "
             f"make-dataset`), or set calibration={made_with} to use it")
+    from jaxprior.reward import operators
+
+    expected = {"engine": dataclasses.asdict(operators.engine_params(cfg.calibration)),
+                "parameter_ranges": {k: list(v) for k, v in operators.parameter_ranges(cfg.calibration).items()}}
+    for what, now in expected.items():
+        recorded = meta.get(what)
+        if recorded is None:
+            continue
+        changed = sorted(k for k in set(now) | set(recorded) if recorded.get(k) != now.get(k))
+        if changed:
+            raise ValueError(
+                f"{data_dir} was simulated with calibration={made_with} under other {what.replace('_', ' ')} "
+                f"({', '.join(f'{k}: {recorded.get(k)} there, {now.get(k)} now' for k in changed)}); move that "
+                "dataset away and write a new one with `jaxprior reward make-dataset`")
 
 
 def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *, resume: bool) -> pathlib.Path:
