@@ -12,7 +12,7 @@
 3. ``ppo/<setting>/seed<k>/``: PPO runs (:func:`jaxprior.core.driver.run_ppo`: metrics, TensorBoard,
    checkpoints, resume) for each reward setting of Table 2.6 — Task, Task+Dynamic, Task+Safety,
    Task+Dynamic+Safety — and seed;
-4. ``table_2_6.csv|md``: the final policies' average torque %, power %, fuel-consumption %, total
+4. ``table_2_6.csv|md``: the final policies' average torque %, power %, fuel-consumption rate (L/h), total
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
    ``table_2_6_ci.csv``: the same with 95 % t-intervals; ``fig_2_12.png``: goal error, dynamic reward and safety
    reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
@@ -43,11 +43,13 @@ from jaxprior.reward.hook import SETTINGS, RewardPriorHook
 from jaxprior.reward.kl_reward import RewardConfig
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
 
-#: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode).
+#: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode). The thesis labels its fuel
+#: row "in %", but its values (experts 3-5) are the L/h of Table 2.1's fuel-rate average: the engine module's
+#: docstring (jaxprior/envs/excavator/engine.py, "How our features map onto Table 2.6's columns") gives why.
 TABLE_ROWS = {
     "Avg. Torque (in %)": "engine_torque_avg_pct",
     "Avg. Power (in %)": "engine_avg_power_pct",
-    "Avg. Fuel Consumption (in %)": "fuel_rate_avg_pct",
+    "Avg. Fuel Consumption (in %)": "fuel_rate_avg_lph",
 }
 #: The thesis' Table 2.6 (Vortex simulator, 40 students; for reference beside ours, never mixed in).
 THESIS_TABLE_2_6 = {
@@ -64,6 +66,9 @@ class RewardExperimentConfig:
 
     operators: int = field(40, doc="Simulated operator sessions in the dataset (thesis: 40 students).", low=2)
     dataset_seed: int = field(0, doc="Seed of the operator population.")
+    calibration: str = field("thesis", doc="Operator population and excavator engine: thesis = calibrated to the "
+                             "expert column of Table 2.6 (reward/operators.py), uncalibrated = the earlier one.",
+                             choices=("thesis", "uncalibrated"))
     n_train_experts: int = field(5, doc="Expert sessions used to train the priors (thesis: 5; the rest are held out).", low=1)
     prior_epochs: int = field(100, doc="Training epochs of both priors (thesis: 1000).", low=1)
     prior_batch_size: int = field(8, doc="Minibatch size of both priors (thesis: 8).", low=1)
@@ -271,7 +276,9 @@ STARTED_MARKS = (RUN_CONFIG, "prior.npz", "ppo")
 
 
 def check_population(data_dir: pathlib.Path, cfg: RewardExperimentConfig) -> None:
-    """A simulated dataset already in ``data_dir`` (its ``operators.json``) must be the population ``cfg`` draws."""
+    """A simulated dataset already in ``data_dir`` (its ``operators.json``) must be the population ``cfg`` draws:
+    operator count, seed, calibration name (none recorded: ``uncalibrated``) and, where recorded, the engine
+    constants and operator parameter ranges of that calibration as the code has them now."""
     made = data_dir / "operators.json"
     if not (data_dir / "index.csv").exists() or not made.exists():
         return
@@ -282,6 +289,26 @@ def check_population(data_dir: pathlib.Path, cfg: RewardExperimentConfig) -> Non
             f"{data_dir} holds a population of {drawn} operators with seed {meta.get('seed')}, but the config "
             f"asks for operators={cfg.operators}, dataset_seed={cfg.dataset_seed}; move that dataset away, "
             "or set operators/dataset_seed to match it")
+    made_with = meta.get("calibration", "uncalibrated")  # datasets written before the calibration carry no name
+    if made_with != cfg.calibration:
+        raise ValueError(
+            f"{data_dir} holds a population simulated with calibration={made_with}, but the config asks for "
+            f"calibration={cfg.calibration}; move that dataset away (or write a new one with `jaxprior reward "
+            f"make-dataset`), or set calibration={made_with} to use it")
+    from jaxprior.reward import operators
+
+    expected = {"engine": dataclasses.asdict(operators.engine_params(cfg.calibration)),
+                "parameter_ranges": {k: list(v) for k, v in operators.parameter_ranges(cfg.calibration).items()}}
+    for what, now in expected.items():
+        recorded = meta.get(what)
+        if recorded is None:
+            continue
+        changed = sorted(k for k in set(now) | set(recorded) if recorded.get(k) != now.get(k))
+        if changed:
+            raise ValueError(
+                f"{data_dir} was simulated with calibration={made_with} under other {what.replace('_', ' ')} "
+                f"({', '.join(f'{k}: {recorded.get(k)} there, {now.get(k)} now' for k in changed)}); move that "
+                "dataset away and write a new one with `jaxprior reward make-dataset`")
 
 
 def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *, resume: bool) -> pathlib.Path:
@@ -354,14 +381,15 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     if (data_dir / "index.csv").exists():
         dataset = load_dataset(data_dir)
     else:
-        dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress)
+        dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress,
+                                         calibration=cfg.calibration)
     timings["dataset_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
     prior, prior_info = fit_priors(dataset, cfg, out, show_progress=show_progress)
     timings["prior_s"] = time.perf_counter() - t1
 
-    env = ExcavatorEnv(env_config) if env_config is not None else ExcavatorEnv()
+    env = ExcavatorEnv(env_config, engine=operators.engine_params(cfg.calibration))  # the engine the experts drove
     finals: dict = {s: [] for s in cfg.settings}
     curves: dict = {s: [] for s in cfg.settings}
     t2 = time.perf_counter()

@@ -49,10 +49,39 @@ per-operator :class:`OperatorParams`:
 * **patience**: the session is cut at ``patience_steps`` (<= 2000) when the goal is not reached.
 
 A latent **skill** ``s ∈ [0, 1]`` per operator sets every parameter: ``p = p_novice + (p_expert -
-p_novice) · clip(s + noise_i, 0, 1)`` with an independent Gaussian ``noise_i`` per parameter and
-operator (:data:`PARAMETER_RANGES`), so skill maps monotonically to better parameters while operators
+p_novice) · e_i ** k_i`` with ``e_i = clip(s + noise_i, 0, 1)``, an independent Gaussian ``noise_i`` per
+parameter and operator (:data:`PARAMETER_RANGES`) and a skill-curve exponent ``k_i``
+(:data:`SKILL_CURVE`, 1 where not listed), so skill maps monotonically to better parameters while operators
 of equal skill still differ.  The default skill distribution is a Beta law calibrated (by running the
 population, see :func:`sample_population`) to give about 7 experts in 40.
+
+Calibration to Table 2.6's expert column
+----------------------------------------
+The population (``calibration="thesis"``, the default) is calibrated so that the experts' session averages
+of torque, power and fuel rate fall in the expert column of Table 2.6 (torque 24-34 %, power 10-20 %, fuel
+3-5, read as L/h: :mod:`jaxprior.envs.excavator.engine` says why and how our features map onto the
+columns), that novices exceed them and that infractions grow as skill falls.  Most of the way is the engine
+(the overrunning share of the joint power, low idle, power on demand; see that module).  The operators
+add two changes to the earlier population (``calibration="uncalibrated"``: :data:`UNCALIBRATED_PARAMETER_RANGES`,
+every parameter linear in skill), each an assumption of this model, not something the thesis reports:
+
+* **speed** ``(0.8, 0.25)`` instead of ``(0.7, 0.4)``: experts drive the levers at a quarter of the joint
+  rates, novices at 80 %.  The thesis' sessions last 600 steps (10 s) on average; our experts' sessions
+  grow from ~360 to ~400 steps.
+* **skill curve** ``k = 1/2`` for the *dynamic* parameters (reaction lag, overshoot, set-point noise and its
+  bandwidth, speed), 1 for the route (clearance, corner cutting) and the pauses: lever control becomes
+  smooth earlier in training than the route becomes safe, so a mid-skill operator (``s = 0.5``) is already
+  71 % of the way to an expert's smoothness but only half way to an expert's clearance.  Without it the
+  experts of the Table 2.2 score (most of whom have mid skill: the score counts only infractions) moved
+  like novices: in one 40-operator draw (seed 0, sessions capped at 1,000 steps) with the calibrated engine
+  and the new speeds, the 5 experts averaged 22 % power (11-39 %); with the curve too, the 6 experts of the
+  same draw averaged 16 % (8-26 %), the 34 novices 27 %.
+
+Both were chosen while looking at simulated experts' averages against the thesis' ranges (two 40-operator
+draws with sessions capped at 1,000 steps).  On the 200-operator dataset (seed 0,
+docs/results/ch2_calibrated_dataset.md) the 47 experts average 29.0 % torque, 16.2 % power and 4.9 L/h
+(95 % intervals 25.7-32.2, 13.8-18.5, 4.3-5.6), the 153 novices 42.2 %, 26.5 % and 7.8 L/h; one by one the
+experts spread wider than the thesis' ranges (28 % of them inside all three).
 
 Deviations from the thesis (all forced by the thesis' data being private): the operators are scripted
 controllers, not people; a session is one attempt of the course (the thesis' sessions are whole
@@ -62,6 +91,7 @@ command), so ``time_s = (t + 1) · dt``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -99,8 +129,9 @@ __all__ = [
 #: Top of the highest obstacle on the swing path: a tennis ball resting on its pole (m).
 OBSTACLE_TOP = float(spec.ball_rest_height() + spec.BALL_RADIUS)
 
-#: ``name: (value at skill 0 (novice), value at skill 1 (expert))`` of each skill-driven parameter.
-PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
+#: ``name: (value at skill 0 (novice), value at skill 1 (expert))`` of each skill-driven parameter, as before the
+#: Table 2.6 calibration (``calibration="uncalibrated"``).
+UNCALIBRATED_PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
     "reaction_lag": (24.0, 6.0),  # steps at 60 Hz: 0.4 s -> 0.1 s
     "overshoot": (3.0, 0.0),  # gain multiple beyond critical damping
     "jerk_amplitude": (0.30, 0.02),  # set-point units
@@ -111,6 +142,45 @@ PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {
     "hesitation_rate_hz": (0.5, 0.02),
     "hesitation_s": (1.5, 0.3),
 }
+
+#: The calibrated population (the default; see "Calibration" in the module docstring): the uncalibrated ranges
+#: with CALIBRATED_CHANGES applied.
+CALIBRATED_CHANGES: Mapping[str, tuple[float, float]] = {
+    "speed": (0.8, 0.25),
+}
+PARAMETER_RANGES: Mapping[str, tuple[float, float]] = {**UNCALIBRATED_PARAMETER_RANGES, **CALIBRATED_CHANGES}
+#: Skill curve of the calibrated population: parameter ``name`` is interpolated at ``eff ** SKILL_CURVE[name]``
+#: (``eff`` = the operator's jittered skill in [0, 1]; 1 = linear, as every parameter of the uncalibrated one).
+SKILL_CURVE: Mapping[str, float] = {
+    "reaction_lag": 0.5,
+    "overshoot": 0.5,
+    "jerk_amplitude": 0.5,
+    "jerk_bandwidth_hz": 0.5,
+    "speed": 0.5,
+}
+
+#: Named populations: operator parameter ranges and the excavator engine they are simulated with.
+CALIBRATIONS = ("thesis", "uncalibrated")
+#: The population ``make_dataset`` draws unless told otherwise.
+DEFAULT_CALIBRATION = "thesis"
+
+
+def _check_calibration(calibration) -> str:
+    if calibration not in CALIBRATIONS:
+        raise ValueError(f"operators: calibration must be one of {', '.join(CALIBRATIONS)}, got {calibration!r}")
+    return calibration
+
+
+def parameter_ranges(calibration: str = DEFAULT_CALIBRATION) -> Mapping[str, tuple[float, float]]:
+    """The ``(novice, expert)`` range of each skill-driven parameter of population ``calibration``."""
+    return PARAMETER_RANGES if _check_calibration(calibration) == "thesis" else UNCALIBRATED_PARAMETER_RANGES
+
+
+def engine_params(calibration: str = DEFAULT_CALIBRATION):
+    """The :class:`~jaxprior.envs.excavator.engine.EngineParams` population ``calibration`` is simulated with."""
+    from jaxprior.envs.excavator.engine import EngineParams
+
+    return EngineParams() if _check_calibration(calibration) == "thesis" else EngineParams.uncalibrated()
 
 #: Beta(a, b) law of the latent skill when :func:`sample_population` is given no skill.
 DEFAULT_SKILL_BETA = (2.0, 3.0)
@@ -195,7 +265,8 @@ _FIELDS = (
 )
 
 
-def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKILL_NOISE) -> OperatorParams:
+def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKILL_NOISE,
+                      calibration: str = DEFAULT_CALIBRATION) -> OperatorParams:
     """Draws ``n`` operators (seeded, numpy RNG, so the draw does not depend on the jax version).
 
     ``skill``: ``None`` draws each operator's skill from Beta(:data:`DEFAULT_SKILL_BETA`); a scalar or
@@ -211,7 +282,9 @@ def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKI
     experts 0.4 of the max rate, so that skill shows in the dynamic features: Pearson correlation
     of skill and session-average power -0.27, was 0.00), the same law gives 7 experts of 40.
     The expert count of one 40-operator draw is noisy (binomial, ~±2.5): operators of low skill
-    sometimes get through cleanly and skilled ones sometimes clip a barrel.
+    sometimes get through cleanly and skilled ones sometimes clip a barrel.  The calibrated population
+    (``calibration="thesis"``) with the same law gives 47 experts of 200 (23.5 %; uncalibrated 39 of 199) in
+    ``make_dataset(operators=200, seed=0)``; the law was not re-tuned (docs/results/ch2_calibrated_dataset.md).
     """
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
         raise ValueError(f"sample_population: n must be a positive integer, got {n!r}")
@@ -226,13 +299,15 @@ def sample_population(n: int, seed: int, *, skill=None, skill_noise: float = SKI
             raise ValueError(f"sample_population: skill must be a scalar or shape ({n},), got shape {s.shape}")
         if not np.all((s >= 0) & (s <= 1)):
             raise ValueError(f"sample_population: skill values must lie in [0, 1], got min {s.min()} max {s.max()}")
-    names = list(PARAMETER_RANGES)
+    ranges = parameter_ranges(calibration)
+    names = list(ranges)
     jitter = rng.normal(0.0, skill_noise, size=(n, len(names)))
     eff = np.clip(s[:, None] + jitter, 0.0, 1.0)
     values = {}
+    curve = SKILL_CURVE if calibration == "thesis" else {}
     for j, name in enumerate(names):
-        lo, hi = PARAMETER_RANGES[name]
-        values[name] = lo + (hi - lo) * eff[:, j]
+        lo, hi = ranges[name]
+        values[name] = lo + (hi - lo) * eff[:, j] ** curve.get(name, 1.0)
     values["reaction_lag"] = np.clip(values["reaction_lag"], 0.0, LAG_BUFFER - 1)
     values["patience_steps"] = np.round(rng.uniform(*PATIENCE_RANGE, size=n))
     values["skill"] = s
@@ -247,15 +322,19 @@ _ENVS: dict[Any, Any] = {}
 _RUNNERS: dict[Any, Any] = {}
 
 
-def _get_env(env_config=None):
+def _get_env(env_config=None, engine=None):
+    from jaxprior.envs.excavator.engine import EngineParams
     from jaxprior.envs.excavator.env import ExcavatorConfig, ExcavatorEnv
 
     cfg = env_config if env_config is not None else ExcavatorConfig()
     if not isinstance(cfg, ExcavatorConfig):
         raise TypeError(f"operators: env_config must be an ExcavatorConfig, got {type(cfg).__name__}")
-    if cfg not in _ENVS:
-        _ENVS[cfg] = ExcavatorEnv(cfg)
-    return _ENVS[cfg]
+    engine = engine if engine is not None else EngineParams()
+    if not isinstance(engine, EngineParams):
+        raise TypeError(f"operators: engine must be an EngineParams, got {type(engine).__name__}")
+    if (cfg, engine) not in _ENVS:
+        _ENVS[(cfg, engine)] = ExcavatorEnv(cfg, engine=engine)
+    return _ENVS[(cfg, engine)]
 
 
 def operator_plan(env, params: OperatorParams) -> tuple[jax.Array, jax.Array]:
@@ -337,11 +416,14 @@ def _operator_step(env, p: OperatorParams, cart, joints, carry: _Carry, t, key, 
 CHUNK = 100
 
 
-def _runner(env_config, max_steps: int):
-    cache_key = (env_config, max_steps)
+def _runner(env_config, max_steps: int, engine=None):
+    from jaxprior.envs.excavator.engine import EngineParams
+
+    engine = engine if engine is not None else EngineParams()  # one compiled runner for "default" and its value
+    cache_key = (env_config, max_steps, engine)
     if cache_key in _RUNNERS:
         return _RUNNERS[cache_key]
-    env = _get_env(env_config)
+    env = _get_env(env_config, engine)
     step = jax.vmap(
         lambda p, c, w, cr, t, k: _operator_step(env, p, c, w, cr, t, k, max_steps), in_axes=(0, 0, 0, 0, None, 0)
     )
@@ -377,7 +459,7 @@ def _runner(env_config, max_steps: int):
 
 
 def run_sessions(
-    params: OperatorParams, key, *, max_steps: int = ds.MAX_STEPS, env_config=None, on_progress=None
+    params: OperatorParams, key, *, max_steps: int = ds.MAX_STEPS, env_config=None, on_progress=None, engine=None
 ) -> dict[str, np.ndarray]:
     """Runs every operator of ``params`` for one session on the MJX excavator.
 
@@ -393,6 +475,9 @@ def run_sessions(
     CPU backend of jax 0.10.2.)  The results are identical to one long scan: the per-step keys are
     ``fold_in(key, t)`` of the global step ``t``.
 
+    ``engine``: the :class:`~jaxprior.envs.excavator.engine.EngineParams` of the excavator (default: the
+    calibrated engine; :func:`engine_params` gives each population's).
+
     Returns numpy arrays: every env info key with shape ``(n, T)``; ``action`` and ``q`` (joint
     angles after the step) ``(n, T, 4)``; ``phase`` (waypoint index); ``valid`` ``(n, T)`` bool;
     ``length`` ``(n,)`` int; ``dt`` (seconds per step).  ``T >= max(length)`` is the number of steps
@@ -406,7 +491,7 @@ def run_sessions(
     bad = {f: s for f, s in shapes.items() if s != (params.n,)}
     if bad:
         raise ValueError(f"run_sessions: every OperatorParams field must have shape ({params.n},), got {bad}")
-    init, chunk = _runner(env_config, int(max_steps))
+    init, chunk = _runner(env_config, int(max_steps), engine)
     if isinstance(key, (int, np.integer)):
         key = jax.random.key(int(key))
     k_reset, k_run = jax.random.split(key)
@@ -423,7 +508,7 @@ def run_sessions(
             break
     out = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
     out["length"] = np.asarray(carry.length, np.int64)
-    out["dt"] = np.asarray(_get_env(env_config).dt)
+    out["dt"] = np.asarray(_get_env(env_config, engine).dt)
     return out
 
 
@@ -463,6 +548,7 @@ def make_dataset(
     max_steps: int = ds.MAX_STEPS,
     env_config=None,
     skill=None,
+    calibration: str = DEFAULT_CALIBRATION,
 ) -> ds.Dataset:
     """Simulates ``operators`` sessions and writes them as a dataset directory; returns it loaded.
 
@@ -470,6 +556,9 @@ def make_dataset(
     ``out_dir/index.csv`` (:func:`dataset.write_index`) and ``out_dir/operators.json`` (each
     operator's parameters, for analysis; not a CSV so the loader ignores it), then reloads the
     directory with :func:`dataset.load_dataset`, which re-checks every file against the index.
+    ``calibration`` names the population (:data:`CALIBRATIONS`): its parameter ranges and engine; the name, the
+    engine constants and the ranges are written into ``operators.json``, where ``reward train`` checks them
+    (:func:`jaxprior.reward.experiment.check_population`).
     A session whose simulation diverged (the env's ``physics_failure`` guard; 1 of 200 operators of seed 1
     before the guard existed) is not written: it is listed under ``dropped_physics_failure`` in
     ``operators.json`` and reported on stderr.
@@ -477,7 +566,8 @@ def make_dataset(
     from jaxprior.core.reporting import progress as progress_bar
 
     out_dir = Path(out_dir)
-    params = sample_population(operators, seed, skill=skill)
+    params = sample_population(operators, seed, skill=skill, calibration=calibration)
+    engine = engine_params(calibration)
     bar = progress_bar(int(max_steps), desc="operators", unit="step", disable=None if progress else True)
     last = [0]
 
@@ -486,7 +576,8 @@ def make_dataset(
         last[0] = done
 
     try:
-        runs = run_sessions(params, jax.random.key(seed), max_steps=max_steps, env_config=env_config, on_progress=on_progress)
+        runs = run_sessions(params, jax.random.key(seed), max_steps=max_steps, env_config=env_config,
+                            on_progress=on_progress, engine=engine)
         bar.update(int(max_steps) - last[0])
     finally:
         bar.close()
@@ -503,8 +594,9 @@ def make_dataset(
         rows.append(ds.summarize(sid, cols))
     ds.write_index(out_dir, rows)
     with open(out_dir / "operators.json", "w", encoding="utf-8") as f:
-        json.dump({"seed": seed, "max_steps": int(max_steps), "params": params.as_dict(),
-                   "dropped_physics_failure": dropped}, f, indent=1)
+        json.dump({"seed": seed, "max_steps": int(max_steps), "calibration": calibration,
+                   "engine": dataclasses.asdict(engine), "parameter_ranges": dict(parameter_ranges(calibration)),
+                   "params": params.as_dict(), "dropped_physics_failure": dropped}, f, indent=1)
     if dropped:
         print(f"make_dataset: dropped {len(dropped)} of {operators} sessions whose simulation diverged "
               f"(physics_failure): {', '.join(dropped)}", file=sys.stderr)

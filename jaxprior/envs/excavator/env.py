@@ -85,7 +85,8 @@ contact events between the bucket and the tracks, the house front or the cab.
 **Info** (fixed keys, every step, also at reset): for each counter name ``c`` of ``COUNTERS`` and for
 ``bucket_self_contact``, ``c`` is this step's increment and ``total_c`` the count since the episode
 start; ``score`` is the running Table 2.2 score ``max(-100, Σ penalty_c total_c)``; the engine features
-of :data:`engine.ENGINE_KEYS` (see :mod:`.engine`); ``bucket_angle_deg`` (elevation of the bucket's
+of :data:`engine.ENGINE_KEYS` (see :mod:`.engine`: the default engine is calibrated to Table 2.6's expert
+column, ``ExcavatorEnv(engine=EngineParams.uncalibrated())`` is the earlier one); ``bucket_angle_deg`` (elevation of the bucket's
 pin-to-teeth line, positive with the teeth above the pin), ``bucket_height_m`` (teeth height above the
 ground); ``track_pressure_{fl,fr,rl,rr}_kpa`` (see :func:`track_pressures`); ``bucket_goal_distance``,
 ``start_goal_distance``, ``task_reward`` and ``success``.
@@ -432,8 +433,9 @@ class ExcavatorEnv:
             data = data.replace(ctrl=q_ref + self._ff * v_ff)
             data = self._mjx.step(self.model, data)
             d_obj, d_ground, d_self = self._distances(data)
-            tau = data.qfrc_actuator[self._dadr]
-            power = power + jnp.sum(jnp.abs(tau * data.qvel[self._dadr]))
+            joint_power = data.qfrc_actuator[self._dadr] * data.qvel[self._dadr]
+            # [driving, overrunning] joint power: the engine charges the two differently (engine.engine_step)
+            power = power + jnp.stack([jnp.sum(jnp.maximum(joint_power, 0.0)), jnp.sum(jnp.maximum(-joint_power, 0.0))])
             return (
                 data,
                 q_ref,
@@ -447,7 +449,7 @@ class ExcavatorEnv:
 
         big = jnp.asarray(_BIG, jnp.float32)
         far = jnp.full((self.n_objects,), _BIG, jnp.float32)
-        init = (s.data, s.q_ref, s.v_ref, far, big, big, jnp.zeros((), jnp.float32), (far, big, big))
+        init = (s.data, s.q_ref, s.v_ref, far, big, big, jnp.zeros((2,), jnp.float32), (far, big, big))
         (data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last), _ = jax.lax.scan(
             substep, init, None, length=self.n_physics
         )
@@ -492,7 +494,8 @@ class ExcavatorEnv:
         inc = inc.at[ci["balls_knocked"]].set(jnp.sum(new_down[np_ + nr :]))
         inc = inc.at[ci["environment_collisions"]].set(rise_ground)
 
-        es, engine_out = eng.engine_step(self.engine_params, s.engine, power / self.n_physics, self.dt)
+        power = power / self.n_physics
+        es, engine_out = eng.engine_step(self.engine_params, s.engine, power[0], self.dt, power[1])
         inner = ExcavatorState(
             data=data,
             q_ref=q_ref,
