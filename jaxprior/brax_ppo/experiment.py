@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from jaxprior.core import parallel
 from jaxprior.core.config import ConfigError, field
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.envs.brax_envs import BraxEnv
@@ -22,7 +23,8 @@ class PPORunConfig:
     env: str = field("inverted_pendulum", doc="Brax environment name (brax.envs registry).")
     backend: Literal["generalized", "mjx", "spring", "positional"] = field("generalized", doc="Brax physics backend.")
     seed: int = field(0, doc="PRNG seed of the whole run (init, env resets, sampling).")
-    num_devices: int = field(1, doc="Devices to shard the worlds over (0 = all visible devices).", low=0)
+    num_devices: int = field(1, doc="Devices to shard the worlds over (0 = all visible devices, 1 = one device; "
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
     checkpoint_every: int = field(1, doc="Save a checkpoint every this many compiled chunks.", low=1)
     keep_checkpoints: int = field(3, doc="Checkpoints kept on disk (oldest deleted first).", low=1)
     ppo: PPOConfig = field(factory=PPOConfig, doc="PPO hyper-parameters.")
@@ -39,9 +41,5 @@ def build_ppo(cfg: PPORunConfig, hooks=(), network=None):
         raise ConfigError(f"ppo.total_env_steps = {p.total_env_steps} is less than one PPO iteration "
                           f"(ppo.num_envs * ppo.rollout_length = {p.batch_size}); expected at least {p.batch_size}")
     env = BraxEnv(cfg.env, backend=cfg.backend)
-    mesh = None
-    if cfg.num_devices != 1:
-        from jaxprior.core import parallel
-
-        mesh = parallel.make_mesh(None if cfg.num_devices == 0 else cfg.num_devices)
+    mesh = parallel.mesh_for(cfg.num_devices)
     return make_train(cfg.ppo, env, hooks=hooks, network=network, mesh=mesh)

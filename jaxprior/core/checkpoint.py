@@ -86,10 +86,13 @@ DEFAULT_CONFIG_IGNORE = (
     "max_to_keep",
     "run_name",
     "log_dir",
+    "num_devices",
 )
 """Config fields that may change between a run and its resumption (run length, seed of a *new* run,
-logging/checkpoint cadence and paths); none of them changes the shape of the saved state. The seed is
-listed because a resumed run takes its keys from the checkpoint, not from the config."""
+logging/checkpoint cadence and paths, the device count of a data-parallel run); none of them changes the
+shape of the saved state. The seed is listed because a resumed run takes its keys from the checkpoint, not
+from the config; ``num_devices`` because a checkpoint holds whole (global) arrays, restored into the layout
+of the resuming run's mesh."""
 
 _STATE_ITEM = "state"
 _INDEX_ITEM = "index"

@@ -315,7 +315,8 @@ def run_ppo(
       stop_after_updates: stop (after checkpointing) once this many iterations are done — a deliberate
         interruption, used to test that resume is exact.
       initial_state: start from this train state instead of ``ppo.init(PRNGKey(seed))`` (ignored on resume,
-        which restores the checkpoint); e.g. a fresh state whose hook state was edited.
+        which restores the checkpoint); e.g. a fresh state whose hook state was edited. With ``ppo.mesh`` it is
+        placed in the mesh's layout first (:func:`jaxprior.core.parallel.shard_train_state`).
       bar: an outer progress bar to move instead of a bar of this run's own (labelled ``desc``).
       stop: handed to :func:`drive` (e.g. a success criterion); the run then ends early, unevaluated.
       postfix: the metrics the progress bar shows.
@@ -340,8 +341,12 @@ def run_ppo(
                 shardings = parallel.train_state_shardings(target, ppo.mesh)
                 target = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), target, shardings)
             state, _ = ckpt.restore(target, step=metadata["step"])
+        elif initial_state is None:
+            state = init(key)
+        elif ppo.mesh is not None:  # e.g. an edited fresh state built on one device: onto the mesh's layout
+            state = parallel.shard_train_state(initial_state, ppo.mesh)
         else:
-            state = init(key) if initial_state is None else initial_state
+            state = initial_state
         done = int(state.update_step)
         total = c.num_updates if stop_after_updates is None else min(c.num_updates, stop_after_updates)
         logger = MetricsLogger(run_dir, resume_step=done if metadata is not None else None)

@@ -10,6 +10,19 @@ run computes the same numbers as a single-device run up to floating-point reduct
 Multi-host: :func:`initialize_distributed` calls ``jax.distributed.initialize`` when the coordinator
 settings are present in the environment; every process then builds the state with the same key under
 ``jit(..., out_shardings=...)`` (see :func:`init_sharded`), so no host-local data has to be assembled.
+
+Every trainer takes its mesh from a ``num_devices`` config key through :func:`mesh_for` (0 = all visible
+devices, 1 = no mesh: the single-device program, unchanged). What each trainer shards:
+
+* PPO (``core/ppo.py``; the Brax PPO, the chapter-2 reward experiment, every STRIDE behaviour): the world
+  axis of ``TrainState.worlds`` and ``hook_carries`` (:func:`train_state_shardings`); the rollout, the
+  hook rewards, GAE and the SGD minibatches follow from it under SPMD.
+* DART (``dart/agent.py``): nothing of its state; the batches its compiled steps sample from the replicated
+  replay (frames, segments, contexts and so the imagination batch) are constrained to the batch axis
+  (:func:`constrain_batch`) and parameters / optimiser states stay replicated, so each device computes its
+  share of the batch and XLA all-reduces the gradient of the global mean loss inside the step.
+
+:func:`check_batch` turns a batch size that the device count does not divide into one line naming the key.
 """
 
 from __future__ import annotations
@@ -18,8 +31,11 @@ import os
 from typing import Any, Optional
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from jaxprior.core.config import ConfigError
 
 BATCH_AXIS = "batch"
 
@@ -64,6 +80,35 @@ def make_mesh(num_devices: Optional[int] = None) -> Mesh:
     return Mesh(np.asarray(devices[:n]), (BATCH_AXIS,))
 
 
+def mesh_for(num_devices: int, *, key: str = "num_devices") -> Optional[Mesh]:
+    """The mesh a trainer's ``num_devices`` config key asks for, or ``None`` for the single-device program.
+
+    ``0`` means every visible device, ``n >= 1`` the first ``n``; a request that resolves to one device gives
+    ``None`` (no shardings, no constraints: the program of a run without a mesh). ``key`` names the config
+    key in the one-line :class:`~jaxprior.core.config.ConfigError` for a count above the visible devices.
+    """
+    visible = jax.device_count()
+    if num_devices < 0 or num_devices > visible:
+        raise ConfigError(f"{key} = {num_devices}: expected 0 (all devices) or 1..{visible} "
+                          f"(the devices visible to jax), got {num_devices}")
+    n = visible if num_devices == 0 else num_devices
+    return None if n == 1 else make_mesh(n)
+
+
+def num_devices(mesh: Optional[Mesh]) -> int:
+    """Devices along the batch axis of ``mesh`` (1 without a mesh)."""
+    return 1 if mesh is None else int(mesh.shape[BATCH_AXIS])
+
+
+def check_batch(mesh: Optional[Mesh], key: str, value: int) -> None:
+    """One-line :class:`~jaxprior.core.config.ConfigError` when the config key ``key`` = ``value`` (a batch
+    size split over the mesh's batch axis) is not a multiple of the device count."""
+    n = num_devices(mesh)
+    if value % n:
+        raise ConfigError(f"{key} = {value} is split over {n} devices; expected a multiple of {n} "
+                          f"(e.g. {key}={max(n, value // n * n)}), or set num_devices to a divisor of {value}")
+
+
 def replicated(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, P())
 
@@ -76,9 +121,10 @@ def _check_divisible(state, mesh: Mesh):
     n = mesh.shape[BATCH_AXIS]
     for leaf in jax.tree.leaves((state.worlds, state.hook_carries)):
         if leaf.shape and leaf.shape[0] % n:
-            raise ValueError(
-                f"parallel: the world axis ({leaf.shape[0]}) must be divisible by the number of devices ({n}); "
-                f"choose num_envs as a multiple of {n}"
+            raise ConfigError(
+                f"ppo.num_envs = {leaf.shape[0]} worlds are split over {n} devices; expected a multiple of {n} "
+                f"(e.g. ppo.num_envs={max(n, leaf.shape[0] // n * n)}), or set num_devices to a divisor of "
+                f"{leaf.shape[0]}"
             )
 
 
@@ -107,3 +153,24 @@ def init_sharded(init_fn, key: jax.Array, mesh: Mesh) -> Any:
     """Build a train state directly in its sharded layout (works across hosts: same key everywhere)."""
     abstract = jax.eval_shape(init_fn, key)
     return jax.jit(init_fn, out_shardings=train_state_shardings(abstract, mesh))(key)
+
+
+def constrain_batch(tree, mesh: Optional[Mesh], axis: int = 0):
+    """``with_sharding_constraint`` splitting axis ``axis`` of every array leaf of ``tree`` over the mesh's
+    batch axis (inside a compiled step); the identity without a mesh, so the single-device program is the
+    unconstrained one. Leaves with fewer dimensions than ``axis + 1`` stay replicated."""
+    if mesh is None:
+        return tree
+
+    def one(x):
+        if jnp.ndim(x) <= axis:
+            return jax.lax.with_sharding_constraint(x, replicated(mesh))
+        spec = (None,) * axis + (BATCH_AXIS,)
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, P(*spec)))
+
+    return jax.tree.map(one, tree)
+
+
+def batch_spec_of(x) -> tuple:
+    """Shapes of the addressable shards of array ``x`` (what a test asserts to see a split really happened)."""
+    return tuple(tuple(s.data.shape) for s in x.addressable_shards)

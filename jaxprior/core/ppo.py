@@ -215,6 +215,10 @@ class PPO:
             # (see update), so moments for them would be zeros updated every step (STRIDE: 7 of 8 slots).
             # The clip's global norm is unchanged, the frozen gradients being zero.
             self.optimizer = optax.masked(self.optimizer, trainable)
+        if mesh is not None:  # the worlds are split over the mesh: refused here, before anything compiles
+            from jaxprior.core import parallel
+
+            parallel.check_batch(mesh, "ppo.num_envs", config.num_envs)
         self.mesh = mesh
         self._chunk_cache: dict[int, Any] = {}
 

@@ -47,6 +47,13 @@ Choices and deviations, each named:
 * **Compile options.** ``xla_fast_compile=True`` compiles every agent function at XLA's CPU backend optimisation
   level 0 (about half the compile time, slower steps); the tests use it, the presets do not. Results are
   deterministic either way, but not bit-identical between the two settings.
+* **Data parallelism** (``num_devices``, :mod:`jaxprior.core.parallel`): the replay and every parameter and
+  optimiser state are replicated over the devices of one host; inside each compiled training step the
+  sampled batch (tokenizer frames, world-model segments, actor-critic contexts and with them the imagined
+  trajectories) is split over the devices with ``with_sharding_constraint``, so each device computes its
+  share and XLA all-reduces the gradient of the global mean loss. Collection and evaluation step host
+  emulators through one ordered callback and run on the mesh's first device, as without a mesh; so does the
+  emulator carry. ``num_devices=1`` builds no mesh and compiles exactly the single-device programs.
 * **Replay updates** copy the replay buffer once per epoch (no buffer donation, so a caller may keep an old
   :class:`TrainState`); at the paper size (100k frames, 1.2 GB) that is one device copy per epoch.
 """
@@ -63,6 +70,7 @@ import numpy as np
 from flax import struct
 
 from jaxprior.core import config as cfglib
+from jaxprior.core import parallel
 from jaxprior.core.config import field
 from jaxprior.dart import replay as rb
 from jaxprior.dart import world_model as wm
@@ -141,6 +149,10 @@ class DartConfig:
     encode_batch: int = field(1024, doc="Frames encoded per compiled call when filling the token cache (split "
                                         "over the emulator streams).", low=1)
     seed: int = field(0, doc="Seed of parameters, sampling, collection and evaluation.", low=0)
+    num_devices: int = field(1, doc="Devices the tokenizer / world-model / actor-critic batches (and the imagination "
+                             "batch) are split over, parameters replicated (0 = all visible devices of this host, "
+                             "1 = one device; docs/multi_device.md); the three batch sizes must be multiples of it. "
+                             "Collection and evaluation stay on the first device.", low=0)
 
     def __post_init__(self):
         cfglib.validate(self)
@@ -224,17 +236,36 @@ class DartAgent:
         fast = cfg.xla_fast_compile and jax.default_backend() == "cpu"
         options = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True} if fast else None
         self.jit = functools.partial(jax.jit, compiler_options=options)
-        self.tokenizer_step = self.jit(self._tokenizer_step)
-        self.world_model_step = self.jit(self._world_model_step)
-        self.actor_critic_step = self.jit(self._actor_critic_step)
-        self.world_model_step_cached = self.jit(self._world_model_step_cached)
-        self.actor_critic_step_cached = self.jit(self._actor_critic_step_cached)
-        self._encode_chunk = self.jit(self._encode_chunk_impl, donate_argnums=(2,))
-        self.collect = self.jit(self._collect)
-        self._eval_chunk = self.jit(self._eval_scan)
-        self._env_reset = self.jit(self.env.reset)
-        self._build_jit = self.jit(self._build)
-        self._add = self.jit(self._add_impl)
+        self.mesh = parallel.mesh_for(cfg.num_devices)
+        if self.mesh is None:
+            on_mesh = on_host = self.jit
+        else:
+            if jax.process_count() > 1:
+                raise cfglib.ConfigError(
+                    f"num_devices = {cfg.num_devices}: DART steps its emulators from one process (host callbacks); "
+                    f"expected a single-host run, got {jax.process_count()} processes")
+            for key, value in (("tokenizer.batch_size", cfg.tokenizer.batch_size),
+                               ("world_model.batch_size", cfg.world_model.batch_size),
+                               ("policy.batch_size", cfg.policy.batch_size)):
+                parallel.check_batch(self.mesh, key, value)
+            self._replicated = parallel.replicated(self.mesh)
+            self._host_device = jax.sharding.SingleDeviceSharding(self.mesh.devices.flat[0])
+            # Training steps: every input and output replicated over the mesh (batches split inside);
+            # collection / evaluation (host emulators): pinned to the mesh's first device.
+            on_mesh = functools.partial(self.jit, in_shardings=self._replicated, out_shardings=self._replicated)
+            on_host = functools.partial(self.jit, in_shardings=self._host_device, out_shardings=self._host_device)
+        self._on_host = on_host
+        self.tokenizer_step = on_mesh(self._tokenizer_step)
+        self.world_model_step = on_mesh(self._world_model_step)
+        self.actor_critic_step = on_mesh(self._actor_critic_step)
+        self.world_model_step_cached = on_mesh(self._world_model_step_cached)
+        self.actor_critic_step_cached = on_mesh(self._actor_critic_step_cached)
+        self._encode_chunk = on_mesh(self._encode_chunk_impl, donate_argnums=(2,))
+        self.collect = on_host(self._collect)
+        self._eval_chunk = on_host(self._eval_scan)
+        self._env_reset = on_host(self.env.reset)
+        self._build_jit = on_mesh(self._build)
+        self._add = on_mesh(self._add_impl)
         self._eval_reset = None
         self._attention_map = None  # jitted, built by attention_map on first use
 
@@ -244,7 +275,7 @@ class DartAgent:
         if self._eval_env is None:
             cfg = self.config
             self._eval_env = cfg.make_env(test=True, num_envs=cfg.eval_episodes, seed=cfg.seed + 1)
-            self._eval_reset = self.jit(self._eval_env.reset)
+            self._eval_reset = self._on_host(self._eval_env.reset)
         return self._eval_env
 
     # ------------------------------------------------------------------ state
@@ -261,9 +292,21 @@ class DartAgent:
         """Fresh parameters, an empty replay and freshly reset emulators (seeded from ``key``)."""
         k_params, k_env, key = jax.random.split(key, 3)
         tok, wms, pol, rep = self._build_jit(k_params)  # one compile instead of op-by-op initialisation
-        return TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=self._env_reset(k_env),
-                          mem=self.policy.initial_memory(self.config.num_envs), key=key,
-                          epoch=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+        return self.place(TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=self._env_reset(k_env),
+                                     mem=self.policy.initial_memory(self.config.num_envs), key=key,
+                                     epoch=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32)))
+
+    def place(self, state: TrainState) -> TrainState:
+        """``state`` in the layout of this agent's mesh: models, optimisers, replay, key and counters
+        replicated, the emulator carry (``env``, ``mem``) on the collection device; unchanged without a mesh
+        (e.g. a restored checkpoint, whose arrays come back on one device)."""
+        if self.mesh is None:
+            return state
+        host = {"env": state.env, "mem": state.mem}
+        rest = state.replace(env=None, mem=None)
+        rest = jax.device_put(rest, self._replicated)
+        host = jax.device_put(host, self._host_device)
+        return rest.replace(env=host["env"], mem=host["mem"])
 
     def abstract_state(self) -> TrainState:
         """Shapes/dtypes of :meth:`init`'s state without resetting the emulators (a restore target)."""
@@ -326,17 +369,18 @@ class DartAgent:
 
     def _tokenizer_step(self, tok_state, replay, key):
         k_s, k_t = jax.random.split(key)
-        frames = rb.sample_frames(replay, k_s, self.config.tokenizer.batch_size)
+        frames = parallel.constrain_batch(rb.sample_frames(replay, k_s, self.config.tokenizer.batch_size), self.mesh)
         return self.tokenizer.train_step_inline(tok_state, frames.astype(jnp.float32) / 255.0, k_t)
 
     def _world_model_step(self, wm_state, tok_state, replay, key, token_cache=None):
         cfg = self.config.world_model
         k_s, k_t = jax.random.split(key)
         seg = rb.sample_segments(replay, k_s, cfg.batch_size, cfg.context_steps, tokens=token_cache)
+        seg = parallel.constrain_batch(seg, self.mesh)  # segments split over the devices (identity without a mesh)
         tokens = seg.frames if token_cache is not None else self.tokens(tok_state, seg.frames)
         batch = wm.WorldModelBatch(tokens=tokens, actions=seg.actions,
                                    rewards=seg.rewards, dones=seg.terminated, mask=seg.mask)
-        return wm.train_step(wm_state, batch, k_t)
+        return wm.train_step(wm_state, parallel.constrain_batch(batch, self.mesh), k_t)
 
     def _world_model_step_cached(self, wm_state, token_cache, replay, key):
         return self._world_model_step(wm_state, None, replay, key, token_cache)
@@ -362,6 +406,8 @@ class DartAgent:
     def _encode_chunk_impl(self, tok_state, replay, tokens, start):
         c = self.encode_chunk_size(replay.capacity)
         frames = jax.lax.dynamic_slice_in_dim(replay.frames, start, c, axis=1)  # (N, c, H, W, 3)
+        if c % parallel.num_devices(self.mesh) == 0:  # the chunk's slots split over the devices
+            frames = parallel.constrain_batch(frames, self.mesh, axis=1)
         new = self.tokens(tok_state, frames).astype(tokens.dtype)
         return jax.lax.dynamic_update_slice_in_dim(tokens, new, start, axis=1)  # start <= cap - c (encode_replay)
 
@@ -393,16 +439,19 @@ class DartAgent:
         pc = cfg.policy
         k_s, k_i = jax.random.split(key)
         ctx = rb.sample_context(replay, k_s, pc.batch_size, pc.burn_in + 1, tokens=token_cache)
+        ctx = parallel.constrain_batch(ctx, self.mesh)  # contexts split over the devices (identity without a mesh)
         with jax.named_scope("context_tokens"):
             tokens = ctx.frames if token_cache is not None else self.tokens(tok_state, ctx.frames)
         with jax.named_scope("burn_in"):  # scopes only label ops (benchmarks/profile_trace.py)
             mem = self.policy.burn_in_inline(pol_params, tokens[:, :-1], mask=ctx.mask[:, :-1])
+        mem, tokens = parallel.constrain_batch((mem, tokens), self.mesh)
         fn = self.policy.policy_fn(pol_params, pc.temperature_train)
         with jax.named_scope("imagine"):
             roll = wm.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32),
                               pc.horizon, k_i, cfg.imagine_temperature, cfg=cfg.world_model)
-        return ImaginedRollout(tokens=roll.tokens, actions=roll.actions, rewards=roll.rewards, dones=roll.dones,
-                               mem=mem)
+        return parallel.constrain_batch(
+            ImaginedRollout(tokens=roll.tokens, actions=roll.actions, rewards=roll.rewards, dones=roll.dones, mem=mem),
+            self.mesh)
 
     def _actor_critic_step(self, pol_state, wm_params, tok_state, replay, key, token_cache=None):
         k_i, k_t = jax.random.split(key)

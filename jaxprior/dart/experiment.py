@@ -70,7 +70,7 @@ def _restore(ckpt: Checkpointer, agent: DartAgent, meta: dict):
     """The newest checkpoint's train state; the agent's host emulators are restored in place."""
     restored, meta = ckpt.restore(_target(agent, int(meta["host_len"])))
     agent.restore_host(np.asarray(restored["host"]))
-    return restored["train"], meta
+    return agent.place(restored["train"]), meta
 
 
 def load_checkpoint(checkpoint_dir: str | pathlib.Path, agent: DartAgent | None = None, *,

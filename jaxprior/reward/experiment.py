@@ -36,6 +36,7 @@ import jax
 import numpy as np
 
 from jaxprior.core.config import field, to_dict
+from jaxprior.core import parallel
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.rollout import policy_rollout
 from jaxprior.envs.excavator.events import COUNTERS
@@ -78,6 +79,8 @@ class RewardExperimentConfig:
     bootstrap: int = field(1000, doc="Bootstrap resamples of the separation's 95 % intervals (0 = none).", low=0)
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the deterministic evaluation of each final policy.", low=1)
+    num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -339,6 +342,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     """
     resume = resume or resume_step is not None
     check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
+    parallel.check_batch(parallel.mesh_for(cfg.num_devices), "ppo.num_envs", cfg.ppo.num_envs)  # and this
     out = open_experiment(out_dir, cfg, resume=resume)
     from jaxprior.core.driver import runs_holding_step
     from jaxprior.core.driver import run_ppo
@@ -368,9 +372,10 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     # One hook and one PPO for every setting and seed: the setting's weights live in the hook state, so the
     # compiled PPO iteration (and the evaluation) is built once, not once per run.
     hook = RewardPriorHook(prior, cfg.settings[0])
-    ppo = make_train(cfg.ppo, env, hooks=[hook])
+    mesh = parallel.mesh_for(cfg.num_devices)  # None for one device: the single-device program
+    ppo = make_train(cfg.ppo, env, hooks=[hook], mesh=mesh)
     evaluator = Evaluator(ppo)
-    init = jax.jit(ppo.init)
+    init = jax.jit(ppo.init)  # run_ppo places an initial state on the mesh
     sub_runs = [out / "ppo" / setting / f"seed{seed}" for setting in cfg.settings for seed in cfg.seeds]
     at_step = set(runs_holding_step(sub_runs, resume_step)) if resume_step is not None else set()
     for setting in cfg.settings:

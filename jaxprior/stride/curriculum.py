@@ -78,6 +78,7 @@ from jaxprior.core.config import field
 from jaxprior.core import rl
 from jaxprior.core.checkpoint import Checkpointer
 from jaxprior.core.reporting import progress, read_metrics
+from jaxprior.core import parallel
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.driver import run_ppo
 from jaxprior.core.env import EnvState
@@ -158,6 +159,9 @@ class CurriculumConfig:
     trace_steps: int = field(200, doc="Steps of the skill trace written for the last behaviour (§4.6.3).", low=1)
     clip_seconds: float = field(2.0, doc="Length of each behaviour's reference clip, s (thesis: 1-3 s clips).", low=0.1)
     keep_checkpoints: int = field(2, doc="Training checkpoints kept per behaviour run.", low=1)
+    num_devices: int = field(1, doc="Devices every behaviour's PPO + AMP worlds are split over (0 = all visible "
+                             "devices, 1 = one device; docs/multi_device.md); ppo.num_envs must be a multiple of it.",
+                             low=0)
     ppo: PPOConfig = field(factory=PPOConfig, doc="PPO hyper-parameters (total_env_steps is set from max_updates).")
     amp: AMPConfig = field(factory=AMPConfig, doc="AMP discriminator / style reward.")
     stride: StrideConfig = field(factory=_default_stride, doc="STRIDE network (frame/goal/action sizes come from the env).")
@@ -373,6 +377,8 @@ class CurriculumSetup:
         self._ppo: dict = {}
         self._init: dict = {}
         self._eval: dict = {}
+        # One mesh for every behaviour's PPO (None for one device: the single-device programs, unchanged).
+        self.mesh = parallel.mesh_for(cfg.num_devices)
         env0 = self.env(cfg.behaviours[0])
         self.stride_config = dataclasses.replace(cfg.stride, **env0.stride_sizes())
         self.ppo_config = dataclasses.replace(cfg.ppo, total_env_steps=cfg.max_updates * cfg.batch_size)
@@ -424,13 +430,18 @@ class CurriculumSetup:
             key = ("mlp", id(env))
             network = None
         if key not in self._ppo:
-            self._ppo[key] = make_train(self.ppo_config, env, hooks=[self.hook(behaviour)], network=network)
+            self._ppo[key] = make_train(self.ppo_config, env, hooks=[self.hook(behaviour)], network=network,
+                                        mesh=self.mesh)
         return self._ppo[key]
 
     def init_state(self, ppo, key):
-        """``ppo.init(key)``, compiled once per PPO."""
+        """``ppo.init(key)``, compiled once per PPO (with a mesh: built in its sharded layout)."""
         if id(ppo) not in self._init:
-            self._init[id(ppo)] = jax.jit(ppo.init)
+            if self.mesh is None:
+                self._init[id(ppo)] = jax.jit(ppo.init)
+            else:
+                abstract = jax.eval_shape(ppo.init, key)
+                self._init[id(ppo)] = jax.jit(ppo.init, out_shardings=parallel.train_state_shardings(abstract, self.mesh))
         return self._init[id(ppo)](key)
 
     def evaluate(self, ppo, network, env, params, stats, hook_state, key) -> tuple[dict, jax.Array]:
@@ -543,6 +554,8 @@ def _start_state(setup: CurriculumSetup, rec: _Record, index: int, name: str):
     k_hook, k_grow = jax.random.split(jax.random.fold_in(key, 7))
     state = state.replace(hook_states=(setup.hook(name).init(k_hook, env),))
     prev = rec.prev
+    if prev is not None and setup.mesh is not None:  # e.g. restored from a checkpoint onto one device
+        prev = jax.device_put(prev, parallel.replicated(setup.mesh))
     if prev is not None and method in ("stride", "finetune"):
         params = prev["params"]
         if method == "stride":
