@@ -16,6 +16,7 @@ BENCHMARKS = {
     "dart_components": "benchmarks.dart_components",
     "stride_humanoid": "benchmarks.stride_humanoid",
     "profile_steps": "benchmarks.profile_steps",
+    "scaling": "benchmarks.scaling",
 }
 
 

@@ -179,10 +179,15 @@ def describe_os_error(e: OSError) -> str:
 
 
 def run_verb(prog: str, fn: Callable[[], int]) -> int:
-    """Call ``fn()``; turn an input error, a diverged run and a Ctrl-C into one line on stderr and a status."""
+    """Call ``fn()``; turn an input error, a diverged run and a Ctrl-C into one line on stderr and a status.
+
+    First starts ``jax.distributed`` when the multi-host settings are in the environment
+    (:func:`jaxprior.core.parallel.initialize_distributed`; nothing happens on one host)."""
+    from jaxprior.core import parallel
     from jaxprior.core.driver import Interrupted, NonFiniteError
 
     try:
+        parallel.initialize_distributed()
         return fn()
     except NonFiniteError as e:
         print(f"{prog}: training diverged: {one_line(e)}", file=sys.stderr)

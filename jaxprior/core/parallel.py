@@ -38,6 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from jaxprior.core.config import ConfigError
 
 BATCH_AXIS = "batch"
+_DISTRIBUTED = False  # set once jax.distributed has been started in this process
 
 
 def initialize_distributed() -> bool:
@@ -46,7 +47,12 @@ def initialize_distributed() -> bool:
     Reads ``JAXPRIOR_COORDINATOR`` (host:port), ``JAXPRIOR_NUM_PROCESSES`` and ``JAXPRIOR_PROCESS_ID``
     (falling back to JAX's own ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID``).
     With none set it does nothing (single host). A partial setting is an error naming what is missing.
+    Every ``jaxprior`` verb calls it first (:func:`jaxprior.core.commands.run_verb`); a second call in the
+    same process returns ``True`` without starting again.
     """
+    global _DISTRIBUTED
+    if _DISTRIBUTED:
+        return True
     names = {
         "coordinator_address": ("JAXPRIOR_COORDINATOR", "JAX_COORDINATOR_ADDRESS"),
         "num_processes": ("JAXPRIOR_NUM_PROCESSES", "JAX_NUM_PROCESSES"),
@@ -68,6 +74,7 @@ def initialize_distributed() -> bool:
         num_processes=int(values["num_processes"]),
         process_id=int(values["process_id"]),
     )
+    _DISTRIBUTED = True
     return True
 
 
