@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import statistics
+import sys
 import time
 
 import jax
@@ -219,7 +221,10 @@ def run(argv=None) -> dict:
     if args.chunks < 1:
         raise SystemExit(f"scaling: --chunks must be >= 1, got {args.chunks}")
     bench = {"stride": bench_stride, "excavator": bench_excavator, "dart": bench_dart}
-    figures: dict = {"devices": devices, "visible_devices": visible, "scaling": args.scaling}
+    figures: dict = {"devices": devices, "visible_devices": visible, "scaling": args.scaling,
+                     "command": " ".join(["python -m benchmarks.scaling", *(argv if argv is not None else sys.argv[1:])]),
+                     "env": {k: os.environ[k] for k in ("XLA_FLAGS", "JAX_PLATFORMS", "NCCL_NVLS_ENABLE")
+                             if k in os.environ}}
     t_all = time.perf_counter()
     for section in args.sections:
         rows = {}
