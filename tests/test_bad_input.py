@@ -238,6 +238,8 @@ def _config_cases(name: str, head: list[str]) -> list[Case]:
         Case(f"{name}-empty-key", lambda r: [*head, *rd(r), "=3"], ["=3", "key=value"]),
         Case(f"{name}-unknown-preset", lambda r: [*head, *rd(r), "--preset", "huge"], ["huge", "cpu"]),
         Case(f"{name}-set-unknown-key", lambda r: [*head, *rd(r), "--set", "nosuchkey=1"], ["nosuchkey"]),
+        Case(f"{name}-more-devices-than-visible", lambda r: [*head, *rd(r), "num_devices=4096"],
+             ["num_devices = 4096", "expected 0 (all devices) or 1.."]),
     ]
 
 

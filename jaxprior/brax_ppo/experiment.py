@@ -40,6 +40,6 @@ def build_ppo(cfg: PPORunConfig, hooks=(), network=None):
     if p.total_env_steps < p.batch_size:
         raise ConfigError(f"ppo.total_env_steps = {p.total_env_steps} is less than one PPO iteration "
                           f"(ppo.num_envs * ppo.rollout_length = {p.batch_size}); expected at least {p.batch_size}")
-    env = BraxEnv(cfg.env, backend=cfg.backend)
     mesh = parallel.mesh_for(cfg.num_devices)
+    env = BraxEnv(cfg.env, backend=cfg.backend)
     return make_train(cfg.ppo, env, hooks=hooks, network=network, mesh=mesh)

@@ -97,7 +97,7 @@ def mesh_for(num_devices: int, *, key: str = "num_devices") -> Optional[Mesh]:
     visible = jax.device_count()
     if num_devices < 0 or num_devices > visible:
         raise ConfigError(f"{key} = {num_devices}: expected 0 (all devices) or 1..{visible} "
-                          f"(the devices visible to jax), got {num_devices}")
+                          f"(the devices visible to jax)")
     n = visible if num_devices == 0 else num_devices
     return None if n == 1 else make_mesh(n)
 

@@ -225,6 +225,7 @@ class DartAgent:
     def __init__(self, config: DartConfig):
         if not isinstance(config, DartConfig):
             raise TypeError(f"DartAgent: expected a DartConfig, got {type(config).__name__}")
+        self.mesh = parallel.mesh_for(config.num_devices)  # a device count it refuses: before the emulators start
         self.env = config.make_env()
         cfg = config.resolved(self.env.action_size)
         self.config = cfg
@@ -236,7 +237,6 @@ class DartAgent:
         fast = cfg.xla_fast_compile and jax.default_backend() == "cpu"
         options = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True} if fast else None
         self.jit = functools.partial(jax.jit, compiler_options=options)
-        self.mesh = parallel.mesh_for(cfg.num_devices)
         if self.mesh is None:
             on_mesh = on_host = self.jit
         else:

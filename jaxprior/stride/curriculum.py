@@ -379,6 +379,8 @@ class CurriculumSetup:
         self._eval: dict = {}
         # One mesh for every behaviour's PPO (None for one device: the single-device programs, unchanged).
         self.mesh = parallel.mesh_for(cfg.num_devices)
+        if self.mesh is not None:  # refused before any run directory is written or anything compiles
+            parallel.check_batch(self.mesh, "ppo.num_envs", cfg.ppo.num_envs)
         env0 = self.env(cfg.behaviours[0])
         self.stride_config = dataclasses.replace(cfg.stride, **env0.stride_sizes())
         self.ppo_config = dataclasses.replace(cfg.ppo, total_env_steps=cfg.max_updates * cfg.batch_size)
@@ -745,8 +747,8 @@ def run_curriculum(
     Returns ``{"method", "behaviours": [per-behaviour result], "forgetting": [rows], "weights": [...],
     "traces": [...], "usage": {...}, "final_params"}`` (weights/traces/usage/final_params for stride only).
     """
-    root = _method_root(out_dir, method, resume)
     setup = setup or CurriculumSetup(cfg)
+    root = _method_root(out_dir, method, resume)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     config_dict = {"curriculum": cfglib.to_dict(cfg), "method": method}
     rec = _Record(method)
@@ -889,8 +891,8 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
 
         resume = True
         runs_holding_step(unfinished_runs(out), resume_step)
+    setup = CurriculumSetup(cfg)  # before the directory: a device count it refuses leaves nothing behind
     out.mkdir(parents=True, exist_ok=True)
-    setup = CurriculumSetup(cfg)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
     t0 = time.perf_counter()
     results = {}
