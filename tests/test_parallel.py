@@ -4,7 +4,8 @@ matches the single-device run to float tolerance, and its arrays really are spli
 Each test starts one subprocess with ``--xla_force_host_platform_device_count=N`` (the device count is fixed
 when jax starts) that runs the single-device program (no mesh) and the mesh programs side by side:
 
-* core PPO on the toy point env over 1, 2 and 4 devices (worlds split);
+* core PPO on the toy point env, with a hook whose carry is per world, over 1, 2 and 4 devices (worlds and
+  carry split);
 * one STRIDE behaviour's PPO + AMP chunk (``stride/curriculum.CurriculumSetup`` on the toy style env) over 1
   and 2 devices (worlds split, discriminator replicated);
 * DART's world-model and actor-critic (imagination) steps over 1 and 2 devices (sampled batches split,
@@ -39,18 +40,30 @@ def _close(a, b, what, rtol=1e-4, atol=1e-5):
 
 
 PPO_SCRIPT = """
-    import json, jax, numpy as np
+    import json, jax, jax.numpy as jnp, numpy as np
     from jaxprior.core import parallel
-    from jaxprior.core.ppo import PPOConfig, make_train
+    from jaxprior.core.ppo import Hook, PPOConfig, make_train
     from jaxprior.envs.toy import PointEnv
     assert jax.device_count() == 4, jax.devices()
+
+    class Window(Hook):
+        # a per-world carry (as the reward prior's feature window): the last 3 observations' first entries
+        name = "window"
+
+        def init_carry(self, key, num_envs):
+            return jnp.zeros((num_envs, 3))
+
+        def reward(self, state, carry, step):
+            carry = jnp.concatenate([carry[:, 1:], step.obs[:, :1]], axis=1)
+            return carry, -0.1 * jnp.abs(jnp.mean(carry, axis=1)), {}
+
     cfg = PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=2, episode_length=20,
                     total_env_steps=8 * 8 * 6, updates_per_chunk=3)
     out = {}
     first = None
     for n in (1, 2, 4):
         mesh = parallel.mesh_for(n)
-        ppo = make_train(cfg, PointEnv(), mesh=mesh)
+        ppo = make_train(cfg, PointEnv(), hooks=[Window()], mesh=mesh)
         if n == 1:
             state = first = jax.jit(ppo.init)(jax.random.PRNGKey(0))
         elif n == 2:  # a single-device state placed on the mesh (run_ppo's initial_state path)
@@ -63,7 +76,10 @@ PPO_SCRIPT = """
             ms.append(jax.device_get(m))
         leaf = state.worlds.obs
         out[n] = {
-            "metrics": {k: np.concatenate([x[k] for x in ms]).tolist() for k in ("policy_loss", "value_loss", "reward", "entropy")},
+            "metrics": {k: np.concatenate([x[k] for x in ms]).tolist() for k in ("policy_loss", "value_loss", "reward",
+                                                                                  "entropy", "window/reward")},
+            "carry": np.asarray(state.hook_carries[0]).tolist(),
+            "carry_shard_rows": [s.data.shape[0] for s in state.hook_carries[0].addressable_shards],
             "params": [np.asarray(p).ravel().tolist() for p in jax.tree.leaves(state.params)],
             "world_devices": len(leaf.sharding.device_set),
             "world_shard_rows": [s.data.shape[0] for s in leaf.addressable_shards],
@@ -80,6 +96,8 @@ def test_sharded_ppo_matches_single_device(runs):
     for n, rows in (("2", [4, 4]), ("4", [2, 2, 2, 2])):
         sharded = out[n]
         assert sharded["world_devices"] == int(n) and sharded["world_shard_rows"] == rows
+        assert sharded["carry_shard_rows"] == rows  # a hook's per-world carry is split with the worlds
+        _close(single["carry"], sharded["carry"], f"{n} devices: hook carry")
         full = single["param_shard_shapes"][0]
         assert sharded["param_shard_shapes"] == [full] * int(n)  # parameters replicated, whole on every device
         for k, v in single["metrics"].items():
