@@ -191,6 +191,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--dart-set", action="append", default=[], metavar="key=value", help="DART config overrides")
     p.add_argument("--dart-fill", type=int, default=2000, help="random frames put into the replay per emulator")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--note", default="", help="free text stored in the record (e.g. what else ran on the machine)")
     return p
 
 
@@ -221,7 +222,7 @@ def run(argv=None) -> dict:
     if args.chunks < 1:
         raise SystemExit(f"scaling: --chunks must be >= 1, got {args.chunks}")
     bench = {"stride": bench_stride, "excavator": bench_excavator, "dart": bench_dart}
-    figures: dict = {"devices": devices, "visible_devices": visible, "scaling": args.scaling,
+    figures: dict = {"devices": devices, "visible_devices": visible, "scaling": args.scaling, "note": args.note,
                      "command": " ".join(["python -m benchmarks.scaling", *(argv if argv is not None else sys.argv[1:])]),
                      "env": {k: os.environ[k] for k in ("XLA_FLAGS", "JAX_PLATFORMS", "NCCL_NVLS_ENABLE")
                              if k in os.environ}}
