@@ -177,7 +177,3 @@ def constrain_batch(tree, mesh: Optional[Mesh], axis: int = 0):
 
     return jax.tree.map(one, tree)
 
-
-def batch_spec_of(x) -> tuple:
-    """Shapes of the addressable shards of array ``x`` (what a test asserts to see a split really happened)."""
-    return tuple(tuple(s.data.shape) for s in x.addressable_shards)
