@@ -1,0 +1,150 @@
+"""Tables, interval and learning curves of the 20-minute CPU DART runs on Boxing (docs/results/ch3_cpu20.md).
+
+Reads the run directories of ``jaxprior dart train`` (``metrics.jsonl``, ``eval.csv``, ``eval_episodes.csv``)
+and the ``--json`` lines of ``jaxprior dart random-baseline``, and writes, next to this file and never over an
+existing file:
+
+* ``ch3_cpu20_scores.csv`` / ``ch3_cpu20_random.csv``: ``game, seed, score`` (mean test return per run);
+* ``ch3_cpu20_stats.json``: the agent-minus-random difference with two 95 % intervals (a Welch t-interval over
+  the per-seed means, and a percentile bootstrap over test episodes, resampled within each seed);
+* ``ch3_cpu20_curves.png``: world-model loss, imagined return (the actor-critic's mean λ-return and mean
+  imagined reward per step) and test return against the epoch, every seed, with the random policy's mean.
+
+Usage: ``python docs/results/ch3_cpu20_analysis.py RUNS_DIR`` where RUNS_DIR holds ``boxing_seed<k>/`` and
+``random_seed<k>.log``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+import sys
+
+import numpy as np
+from scipy import stats
+
+HERE = pathlib.Path(__file__).resolve().parent
+GAME = "Boxing"
+
+
+def _new(name: str) -> pathlib.Path:
+    path = HERE / name
+    if path.exists():
+        raise SystemExit(f"{path} already exists; results files are never overwritten")
+    return path
+
+
+def _runs(root: pathlib.Path):
+    runs = {}
+    for d in sorted(root.glob("boxing_seed*")):
+        if not (d / "eval_episodes.csv").is_file():
+            continue  # a run that did not finish
+        seed = int(d.name.removeprefix("boxing_seed"))
+        rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines() if line.strip()]
+        with open(d / "eval_episodes.csv") as f:
+            episodes = [float(r["return"]) for r in csv.DictReader(f)]
+        runs[seed] = {"metrics": rows, "episodes": np.asarray(episodes)}
+    return runs
+
+
+def _random(root: pathlib.Path):
+    out = {}
+    for log in sorted(root.glob("random_seed*.log")):
+        last = log.read_text().strip().splitlines()[-1]
+        summary = json.loads(last)
+        out[int(summary["seed"])] = np.asarray(summary["returns"], np.float64)
+    return out
+
+
+def _write_scores(path: pathlib.Path, scores: dict[int, np.ndarray]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["game", "seed", "score"])
+        for seed, eps in sorted(scores.items()):
+            w.writerow([GAME, seed, repr(float(eps.mean()))])
+
+
+def _welch(a: np.ndarray, b: np.ndarray, level: float = 0.95):
+    """Welch t-interval of mean(a) - mean(b) (a, b: per-seed means)."""
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = np.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
+    t = stats.t.ppf(0.5 + level / 2, df)
+    d = a.mean() - b.mean()
+    return float(d), float(d - t * se), float(d + t * se), float(df)
+
+
+def _bootstrap(agent: dict[int, np.ndarray], rand: dict[int, np.ndarray], reps: int = 20_000, level: float = 0.95,
+               seed: int = 0):
+    """Percentile bootstrap of (mean over seeds of the agent's episode means) - (same for random), episodes
+    resampled with replacement within each seed."""
+    rng = np.random.default_rng(seed)
+
+    def draws(groups):
+        return np.mean([rng.choice(g, size=(reps, g.size), replace=True).mean(1) for g in groups.values()], axis=0)
+
+    diff = draws(agent) - draws(rand)
+    lo, hi = np.percentile(diff, [50 * (1 - level), 50 * (1 + level)])
+    point = np.mean([g.mean() for g in agent.values()]) - np.mean([g.mean() for g in rand.values()])
+    return float(point), float(lo), float(hi), float((diff <= 0).mean())
+
+
+def _plot(runs, rand_mean: float, path: pathlib.Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13, 3.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 4)
+    panels = [("world_model/loss", "world-model loss (mean per epoch)"),
+              ("actor_critic/lambda_return", "imagined λ-return (mean)"),
+              ("actor_critic/reward", "imagined reward per step (mean)")]
+    for seed, run in sorted(runs.items()):
+        rows = run["metrics"]
+        for ax, (key, title) in zip(axes, panels):
+            pts = [(r["step"], r[key]) for r in rows if key in r]
+            if pts:
+                ax.plot(*zip(*pts), marker=".", label=f"seed {seed}")
+            ax.set_title(title, fontsize=9)
+        ev = [(r["step"], r["eval/return"]) for r in rows if "eval/return" in r]
+        ev.append((rows[-1]["step"], float(run["episodes"].mean())))
+        axes[3].plot(*zip(*ev), marker="o", label=f"seed {seed}")
+    axes[3].axhline(rand_mean, color="k", ls="--", lw=1, label="uniform random")
+    axes[3].set_title("test return (8 episodes, 108k-frame cap)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+    axes[3].legend(fontsize=7)
+    fig.suptitle(f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared", fontsize=10)
+    fig.savefig(path, dpi=110, format="png")
+
+
+def main(root: str) -> None:
+    root = pathlib.Path(root)
+    runs, rand = _runs(root), _random(root)
+    if not runs or not rand:
+        raise SystemExit(f"{root}: expected finished boxing_seed<k>/ runs and random_seed<k>.log files")
+    agent = {s: r["episodes"] for s, r in runs.items()}
+    _write_scores(_new("ch3_cpu20_scores.csv"), agent)
+    _write_scores(_new("ch3_cpu20_random.csv"), rand)
+    a = np.asarray([g.mean() for g in agent.values()])
+    b = np.asarray([g.mean() for g in rand.values()])
+    out = {"agent_seed_means": a.tolist(), "random_seed_means": b.tolist(),
+           "agent_episodes": {s: g.tolist() for s, g in agent.items()},
+           "random_episodes": {s: g.tolist() for s, g in rand.items()},
+           "agent_mean": float(a.mean()), "random_mean": float(b.mean())}
+    if a.size > 1 and b.size > 1:
+        d, lo, hi, df = _welch(a, b)
+        out["welch_t_over_seeds"] = {"diff": d, "lo": lo, "hi": hi, "df": df}
+    d, lo, hi, p = _bootstrap(agent, rand)
+    out["bootstrap_over_episodes"] = {"diff": d, "lo": lo, "hi": hi, "reps": 20_000, "frac_diff_le_0": p}
+    _new("ch3_cpu20_stats.json").write_text(json.dumps(out, indent=1) + "\n")
+    _plot(runs, float(b.mean()), _new("ch3_cpu20_curves.png"))
+    print(json.dumps({k: v for k, v in out.items() if not k.endswith("episodes")}, indent=1))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 2:
+        raise SystemExit("usage: python docs/results/ch3_cpu20_analysis.py RUNS_DIR")
+    main(sys.argv[1])
