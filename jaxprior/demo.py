@@ -199,8 +199,8 @@ def _reward_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
         "**What it shows:** every phase of the chapter runs and writes its outputs (`reward/report.md`, "
         "`reward/table_2_6.md`, `reward/fig_2_12.png`, `reward/separation_roc.png`). **What it does not show:** "
         "the chapter's claims. A handful of held-out sessions make the AUC a coin toss, and two PPO updates learn "
-        "nothing; the measured separation and Table 2.6 are in `docs/results/ch2_medium_separation.md` and "
-        "`docs/results/ch2_medium.md`.\n"
+        "nothing; the measured separation is in `docs/results/ch2_calibrated_separation.md` (the uncalibrated "
+        "operators': `ch2_medium_separation.md`) and Table 2.6 in `docs/results/ch2_medium.md`.\n"
     )
     return text, {"reward": {"wall_s": wall, "separation": sep, "timings": s["timings"]}}
 
