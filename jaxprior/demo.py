@@ -198,8 +198,8 @@ def _reward_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
         "| setting | infractions | goal distance (m) | avg power (%) |\n|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
         "**What it shows:** every phase of the chapter runs and writes its outputs (`reward/report.md`, "
         "`reward/table_2_6.md`, `reward/fig_2_12.png`, `reward/separation_roc.png`). **What it does not show:** "
-        "the chapter's claims. A handful of held-out sessions make the AUC a coin toss, and two PPO updates learn "
-        "nothing; the measured separation is in `docs/results/ch2_calibrated_separation.md` (the uncalibrated "
+        f"the chapter's claims. A handful of held-out sessions make the AUC a coin toss, and {cfg.ppo.num_updates} PPO updates per "
+        f"setting learn nothing; the measured separation is in `docs/results/ch2_calibrated_separation.md` (the uncalibrated "
         "operators': `ch2_medium_separation.md`) and Table 2.6 in `docs/results/ch2_medium.md`.\n"
     )
     return text, {"reward": {"wall_s": wall, "separation": sep, "timings": s["timings"]}}
@@ -224,7 +224,7 @@ def _dart_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
         "**What it shows:** the whole DART loop runs, with checkpoints, `dart/eval.csv` and `dart/report.md`. "
         f"**What it does not show:** a score. The test game is cut at {cfg.eval_max_frames:,} frames (the "
         "protocol allows 108,000), so `jaxprior metrics atari` refuses it without `--allow-capped`; "
-        "1,000 agent steps teach nothing (the Atari 100k budget is 100,000).\n"
+        f"{s['env_steps']:,} agent steps teach nothing (the Atari 100k budget is 100,000).\n"
     )
     return text, {"dart": {"wall_s": wall, "eval_mean": s["eval_mean"], "protocol": evaluation_protocol(cfg),
                            "env_steps": s["env_steps"]}}
@@ -253,7 +253,7 @@ def _stride_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
         "**What it shows:** the curriculum, the frozen check, the forgetting table, the reuse matrix and the "
         "skill trace are produced (`stride/report.md`). **What it does not show:** anything about the humanoid "
         "or the thesis' speed-ups: the baselines (AMP from scratch, a fine-tuned MLP) are not run here, and the "
-        "toy env and 12 updates are far too small; `make train-stride` runs them, and docs/results/ch4_*.md "
+        f"toy env and {cfg.max_updates} updates are far too small; `make train-stride` runs them, and docs/results/ch4_*.md "
         "holds the measured curricula.\n"
     )
     return text, {"stride": {"wall_s": wall, "frozen_ok": frozen, "speedup": s["speedup"]}}
