@@ -5,11 +5,13 @@
   level 0 the networks and PPO compile in about half the time. The programs compute the same functions:
   tests that compare two paths bit for bit compare them under the same setting, and the learning tests
   keep their thresholds. Speed is measured in ``benchmarks/`` at full optimisation, never here.
-  A test module that sets ``XLA_FULL_OPTIMISATION = True`` keeps XLA's defaults: MJX physics compiles
-  barely faster at level 0 but runs about 14x slower (an excavator step: 20 s to compile either way;
-  280 steps of 16 worlds: 10 s at the default level, 146 s at level 0). A single test marked
-  ``@pytest.mark.xla_full`` does the same for what it compiles itself (its module fixtures keep the module's
-  level): a learning test whose run, not its compilation, dominates (Brax physics at level 0 is slow too).
+  A test module that sets ``XLA_OPTIMISED = True`` keeps XLA's optimisation passes, with LLVM at level 1
+  instead of XLA's default (``--xla_backend_optimization_level=1``, added to ``XLA_FLAGS`` here): MJX
+  physics compiles barely faster at level 0 but runs about 14x slower (an excavator step of 16 worlds:
+  9.5 s to compile at level 0 and 20 steps in 6.6 s; 17 s at the default level and 0.4 s; 12 s at level 1
+  and 0.4 s). A single test marked ``@pytest.mark.xla_optimised`` does the same for what it compiles
+  itself (its module fixtures keep the module's level): a learning test whose run, not its compilation,
+  dominates (Brax physics at level 0 is slow too).
 * **One persistent compilation cache per session**, shared by the workers: a program that several tests
   compile (the same PPO on the same env, a resumed run's chunk) compiles once. The master process empties
   it at the start, so every ``make test`` is timed from cold, as on a fresh clone.
@@ -24,6 +26,8 @@ _CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compila
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):  # the level of XLA_OPTIMISED programs
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1").strip()
 
 
 import pytest
@@ -46,14 +50,14 @@ def _xla_optimisation_level(request):
 
     default = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1"
     jax.config.update("jax_disable_most_optimizations",
-                      default and not getattr(request.module, "XLA_FULL_OPTIMISATION", False))
+                      default and not getattr(request.module, "XLA_OPTIMISED", False))
     yield
     jax.config.update("jax_disable_most_optimizations", default)
 
 
 @pytest.fixture(autouse=True)
-def _xla_full_for_marked_test(request):
-    if request.node.get_closest_marker("xla_full") is None:
+def _xla_optimised_for_marked_test(request):
+    if request.node.get_closest_marker("xla_optimised") is None:
         yield
         return
     import jax

@@ -18,6 +18,9 @@ from jaxprior.dart import replay as rb
 from jaxprior.dart.agent import DartAgent
 from jaxprior.eval.metrics import load_scores_csv
 
+# its collection, imagination and evaluation run long enough that LLVM level 1 (tests/conftest.py) beats level 0:
+# this file alone on the idle 2-core machine, 2026-12-17: 75 s vs 79 s
+XLA_OPTIMISED = True
 EPOCHS = 2
 TEST_SETTINGS = [
     f"epochs={EPOCHS}", "collect_steps=64", "num_envs=2", "tokenizer_start=0", "world_model_start=0",

@@ -27,7 +27,7 @@ from jaxprior.envs.excavator.env import (
 )
 from jaxprior.envs.excavator import events as scoring
 
-XLA_FULL_OPTIMISATION = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
+XLA_OPTIMISED = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
 
 T = 280  # steps per scripted episode (the thesis' limit)
 W = 4  # waypoints per scenario (padded)

@@ -7,7 +7,7 @@ import pytest
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.envs.excavator.env import ExcavatorEnv
 
-XLA_FULL_OPTIMISATION = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
+XLA_OPTIMISED = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
 
 
 @pytest.mark.slow

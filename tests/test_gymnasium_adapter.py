@@ -13,7 +13,7 @@ from jaxprior.envs.toy import PointEnv
 # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py); and at the default level the adapter's
 # jit(env.reset) / jit(env.step) of the stock excavator are the programs tests/test_excavator.py compiles, so
 # the persistent compilation cache shares them between the two modules.
-XLA_FULL_OPTIMISATION = True
+XLA_OPTIMISED = True
 
 
 def _check(env):

@@ -15,7 +15,7 @@ from jaxprior.reward import dataset as ds
 from jaxprior.reward import operators as op
 from jaxprior.envs.excavator import events
 
-XLA_FULL_OPTIMISATION = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
+XLA_OPTIMISED = True  # MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py)
 
 N_OPS = 6
 MAX_STEPS = 600  # the calibrated experts drive at a quarter of the joint rates: skill-1 sessions last 370-510 steps

@@ -97,7 +97,7 @@ def test_config_checks():
 
 
 @pytest.mark.slow
-@pytest.mark.xla_full  # its 117 updates of Brax physics, not its compilation, dominate (74 s vs > 240 s at level 0)
+@pytest.mark.xla_optimised  # its 117 updates of Brax physics, not its compilation, dominate (74 s vs > 240 s at level 0)
 def test_ppo_learns_brax_inverted_pendulum():
     """The acceptance test of the core: Brax inverted_pendulum past a return of 800 (max 1000)."""
     import experiments

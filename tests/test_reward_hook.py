@@ -81,9 +81,11 @@ def test_online_rewards_equal_offline_windows(prior):
     """The carry-based rewards on a feature stream equal dynamic_reward on the explicit 32-step windows."""
     feats = jnp.stack([jnp.linspace(10, 20, 60), jnp.linspace(25, 35, 60), jnp.linspace(7, 9, 60)], -1)
     carry = kl_reward.init_reward_windows(prior, 1)
+    # one compiled step, as inside PPO (called eagerly, its ops would compile one by one: ~25 s)
+    step = jax.jit(lambda carry, f: kl_reward.reward_step(prior, carry, f, jnp.zeros((1, 5)), jnp.zeros((1,))))
     online = []
     for t in range(60):
-        carry, r_d, _, _ = kl_reward.reward_step(prior, carry, feats[t][None], jnp.zeros((1, 5)), jnp.zeros((1,)))
+        carry, r_d, _, _ = step(carry, feats[t][None])
         online.append(float(r_d[0]))
     windows = np.stack([np.asarray(feats[t - 31 : t + 1]) for t in range(31, 60)])
     offline = np.asarray(kl_reward.dynamic_reward(prior, jnp.asarray(windows)))
