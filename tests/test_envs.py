@@ -76,7 +76,7 @@ def test_brax_adapter_steps_inverted_pendulum():
 
     env = BraxEnv("inverted_pendulum")
     assert (env.observation_size, env.action_size, env.discrete) == (4, 1, False)
-    vs = jax.jit(lambda key: vec_reset(env, key, 2))(jax.random.PRNGKey(0))  # eagerly: ~280 small compiles
+    vs = jax.jit(lambda key: vec_reset(env, key, 2))(jax.random.PRNGKey(0))  # run eagerly, ~280 ops compile one by one
     step = jax.jit(lambda vs, a: vec_step(env, vs, a, episode_length=1000))
     obs0 = np.asarray(vs.obs)
     for _ in range(3):

@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 from jaxprior.envs.gym_adapter import JaxGymnasiumEnv
 from jaxprior.envs.toy import PointEnv
 
-# MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py); and at the default level the adapter's
+# MJX physics runs ~14x slower at XLA's level 0 (tests/conftest.py); and at the XLA_OPTIMISED level the adapter's
 # jit(env.reset) / jit(env.step) of the stock excavator are the programs tests/test_excavator.py compiles, so
 # the persistent compilation cache shares them between the two modules.
 XLA_OPTIMISED = True
