@@ -309,6 +309,30 @@ def test_override_several_in_order_and_optional_nested_from_defaults():
     assert override(cfg, []) == cfg
 
 
+@dataclasses.dataclass(frozen=True)
+class Levels:
+    num_down: int = field(2, doc="Down-samplings.", low=0)
+    mult: tuple[int, ...] = field((1, 1, 1), doc="One width per level: num_down + 1 entries.", low=1)
+
+    def __post_init__(self):
+        validate(self)
+        if len(self.mult) != self.num_down + 1:
+            raise ConfigError(f"Levels: mult needs num_down + 1 = {self.num_down + 1} entries, got {len(self.mult)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class WithLevels:
+    levels: Levels = field(factory=Levels, doc="A nested config whose check relates two fields.")
+
+
+def test_override_checks_a_nested_config_with_all_of_its_overrides():
+    # Neither override is valid alone; together they are, whichever comes first.
+    for items in (["levels.num_down=3", "levels.mult=(1,2,2,4)"], ["levels.mult=(1,2,2,4)", "levels.num_down=3"]):
+        assert override(WithLevels(), items).levels == Levels(num_down=3, mult=(1, 2, 2, 4))
+    with pytest.raises(ConfigError, match="mult needs num_down \\+ 1 = 4 entries, got 3"):
+        override(WithLevels(), ["levels.num_down=3"])
+
+
 @pytest.mark.parametrize(
     "item, needles",
     [

@@ -567,7 +567,12 @@ def _parse_text(text: str, tp: Any, f: dataclasses.Field | None, path: str) -> A
     raise ConfigError(f"{path}: unsupported config type {_type_name(inner)}")
 
 
-def _set_path(cfg: Any, parts: list[str], text: str, prefix: str, root_cls: type) -> Any:
+class _Changes(dict):
+    """Overrides of one nested config, gathered before it is rebuilt: field name -> value or ``_Changes``."""
+
+
+def _gather(cfg: Any, parts: list[str], text: str, prefix: str, root_cls: type, changes: _Changes) -> None:
+    """Parse one ``dotted.key=value`` into ``changes`` (keys checked against ``cfg``'s class, value by type)."""
     cls = type(cfg)
     name = parts[0]
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -580,31 +585,57 @@ def _set_path(cfg: Any, parts: list[str], text: str, prefix: str, root_cls: type
         value = _parse_text(text, tp, f, path)
         value = _coerce(value, tp, path, root_cls)
         _check_value(value, tp, f, path)
-    else:
-        inner, _ = _split_optional(tp)
-        if not _is_config_class(inner):
-            raise ConfigError(
-                f"config key {'.'.join([path] + parts[1:])!r}: {path} is a {_type_name(tp)}, "
-                f"not a nested config"
-            )
-        child = getattr(cfg, name)
-        if child is None:
-            # Setting a field of an Optional nested config that is None starts from its defaults.
-            try:
-                child = inner()
-            except TypeError as e:
-                raise ConfigError(f"{path} is None and {inner.__name__} has required fields: {e}") from e
-        value = _set_path(child, parts[1:], text, path, root_cls)
+        changes[name] = value
+        return
+    inner, _ = _split_optional(tp)
+    if not _is_config_class(inner):
+        raise ConfigError(
+            f"config key {'.'.join([path] + parts[1:])!r}: {path} is a {_type_name(tp)}, "
+            f"not a nested config"
+        )
+    child = _nested_child(cfg, name, inner, path)
+    sub = changes.get(name)
+    if not isinstance(sub, _Changes):
+        sub = changes[name] = _Changes()
+    _gather(child, parts[1:], text, path, root_cls, sub)
+
+
+def _nested_child(cfg: Any, name: str, inner: type, path: str) -> Any:
+    child = getattr(cfg, name)
+    if child is None:
+        # Setting a field of an Optional nested config that is None starts from its defaults.
+        try:
+            child = inner()
+        except TypeError as e:
+            raise ConfigError(f"{path} is None and {inner.__name__} has required fields: {e}") from e
+    return child
+
+
+def _rebuild(cfg: Any, changes: _Changes, prefix: str, items: dict[str, str]) -> Any:
+    """``cfg`` with every gathered change applied in one ``dataclasses.replace`` per nested config, so that its
+    checks (``__post_init__``) see all of them at once: ``num_down=3 channel_mult=(1,1,1,1)`` is valid together,
+    though neither is valid alone."""
+    values = {}
+    for name, change in changes.items():
+        path = _join(prefix, name)
+        if isinstance(change, _Changes):
+            inner, _ = _split_optional(_hints(type(cfg))[name])
+            change = _rebuild(_nested_child(cfg, name, inner, path), change, path, items)
+        values[name] = change
     try:
-        return dataclasses.replace(cfg, **{name: value})
+        return dataclasses.replace(cfg, **values)
     except ConfigError:
         raise
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"override {path}={text!r}: {e}") from e
+        given = " ".join(f"{k}={v!r}" for k, v in items.items() if k == prefix or k.startswith(prefix + ".")
+                         or not prefix)
+        raise ConfigError(f"override {given}: {e}") from e
 
 
 def override(cfg: Any, overrides: Sequence[str]) -> Any:
-    """Return a copy of ``cfg`` with ``dotted.key=value`` overrides applied, in order.
+    """Return a copy of ``cfg`` with ``dotted.key=value`` overrides applied (a key given twice: the last wins).
+
+    Each nested config is rebuilt once with all of its overrides, so its checks see them together.
 
     Values are parsed by the field's type:
       * ``int``: ``64``, ``1_000``, ``1e6`` (an integral float); ``float``: ``3e-4``, ``inf``;
@@ -625,6 +656,8 @@ def override(cfg: Any, overrides: Sequence[str]) -> Any:
     if not _is_config_instance(cfg):
         raise ConfigError(f"override: expected a config dataclass instance, got {type(cfg).__name__}")
     root_cls = type(cfg)
+    changes = _Changes()
+    items: dict[str, str] = {}
     for item in overrides:
         if not isinstance(item, str) or "=" not in item:
             raise ConfigError(f"override: expected 'dotted.key=value', got {item!r}")
@@ -633,7 +666,10 @@ def override(cfg: Any, overrides: Sequence[str]) -> Any:
         parts = key.split(".")
         if not key or any(not p for p in parts):
             raise ConfigError(f"override: malformed key {key!r} in {item!r}")
-        cfg = _set_path(cfg, parts, text, "", root_cls)
+        _gather(cfg, parts, text, "", root_cls, changes)
+        items[key] = text
+    if changes:
+        cfg = _rebuild(cfg, changes, "", items)
     return validate(cfg)
 
 
