@@ -12,6 +12,13 @@
   and 0.4 s). A single test marked ``@pytest.mark.xla_optimised`` does the same for what it compiles
   itself (its module fixtures keep the module's level): a learning test whose run, not its compilation,
   dominates (Brax physics at level 0 is slow too).
+* **XLA's older CPU fusion code generator** (``--xla_cpu_use_fusion_emitters=false``, added to ``XLA_FLAGS``
+  here for every program): it compiles the same programs in about two thirds of the time (an excavator step of
+  16 worlds in 22 s against 30-43 s on one core; the DART tokenizer and STRIDE policy files in 91 s against
+  118 s) and runs them at most ~1.3x slower. It rounds some fusions differently, so the one property that
+  holds only for the default code generator - a run cut short mid-chunk and resumed is bit-identical to the
+  uninterrupted one - is tested under that generator: a test marked ``@pytest.mark.default_codegen`` runs in
+  a subprocess pytest with ``--xla_cpu_use_fusion_emitters=true``.
 * **One persistent compilation cache per session**, shared by the workers: a program that several tests
   compile (the same PPO on the same env, a resumed run's chunk) compiles once. The master process empties
   it at the start, so every ``make test`` is timed from cold, as on a fresh clone.
@@ -26,15 +33,21 @@ _CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compila
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):  # the level of XLA_OPTIMISED programs
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1").strip()
+for _flag, _value in (("xla_backend_optimization_level", "1"),  # the LLVM level of XLA_OPTIMISED programs
+                      ("xla_cpu_use_fusion_emitters", "false")):  # XLA's older fusion code generator
+    if _flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --{_flag}={_value}").strip()
 
 
 import pytest
 
 
+_DEFAULT_CODEGEN = "JAXPRIOR_TEST_DEFAULT_CODEGEN"  # set in the subprocess that runs a default_codegen test
+
+
 def pytest_configure(config):
-    if not hasattr(config, "workerinput"):  # the master (or a run without xdist): start from an empty cache
+    if not hasattr(config, "workerinput") and not os.environ.get(_DEFAULT_CODEGEN):
+        # the master (or a run without xdist): start from an empty cache
         shutil.rmtree(_CACHE, ignore_errors=True)
     import jax
 
@@ -66,3 +79,21 @@ def _xla_optimised_for_marked_test(request):
     jax.config.update("jax_disable_most_optimizations", False)
     yield
     jax.config.update("jax_disable_most_optimizations", before)
+
+
+def pytest_pyfunc_call(pyfuncitem):
+    """A test marked ``default_codegen`` runs in a subprocess pytest with XLA's default CPU fusion emitters."""
+    if pyfuncitem.get_closest_marker("default_codegen") is None or os.environ.get(_DEFAULT_CODEGEN):
+        return None  # run it here, as usual
+    import subprocess
+    import sys
+
+    flags = os.environ["XLA_FLAGS"].replace("--xla_cpu_use_fusion_emitters=false", "")
+    env = dict(os.environ, XLA_FLAGS=(flags + " --xla_cpu_use_fusion_emitters=true").strip(), **{_DEFAULT_CODEGEN: "1"})
+    env.pop("PYTEST_XDIST_WORKER", None)
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
+                           pyfuncitem.nodeid], cwd=pyfuncitem.config.rootpath, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.fail(f"{pyfuncitem.nodeid} failed under XLA's default fusion emitters (subprocess):\n"
+                    f"{proc.stdout[-6000:]}{proc.stderr[-2000:]}", pytrace=False)
+    return True

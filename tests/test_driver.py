@@ -22,6 +22,7 @@ def _params(state):
     return [np.asarray(x) for x in jax.tree.leaves(state.params)]
 
 
+@pytest.mark.default_codegen  # bit-identical under XLA's default CPU code generator (tests/conftest.py)
 def test_interrupted_and_extended_run_is_bit_identical_to_the_longer_run(tmp_path):
     ppo = make_train(CFG, PointEnv())
     budget = {"ppo.total_env_steps": "env_steps"}
