@@ -11,15 +11,18 @@ existing file:
   imagined reward per step) and test return against the epoch, every seed, with the random policy's mean.
 
 Usage: ``python docs/results/ch3_cpu20_analysis.py RUNS_DIR`` where RUNS_DIR holds ``boxing_seed<k>/`` and
-``random_seed<k>.log``.
+``random_seed<k>.log``. For a later set of runs compared with the same random episodes:
+``python docs/results/ch3_cpu20_analysis.py RUNS_DIR --prefix ch3_cpu20_grid8 --random-from
+docs/results/ch3_cpu20_stats.json --title "..."`` writes ``<prefix>_scores.csv``, ``<prefix>_stats.json`` and
+``<prefix>_curves.png`` (no random CSV: those episodes are already committed).
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import pathlib
-import sys
 
 import numpy as np
 from scipy import stats
@@ -90,7 +93,7 @@ def _bootstrap(agent: dict[int, np.ndarray], rand: dict[int, np.ndarray], reps: 
     return float(point), float(lo), float(hi), float((diff <= 0).mean())
 
 
-def _plot(runs, rand_mean: float, path: pathlib.Path) -> None:
+def _plot(runs, rand_mean: float, path: pathlib.Path, suptitle: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -116,35 +119,48 @@ def _plot(runs, rand_mean: float, path: pathlib.Path) -> None:
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
     axes[3].legend(fontsize=7)
-    fig.suptitle(f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared", fontsize=10)
+    fig.suptitle(suptitle, fontsize=10)
     fig.savefig(path, dpi=110, format="png")
 
 
-def main(root: str) -> None:
+def main(root: str, prefix: str = "ch3_cpu20", random_from: str | None = None,
+         title: str = f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared") -> None:
     root = pathlib.Path(root)
-    runs, rand = _runs(root), _random(root)
+    runs = _runs(root)
+    if random_from:
+        earlier = json.loads(pathlib.Path(random_from).read_text())
+        rand = {int(s): np.asarray(g, np.float64) for s, g in earlier["random_episodes"].items()}
+    else:
+        rand = _random(root)
     if not runs or not rand:
         raise SystemExit(f"{root}: expected finished boxing_seed<k>/ runs and random_seed<k>.log files")
     agent = {s: r["episodes"] for s, r in runs.items()}
-    _write_scores(_new("ch3_cpu20_scores.csv"), agent)
-    _write_scores(_new("ch3_cpu20_random.csv"), rand)
+    _write_scores(_new(f"{prefix}_scores.csv"), agent)
+    if not random_from:
+        _write_scores(_new(f"{prefix}_random.csv"), rand)
     a = np.asarray([g.mean() for g in agent.values()])
     b = np.asarray([g.mean() for g in rand.values()])
     out = {"agent_seed_means": a.tolist(), "random_seed_means": b.tolist(),
            "agent_episodes": {s: g.tolist() for s, g in agent.items()},
            "random_episodes": {s: g.tolist() for s, g in rand.items()},
            "agent_mean": float(a.mean()), "random_mean": float(b.mean())}
+    if random_from:
+        out["random_episodes_from"] = pathlib.Path(random_from).name
     if a.size > 1 and b.size > 1:
         d, lo, hi, df = _welch(a, b)
         out["welch_t_over_seeds"] = {"diff": d, "lo": lo, "hi": hi, "df": df}
     d, lo, hi, p = _bootstrap(agent, rand)
     out["bootstrap_over_episodes"] = {"diff": d, "lo": lo, "hi": hi, "reps": 20_000, "frac_diff_le_0": p}
-    _new("ch3_cpu20_stats.json").write_text(json.dumps(out, indent=1) + "\n")
-    _plot(runs, float(b.mean()), _new("ch3_cpu20_curves.png"))
+    _new(f"{prefix}_stats.json").write_text(json.dumps(out, indent=1) + "\n")
+    _plot(runs, float(b.mean()), _new(f"{prefix}_curves.png"), title)
     print(json.dumps({k: v for k, v in out.items() if not k.endswith("episodes")}, indent=1))
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 2:
-        raise SystemExit("usage: python docs/results/ch3_cpu20_analysis.py RUNS_DIR")
-    main(sys.argv[1])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs_dir")
+    ap.add_argument("--prefix", default="ch3_cpu20", help="name prefix of the files written next to this script")
+    ap.add_argument("--random-from", help="an earlier *_stats.json whose random episodes to compare against")
+    ap.add_argument("--title", default=f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared")
+    args = ap.parse_args()
+    main(args.runs_dir, args.prefix, args.random_from, args.title)
