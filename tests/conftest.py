@@ -19,9 +19,6 @@
   holds only for the default code generator - a run cut short mid-chunk and resumed is bit-identical to the
   uninterrupted one - is tested under that generator: a test marked ``@pytest.mark.default_codegen`` runs in
   a subprocess pytest with ``--xla_cpu_use_fusion_emitters=true``.
-* **The heaviest files first** (``HEAVY_FIRST``, ordered by their seconds on one core in
-  ``benchmarks/pytest_compile_profile.py``'s summary): xdist's ``--dist loadfile`` hands out files in collection
-  order, so starting with the long ones leaves short ones for the end and the two workers finish together.
 * **One persistent compilation cache per session**, shared by the workers: a program that several tests
   compile (the same PPO on the same env, a resumed run's chunk) compiles once. The master process empties
   it at the start, so every ``make test`` is timed from cold, as on a fresh clone.
@@ -43,18 +40,6 @@ for _flag, _value in (("xla_backend_optimization_level", "1"),  # the LLVM level
 
 
 import pytest
-
-
-#: test files that take longest (2026-12-18 profile), longest first; every other file keeps its order after them
-HEAVY_FIRST = ("test_excavator.py", "test_parallel.py", "test_ppo.py", "test_dart_trainer.py", "test_stride_amp.py",
-               "test_operators.py", "test_excavator_ppo.py", "test_stride_policy.py", "test_dart_tokenizer.py",
-               "test_stride_adaptation.py", "test_cli.py", "test_dart_policy.py", "test_stride_composite.py",
-               "test_dart_world_model.py")
-
-
-def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: tests within a file keep their order
 
 
 _DEFAULT_CODEGEN = "JAXPRIOR_TEST_DEFAULT_CODEGEN"  # set in the subprocess that runs a default_codegen test
