@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml constraints.txt
 setup: $(STAMP) ## create .venv and install jaxprior (editable) with its `jaxprior` command
 	@echo "ready: $(JP)"
 
-test: $(STAMP) ## run the CPU test suite (2 pytest workers, one per core; about 12-13 minutes on an idle 2-core machine with the install)
+test: $(STAMP) ## run the CPU test suite (2 pytest workers, one per core; about 10-11 minutes on an idle 2-core machine with the install)
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 test-fast: $(STAMP) ## the test suite without the learning tests marked slow
