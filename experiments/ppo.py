@@ -11,6 +11,7 @@ from jaxprior.brax_ppo.experiment import PPORunConfig
 
 
 def cpu() -> PPORunConfig:
+    """inverted_pendulum, 64 worlds, 300k env steps: learns to balance (return ~1000) in minutes on 2 CPU cores."""
     return PPORunConfig(
         env="inverted_pendulum",
         ppo=PPOConfig(
@@ -29,6 +30,7 @@ def cpu() -> PPORunConfig:
 
 
 def gpu() -> PPORunConfig:
+    """inverted_pendulum at GPU scale: 2048 worlds, 2M env steps, Brax's published settings for the task."""
     return PPORunConfig(
         env="inverted_pendulum",
         ppo=PPOConfig(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pathlib
 import sys
 from typing import Optional, Sequence
@@ -74,9 +75,14 @@ def _demo(argv: Sequence[str]) -> int:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     try:  # argparse's --help (0) and usage errors (2, one line on stderr) are returned as the status
-        return _dispatch(sys.argv[1:] if argv is None else list(argv))
+        status = _dispatch(sys.argv[1:] if argv is None else list(argv))
+        sys.stdout.flush()  # a closed pipe shows here, not as "Exception ignored" at exit
+        return status
     except SystemExit as e:
         return e.code if isinstance(e.code, int) else 2
+    except BrokenPipeError:  # `jaxprior ... | head`: the reader left; stop quietly, as a shell tool does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when stdout is flushed
+        return 141  # 128 + SIGPIPE
 
 
 def _dispatch(argv: list[str]) -> int:

@@ -13,11 +13,22 @@ def _run(*args):
     return subprocess.run([sys.executable, "-m", "jaxprior.cli", *args], capture_output=True, text=True, timeout=300)
 
 
-def test_chapter_commands_reject_a_bad_preset_in_one_line():
-    for command in ("dart", "stride"):
-        proc = _run(command, "train", "--preset", "huge")
-        assert proc.returncode != 0
-        assert "huge" in proc.stderr and "cpu" in proc.stderr, proc.stderr
+def test_chapter_commands_reject_a_bad_preset_in_one_line(capsys):
+    proc = _run("dart", "train", "--preset", "huge")  # the installed entry point, as a shell runs it
+    assert proc.returncode == 2
+    assert "huge" in proc.stderr and "cpu" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert main(["stride", "train", "--preset", "huge"]) == 2
+    err = capsys.readouterr().err
+    assert "huge" in err and "cpu" in err, err
+
+
+def test_a_reader_that_leaves_early_ends_the_command_quietly():
+    """``jaxprior stride presets | head -1``: the closed pipe gives status 141 and no traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "jaxprior.cli", "stride", "presets"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # before the command has imported anything, so its first write meets a closed pipe
+    err = proc.stderr.read()
+    assert proc.wait(timeout=300) == 141 and err == "", err
 
 
 def test_unknown_key_and_bad_value_are_rejected(capsys):
@@ -48,8 +59,9 @@ def test_every_preset_documents_every_field():
     from jaxprior.core.config import fields_without_doc
 
     for chapter in experiments.CHAPTERS:
-        for name in experiments.presets(chapter):
+        for name, factory in experiments.presets(chapter).items():
             assert fields_without_doc(experiments.get(chapter, name)) == [], (chapter, name)
+            assert (factory.__doc__ or "").strip(), f"{chapter} preset {name!r} has no line for `presets` to show"
 
 
 def test_train_command_end_to_end_and_resume(tmp_path, capsys):

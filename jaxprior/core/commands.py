@@ -136,7 +136,7 @@ def check_out_dir(option: str, path: Any) -> None:
 def list_presets(presets: Presets) -> int:
     """``jaxprior <chapter> presets``: one line per preset (its factory's first docstring line)."""
     for name, factory in sorted(presets.items()):
-        doc = (factory.__doc__ or "").strip().split("\n")[0]
+        doc = (factory.__doc__ or "").strip().split("\n")[0].replace("``", "")  # no reST literals on a terminal
         print(f"{name:14s} {doc}")
     return 0
 
