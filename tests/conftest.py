@@ -15,10 +15,10 @@
 * **XLA's older CPU fusion code generator** (``--xla_cpu_use_fusion_emitters=false``, added to ``XLA_FLAGS``
   here for every program): it compiles the same programs in about two thirds of the time (an excavator step of
   16 worlds in 22 s against 30-43 s on one core; the DART tokenizer and STRIDE policy files in 91 s against
-  118 s) and runs them at most ~1.3x slower. It rounds some fusions differently, so the one property that
-  holds only for the default code generator - a run cut short mid-chunk and resumed is bit-identical to the
-  uninterrupted one - is tested under that generator: a test marked ``@pytest.mark.default_codegen`` runs in
-  a subprocess pytest with ``--xla_cpu_use_fusion_emitters=true``.
+  118 s) and runs them 1.0-1.7x slower (one core, noisy). It rounds some fusions differently: the one test
+  that then failed (a run cut short mid-chunk and resumed is bit-identical to the uninterrupted one; it
+  differed by <= 1e-9) claims a property of the default code generator, so it runs under that one: a test
+  marked ``@pytest.mark.default_codegen`` runs in a subprocess pytest with ``--xla_cpu_use_fusion_emitters=true``.
 * **One persistent compilation cache per session**, shared by the workers: a program that several tests
   compile (the same PPO on the same env, a resumed run's chunk) compiles once. The master process empties
   it at the start, so every ``make test`` is timed from cold, as on a fresh clone.
