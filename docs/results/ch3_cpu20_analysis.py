@@ -29,6 +29,8 @@ from scipy import stats
 
 HERE = pathlib.Path(__file__).resolve().parent
 GAME = "Boxing"
+#: the figure title of the original runs (ch3_cpu20_curves.png); later runs pass their own with --title
+TITLE = f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared"
 
 
 def _new(name: str) -> pathlib.Path:
@@ -124,7 +126,7 @@ def _plot(runs, rand_mean: float, path: pathlib.Path, suptitle: str) -> None:
 
 
 def main(root: str, prefix: str = "ch3_cpu20", random_from: str | None = None,
-         title: str = f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared") -> None:
+         title: str = TITLE) -> None:
     root = pathlib.Path(root)
     runs = _runs(root)
     if random_from:
@@ -161,6 +163,6 @@ if __name__ == "__main__":
     ap.add_argument("runs_dir")
     ap.add_argument("--prefix", default="ch3_cpu20", help="name prefix of the files written next to this script")
     ap.add_argument("--random-from", help="an earlier *_stats.json whose random episodes to compare against")
-    ap.add_argument("--title", default=f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared")
+    ap.add_argument("--title", default=TITLE)
     args = ap.parse_args()
     main(args.runs_dir, args.prefix, args.random_from, args.title)
