@@ -13,8 +13,15 @@
 * ``demo``: ``make demo``'s smallest honest size: 24 operators, priors on 2 experts for 5 epochs, Task and
   Dynamic+Safety for 2 PPO updates each (one seed). It shows every phase running, not the chapter's claims.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
-  PPO with a 2-layer ELU MLP, lr 3e-4, 280-step episodes; 5 seeds; GPU-sized world count and budget.
-  (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; our PPO shares one Adam, so 3e-4.)
+  PPO with a 2-layer ELU MLP, lr 3e-4; 5 seeds; GPU-sized world count and budget. Episodes of 1,400 steps
+  (23.3 s at our 60 Hz control rate), not 280: the thesis' "280 steps per episode" were steps of its released
+  code, which advanced 5 simulator frames (60 Hz) per action, i.e. 23.3 s; 280 of our 60 Hz steps are 4.7 s,
+  less than our simulated experts need (median 382 steps, docs/results/ch2_calibrated_dataset.json), and
+  a Task-only policy with them never reached the goal (docs/results/ch2_medium.md, ch2_task_budget_20261218.md).
+  (``env frames_per_step=5`` with 280 steps would be the released code's 12 Hz agent, but the priors read
+  32-step windows of the operators' 60 Hz sessions.)
+  (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; this preset uses 3e-4 for both, and
+  ``paper-literal`` sets the critic's 1e-3 through ``ppo.value_learning_rate``.)
   Staggered episode starts (``ppo.stagger_starts``) keep 4096 worlds from resetting together, which made
   the cpu preset's Fig. 2.12 curves saw-tooth; ``--set ppo.stagger_starts=true`` turns it on for ``cpu``
   (off there so its committed figures in docs/results/ch2_cpu.md stay reproducible).
@@ -74,7 +81,7 @@ def paper_literal() -> RewardExperimentConfig:
 
 
 def paper() -> RewardExperimentConfig:
-    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds and 20M env steps per PPO run."""
+    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds, 23.3 s episodes, 20M env steps per PPO run."""
     return RewardExperimentConfig(
         operators=40,
         prior_epochs=1000,
@@ -83,7 +90,7 @@ def paper() -> RewardExperimentConfig:
         prior_stride=1,
         seeds=(0, 1, 2, 3, 4),
         eval_envs=256,
-        ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=20_000_000, episode_length=280,
+        ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=20_000_000, episode_length=1400,
                       num_minibatches=32, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
                       policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=10,
                       stagger_starts=True),

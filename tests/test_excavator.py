@@ -413,6 +413,17 @@ def test_task_reward_is_normalised_distance(runs, env):
     assert runs["safe"]["reward"][-1] > 0.95
 
 
+def test_thesis_task_reward_is_eq_2_7_divided_by_the_start_goal_distance(env):
+    thesis = ExcavatorEnv(ExcavatorConfig(task_reward="thesis"))
+    d0 = thesis.start_goal_distance
+    d = np.array([0.0, 0.3, 0.99, 1.01, 5.0, d0, d0 + 1.0, 30.0], np.float32)
+    np.testing.assert_allclose(np.asarray(thesis._reward(jnp.asarray(d))), np.maximum((1.0 - d) / d0, -1.0), atol=1e-6)
+    # Eq. 2.7's sign: every step farther than 1 m from the goal costs reward, so ending the episode there pays;
+    # the normalised form pays for every step closer than the start.
+    assert (np.asarray(thesis._reward(jnp.asarray(d[d > 1.0]))) < 0).all()
+    assert float(env._reward(jnp.asarray(5.0))) > 0 > float(thesis._reward(jnp.asarray(5.0)))
+
+
 def test_tip_velocity_observation_matches_finite_differences(runs):
     obs = runs["safe"]["obs"]
     tips = np.asarray(kin.forward_kinematics(obs[:, :4]))  # (T, 3, 3)

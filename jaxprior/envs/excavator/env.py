@@ -56,6 +56,12 @@ rest).
 ``R_G = 1 - ‖G - B_L‖ / ‖G - B_0‖`` (0 at the start, 1 at the goal; the thesis' un-normalised
 ``1 - ‖G - B_L‖`` is negative for every bucket more than 1 m from a 10 m-away goal), floored at
 ``reward_floor`` (-1, a bucket twice as far as at the start).  ``B_L`` is the bucket teeth position.
+``task_reward="thesis"`` gives Eq. 2.7 itself divided by the constant ``‖G - B_0‖``, ``(1 - ‖G - B_L‖) / ‖G - B_0‖``
+(the same optimal policy as the printed reward).  The two forms differ by a constant per step, which
+matters because reaching the goal ends the episode: the normalised form pays for every step closer than
+the start, so ending there forfeits the rest of the episode's reward, while the thesis' form is negative
+beyond 1 m from the goal, so ending the episode early pays (a physics failure, which also ends it, too).
+In our PPO only the normalised form learned (docs/results/ch2_task_budget_20261218.md).
 Dynamics and safety rewards (Eq. 2.8-2.9) are added by reward hooks from ``EnvState.info``.
 
 **Infraction counters** (Table 2.2 and the environment collision of Table 2.3; names from
@@ -138,6 +144,10 @@ class ExcavatorConfig:
     tip_over_deg: float = field(45.0, doc="Tilt from vertical (deg) at which a pole fell / a barrel is knocked.", low=0.0, high=90.0)
     ball_knock_distance: float = field(0.10, doc="Ball displacement (m) from its resting point that counts as knocked.", low=0.0)
     reward_floor: float = field(-1.0, doc="Lower clip of the normalised task reward R_G.", high=0.0)
+    task_reward: str = field("normalised", doc="R_G form: normalised = 1 - d/d0 (0 at the start, 1 at the goal); "
+                             "thesis = (1 - d)/d0, Eq. 2.7's 1 - d divided by the constant d0 (same optimal policy "
+                             "as the printed reward; negative until 1 m from the goal, so ending at the goal pays).",
+                             choices=("normalised", "thesis"))
 
     def __post_init__(self):
         validate(self)
@@ -371,7 +381,9 @@ class ExcavatorEnv:
         return {k: jnp.asarray(v, jnp.float32) for k, v in info.items()}
 
     def _reward(self, dist):
-        return jnp.maximum(1.0 - dist / self.start_goal_distance, self.config.reward_floor)
+        d0 = self.start_goal_distance
+        r = 1.0 - dist / d0 if self.config.task_reward == "normalised" else (1.0 - dist) / d0
+        return jnp.maximum(r, self.config.reward_floor)
 
     # ------------------------------------------------------------------ protocol
     def reset(self, key: jax.Array) -> EnvState:

@@ -1,0 +1,81 @@
+"""Does the Task-only excavator policy reach the goal, and after how many env steps? (issue #12, point 4)
+
+Task-only PPO (R_G alone, no prior) on the calibrated engine, with the medium preset's PPO except the
+knobs on the command line; every ``--eval-every`` env steps the deterministic policy runs one episode in
+each of ``--eval-envs`` worlds (the Table 2.6 evaluation, ``reward.experiment.Evaluator``), and one JSON
+line per evaluation is appended to ``--out``: success rate, final goal distance, the steps an episode
+took, how many ended in a physics failure, and the wall-clock so far.
+
+    python docs/results/ch2_task_budget_probe.py --out F.jsonl --episode-length 1400 --task-reward thesis
+"""
+
+import argparse
+import dataclasses
+import json
+import time
+
+import jax
+import numpy as np
+
+from experiments.reward import medium
+from jaxprior.core.ppo import make_train
+from jaxprior.core.rollout import policy_rollout
+from jaxprior.envs.excavator.env import ExcavatorConfig, ExcavatorEnv
+from jaxprior.reward import operators
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--out", required=True)
+ap.add_argument("--seed", type=int, default=0)
+ap.add_argument("--steps", type=int, default=400_000)
+ap.add_argument("--eval-every", type=int, default=49_152)
+ap.add_argument("--eval-envs", type=int, default=16)
+ap.add_argument("--episode-length", type=int, default=280)
+ap.add_argument("--task-reward", default="normalised", choices=("normalised", "thesis"))
+ap.add_argument("--reward-floor", type=float, default=-1.0)
+ap.add_argument("--num-envs", type=int, default=64)
+ap.add_argument("--minibatches", type=int, default=8)
+ap.add_argument("--lr", type=float, default=3e-4)
+ap.add_argument("--gamma", type=float, default=0.99)
+args = ap.parse_args()
+
+env = ExcavatorEnv(ExcavatorConfig(task_reward=args.task_reward, reward_floor=args.reward_floor), engine=operators.engine_params("thesis"))
+cfg = dataclasses.replace(medium().ppo, num_envs=args.num_envs, num_minibatches=args.minibatches,
+                          learning_rate=args.lr, gamma=args.gamma, episode_length=args.episode_length,
+                          total_env_steps=args.steps)
+ppo = make_train(cfg, env)
+per_update = cfg.num_envs * cfg.rollout_length
+chunk = max(1, args.eval_every // per_update)
+keys = ("bucket_goal_distance", "success", "physics_failure")
+
+
+@jax.jit
+def evaluate(params, stats, key):
+    act = lambda obs, _k: ppo.act(params, stats, obs)  # noqa: E731  (the policy's mode)
+    out = policy_rollout(act, env, key, num_envs=args.eval_envs, steps=cfg.episode_length,
+                         episode_length=cfg.episode_length, final_info=keys)
+    return out["final"], out["length"]
+
+
+state = jax.jit(ppo.init)(jax.random.PRNGKey(args.seed))
+t0, updates = time.perf_counter(), 0
+while updates < cfg.num_updates:
+    n = min(chunk, cfg.num_updates - updates)
+    state, metrics = ppo.chunk(state, n)
+    updates += n
+    final, length = jax.device_get(evaluate(state.params, state.obs_stats, jax.random.PRNGKey(1000 + args.seed)))
+    row = {"seed": args.seed, "env_steps": updates * per_update, "wall_s": round(time.perf_counter() - t0, 1),
+           "success_rate": float(np.mean(final["success"])),
+           "final_goal_distance": float(np.mean(final["bucket_goal_distance"])),
+           "min_goal_distance": float(np.min(final["bucket_goal_distance"])),
+           "episode_steps": float(np.mean(length)),
+           "physics_failure_rate": float(np.mean(final["physics_failure"])),
+           "train_episode_return": float(np.asarray(metrics["episode_return"])[-1]),
+           "config": {"episode_length": cfg.episode_length, "task_reward": args.task_reward, "reward_floor": args.reward_floor, "num_envs": cfg.num_envs,
+                      "lr": cfg.learning_rate, "gamma": cfg.gamma}}
+    if row["physics_failure_rate"] > 0:  # keep the policy whose evaluation diverged, to replay it
+        flat = {jax.tree_util.keystr(k): np.asarray(v) for k, v in
+                jax.tree_util.tree_leaves_with_path((state.params, state.obs_stats))}
+        np.savez(f"{args.out}.failure_{row['env_steps']}.npz", **flat)
+    print(json.dumps(row), flush=True)
+    with open(args.out, "a") as f:
+        f.write(json.dumps(row) + "\n")
