@@ -194,6 +194,7 @@ def test_report_names_behaviours_tables_figures_and_deviations(run):
         assert "| " + " | ".join(rows[0]) + " |" in lines, name
         for row in rows[1:]:
             assert _md_row(row) in lines, (name, row)
+    assert "Geometric mean" not in text  # STRIDE alone: no baseline to divide by
     reuse = json.loads((out / "reuse.json").read_text())
     rows = list(csv.reader((out / "reuse_matrix.csv").open()))
     for row, g in zip(rows[1:], reuse["gini"]):
@@ -202,3 +203,14 @@ def test_report_names_behaviours_tables_figures_and_deviations(run):
         assert f"]({fig})" in text, fig
     assert "## Deviations from the thesis" in text
     assert "**Markov state encoder.**" in text and "LAFAN1" in text and "(`jaxprior.stride.curriculum`)" in text
+
+
+def test_speedup_geometric_mean_skips_the_root_and_counts_censored_ratios(tmp_path):
+    from jaxprior.stride.report import speedup_geomeans
+
+    path = tmp_path / "speedup.csv"
+    path.write_text("index,behaviour,speedup_vs_amp_scratch,censored_vs_amp_scratch,speedup_vs_finetune,censored_vs_finetune\n"
+                    "1,Run,0.5,False,0.25,False\n2,Walk,2.0,False,1.0,True\n3,Limp-Walk,8.0,True,0.5,False\n")
+    geo = speedup_geomeans(path)
+    assert geo["amp_scratch"] == pytest.approx({"geomean": 4.0, "n": 2, "censored": 1})
+    assert geo["finetune"] == pytest.approx({"geomean": 0.5 ** 0.5, "n": 2, "censored": 1})

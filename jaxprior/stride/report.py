@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import pathlib
 import re
 from typing import Optional, Sequence
@@ -130,6 +131,26 @@ def csv_table(path: pathlib.Path, columns: Optional[Sequence[str]] = None) -> st
     return "\n".join(lines) + "\n"
 
 
+def speedup_geomeans(path: pathlib.Path) -> dict[str, dict]:
+    """Geometric mean of each ``speedup_vs_<baseline>`` column of ``speedup.csv`` over the behaviours after the
+    first (the root has no earlier skill to reuse; the thesis' 1.36× geometric mean in Order 2 is of such
+    ratios): ``{baseline: {"geomean", "n", "censored"}}``, ``censored`` counting ratios that are bounds."""
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["index"]) > 1]
+    out = {}
+    for key in (rows[0].keys() if rows else ()):
+        if not key.startswith("speedup_vs_"):
+            continue
+        base = key[len("speedup_vs_"):]
+        vals = [float(r[key]) for r in rows if r[key] not in ("", None)]
+        if not vals or min(vals) <= 0:
+            continue
+        geo = float(math.exp(sum(math.log(v) for v in vals) / len(vals)))
+        out[base] = {"geomean": geo, "n": len(vals),
+                     "censored": sum(r.get(f"censored_vs_{base}") == "True" for r in rows if r[key] not in ("", None))}
+    return out
+
+
 def _config_lines(cfg: dict, preset: Optional[str]) -> list[str]:
     ppo = cfg.get("ppo", {})
     keys = ("env", "behaviours", "methods", "seed", "max_updates", "min_updates", "success_window",
@@ -183,8 +204,12 @@ def write_train_report(out: pathlib.Path, cfg: dict, summary: dict, preset: Opti
     lines += ["## Speed-up (Fig. 4.5, `speedup.csv`)", "",
               "Epochs to the success threshold per method; speed-up = baseline epochs ÷ STRIDE epochs; `censored` "
               "marks a ratio where a run hit the cap (a bound, not a measurement).", "",
-              csv_table(out / "speedup.csv"),
-              "## Forgetting (`forgetting.csv`)", "",
+              csv_table(out / "speedup.csv")]
+    geo = speedup_geomeans(out / "speedup.csv")
+    if geo:
+        lines += ["Geometric mean over behaviours 2 and later: " + "; ".join(
+            f"vs {b} {cell(g['geomean'])}× ({g['n']} behaviours, {g['censored']} censored)" for b, g in geo.items()), ""]
+    lines += ["## Forgetting (`forgetting.csv`)", "",
               "Mean per-step style and task reward of each behaviour, re-evaluated after each later behaviour.", "",
               csv_table(out / "forgetting.csv")]
     if (out / "reuse_matrix.csv").exists() and (out / "reuse.json").exists():
