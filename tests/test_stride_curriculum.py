@@ -214,3 +214,20 @@ def test_speedup_geometric_mean_skips_the_root_and_counts_censored_ratios(tmp_pa
     geo = speedup_geomeans(path)
     assert geo["amp_scratch"] == pytest.approx({"geomean": 4.0, "n": 2, "censored": 1})
     assert geo["finetune"] == pytest.approx({"geomean": 0.5 ** 0.5, "n": 2, "censored": 1})
+
+
+def test_release_frees_a_finished_behaviours_stride_ppo_and_keeps_the_shared_baseline():
+    import gc
+    import weakref
+
+    setup = C.CurriculumSetup(CFG)
+    first = setup.ppo("stride", 0, "Run")
+    assert setup.ppo("stride", 0, "Run") is first  # cached while the behaviour trains
+    gone = weakref.ref(first)
+    setup.release("stride", 0, "Run")
+    del first
+    gc.collect()
+    assert gone() is None  # nothing in the setup holds it (nor its compiled programs) any more
+    mlp = setup.ppo("amp_scratch", 0, "Run")
+    setup.release("amp_scratch", 0, "Run")
+    assert setup.ppo("amp_scratch", 1, "Crouch-Walk") is mlp  # one env for all: the baselines share one PPO

@@ -70,6 +70,7 @@ Deviations and choices (none is fixed by the thesis)
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import pathlib
@@ -490,6 +491,27 @@ class CurriculumSetup:
                                         mesh=self.mesh)
         return self._ppo[key]
 
+    def release(self, method: str, index: int, behaviour: str) -> None:
+        """Drop the compiled PPO (chunk and init programs) of STRIDE's or Composite Motion's behaviour ``index``:
+        its network exists for that behaviour only, so no later behaviour runs it. On the CPU each compiled
+        XLA program holds thousands of memory maps until it is freed, and a curriculum that kept all of them
+        reached the kernel's ``vm.max_map_count`` (65,530) within 7 of 8 humanoid behaviours of the cpu preset
+        (LLVM "Cannot allocate memory", then a crash). The baselines' shared MLP PPO and the evaluation programs
+        (reused by the forgetting table) are kept, unless each behaviour has its own env (reference-state init),
+        whose MLP PPO then serves that behaviour only; a later :meth:`ppo` call builds a released one again."""
+        env = self.env(behaviour)
+        if method in ("stride", "composite_motion"):
+            key = ("stride" if method == "stride" else "composite", index, id(env))
+        elif self._envs.get("shared") is not env and self._envs.get("toy") is not env:
+            key = ("mlp", id(env))
+        else:
+            return
+        ppo = self._ppo.pop(key, None)
+        if ppo is not None:
+            self._init.pop(id(ppo), None)
+            del ppo
+            gc.collect()  # the PPO and its jitted chunks form reference cycles: free their programs now
+
     def init_state(self, ppo, key):
         """``ppo.init(key)``, compiled once per PPO (with a mesh: built in its sharded layout)."""
         if id(ppo) not in self._init:
@@ -844,6 +866,8 @@ def run_curriculum(
             bar.set_postfix_str(outcome(res))
             if method == "stride" and i == len(names) - 1:
                 rec.traces.append({"behaviour": name, "trace": jax.device_get(trace_info)})
+            del state
+            setup.release(method, i, name)
     finally:
         bar.close()
     _write_json(root / "results.json", {"method": method, "behaviours": rec.results})
