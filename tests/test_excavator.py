@@ -524,3 +524,22 @@ def test_brax_ppo_train_runs_on_the_excavator(env, monkeypatch):
     obs = jnp.zeros((1, BraxExcavatorEnv(env=env).observation_size))  # the policy's input shape; no eager reset
     action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
     assert action.shape == (1, 4) and bool(jnp.all(jnp.abs(action) <= 1.0))
+
+
+def test_goal_ends_the_episode_unless_goal_terminates_is_off(env):
+    """At the goal the thesis' env terminates; with goal_terminates=False the episode runs on (success still 1)."""
+    def at_goal(e):
+        s = jax.jit(e.reset)(jax.random.PRNGKey(0))
+        data = s.inner.data
+        qpos = data.qpos.at[jnp.asarray(e._qadr)].set(jnp.asarray(e.goal_q))
+        ctrl = data.ctrl.at[:].set(jnp.asarray(e.goal_q))
+        return s.replace(inner=s.inner.replace(data=data.replace(qpos=qpos, ctrl=ctrl), q_ref=jnp.asarray(e.goal_q)))
+
+    on = jax.jit(env.step)(at_goal(env), jnp.zeros((4,)))  # the same program as the physics-failure test's
+    off_env = ExcavatorEnv(ExcavatorConfig(goal_terminates=False))
+    off = jax.jit(off_env.step)(at_goal(off_env), jnp.zeros((4,)))
+    for s in (on, off):
+        assert float(s.info["bucket_goal_distance"]) < env.config.goal_tolerance
+        assert float(s.info["success"]) == 1.0 and float(s.info["physics_failure"]) == 0.0
+    assert float(on.terminated) == 1.0 and float(off.terminated) == 0.0
+    assert float(off.reward) == pytest.approx(float(on.reward)) and float(off.reward) > 0.95

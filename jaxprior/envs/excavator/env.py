@@ -61,7 +61,9 @@ rest).
 matters because reaching the goal ends the episode: the normalised form pays for every step closer than
 the start, so ending there forfeits the rest of the episode's reward, while the thesis' form is negative
 beyond 1 m from the goal, so ending the episode early pays (a physics failure, which also ends it, too).
-In our PPO only the normalised form learned (docs/results/ch2_task_budget_20261218.md).
+In our PPO only the normalised form learned (docs/results/ch2_task_budget_20261218.md), and under it a
+trained policy stops short of the goal; ``goal_terminates=False`` (a deviation) lets the episode run on at
+the goal, where R_G is highest, so that incentive is gone.
 Dynamics and safety rewards (Eq. 2.8-2.9) are added by reward hooks from ``EnvState.info``.
 
 **Infraction counters** (Table 2.2 and the environment collision of Table 2.3; names from
@@ -139,6 +141,9 @@ class ExcavatorConfig:
     frames_per_step: int = field(1, doc="60 Hz simulator frames per env step (1: 60 Hz control; thesis code: 5).", low=1)
     substeps: int = field(4, doc="Physics steps per 60 Hz frame (dt = 1/(60*substeps); 4 -> 1/240 s; >= 2 keeps the servos stable).", low=2)
     goal_tolerance: float = field(0.3, doc="Bucket-teeth distance to the goal (m) that ends the episode.", low=0.0)
+    goal_terminates: bool = field(True, doc="Reaching the goal ends the episode (thesis); false: the episode runs "
+                                  "to its time limit, and success is read where it ends (no reward forfeited "
+                                  "by ending at the goal, docs/results/ch2_task_budget_20261218.md).")
     reset_noise: float = field(0.0, doc="Uniform noise (rad) on the start joint angles; 0 = the thesis' fixed start.", low=0.0)
     touch_release: float = field(0.02, doc="Separation (m) that ends a contact event (hysteresis).", low=0.0)
     tip_over_deg: float = field(45.0, doc="Tilt from vertical (deg) at which a pole fell / a barrel is knocked.", low=0.0, high=90.0)
@@ -537,7 +542,7 @@ class ExcavatorEnv:
             inner=inner,
             obs=jnp.where(ok, obs, 0.0),
             reward=jnp.where(ok, reward, 0.0),
-            terminated=jnp.where(ok, (dist < cfg.goal_tolerance).astype(jnp.float32), 1.0),
+            terminated=jnp.where(ok, ((dist < cfg.goal_tolerance) & cfg.goal_terminates).astype(jnp.float32), 1.0),
             info=info,
         )
 
