@@ -61,7 +61,7 @@ rest).
 matters because reaching the goal ends the episode: the normalised form pays for every step closer than
 the start, so ending there forfeits the rest of the episode's reward, while the thesis' form is negative
 beyond 1 m from the goal, so ending the episode early pays (a physics failure, which also ends it, too).
-In our PPO only the normalised form learned (docs/results/ch2_task_budget_20261218.md), and under it a
+In our PPO the normalised form learned much faster (docs/results/ch2_task_budget_20261218.md), and under it a
 trained policy stops short of the goal; ``goal_terminates=False`` (a deviation) lets the episode run on at
 the goal, where R_G is highest, so that incentive is gone (the trained policy still stopped 0.8 m short).
 Dynamics and safety rewards (Eq. 2.8-2.9) are added by reward hooks from ``EnvState.info``.
