@@ -133,8 +133,9 @@ def csv_table(path: pathlib.Path, columns: Optional[Sequence[str]] = None) -> st
 
 def speedup_geomeans(path: pathlib.Path) -> dict[str, dict]:
     """Geometric mean of each ``speedup_vs_<baseline>`` column of ``speedup.csv`` over the behaviours after the
-    first (the root has no earlier skill to reuse; the thesis' 1.36× geometric mean in Order 2 is of such
-    ratios): ``{baseline: {"geomean", "n", "censored"}}``, ``censored`` counting ratios that are bounds."""
+    first (the root has no earlier skill to reuse; the thesis reports a geometric mean, 1.36× in Order 2,
+    without saying whether it includes the root): ``{baseline: {"geomean", "n", "censored"}}``, ``censored``
+    counting ratios that are bounds."""
     with open(path, newline="") as f:
         rows = [r for r in csv.DictReader(f) if int(r["index"]) > 1]
     out = {}
