@@ -420,8 +420,12 @@ class CurriculumSetup:
         self.stride_config = dataclasses.replace(cfg.stride, **env0.stride_sizes())
         self.ppo_config = dataclasses.replace(cfg.ppo, total_env_steps=cfg.max_updates * cfg.batch_size)
 
+    def own_env(self) -> bool:
+        """Whether each behaviour gets its own env: reference-state init needs the behaviour's clip."""
+        return self.cfg.env != "toy" and self.cfg.task_env.reference_init_prob > 0
+
     def env(self, behaviour: str):
-        """The env of ``behaviour`` (one shared env unless reference-state init needs the behaviour's clip)."""
+        """The env of ``behaviour`` (one shared env unless :meth:`own_env`)."""
         c = self.cfg
         if c.env == "toy":
             key = "toy"
@@ -431,7 +435,7 @@ class CurriculumSetup:
         from jaxprior.stride.task_env import make_task_env
 
         # Without reference-state init all behaviours share one env (one compile for the baselines).
-        key = behaviour if c.task_env.reference_init_prob > 0 else "shared"
+        key = behaviour if self.own_env() else "shared"
         if key not in self._envs:
             self._envs[key] = make_task_env(c.task_env, clip_seconds=c.clip_seconds, behaviours=[behaviour])
         return self._envs[key]
@@ -502,7 +506,7 @@ class CurriculumSetup:
         env = self.env(behaviour)
         if method in ("stride", "composite_motion"):
             key = ("stride" if method == "stride" else "composite", index, id(env))
-        elif self._envs.get("shared") is not env and self._envs.get("toy") is not env:
+        elif self.own_env():
             key = ("mlp", id(env))
         else:
             return
@@ -866,7 +870,6 @@ def run_curriculum(
             bar.set_postfix_str(outcome(res))
             if method == "stride" and i == len(names) - 1:
                 rec.traces.append({"behaviour": name, "trace": jax.device_get(trace_info)})
-            del state
             setup.release(method, i, name)
     finally:
         bar.close()
