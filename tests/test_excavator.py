@@ -543,3 +543,11 @@ def test_goal_ends_the_episode_unless_goal_terminates_is_off(env):
         assert float(s.info["success"]) == 1.0 and float(s.info["physics_failure"]) == 0.0
     assert float(on.terminated) == 1.0 and float(off.terminated) == 0.0
     assert float(off.reward) == pytest.approx(float(on.reward)) and float(off.reward) > 0.95
+    # goal_bonus is paid on the step that ends the episode at the goal, and needs that ending
+    bonus_env = ExcavatorEnv(ExcavatorConfig(goal_bonus=100.0))
+    bonus = jax.jit(bonus_env.step)(at_goal(bonus_env), jnp.zeros((4,)))
+    assert float(bonus.terminated) == 1.0
+    assert float(bonus.reward) == pytest.approx(float(on.reward) + 100.0)
+    assert float(bonus.info["task_reward"]) == pytest.approx(float(on.info["task_reward"]))
+    with pytest.raises(ConfigError, match="goal_bonus=5.0 needs goal_terminates=true"):
+        ExcavatorConfig(goal_bonus=5.0, goal_terminates=False)

@@ -33,6 +33,8 @@ ap.add_argument("--episode-length", type=int, default=280)
 ap.add_argument("--task-reward", default="normalised", choices=("normalised", "thesis"))
 ap.add_argument("--reward-floor", type=float, default=-1.0)
 ap.add_argument("--no-goal-termination", action="store_true", help="ExcavatorConfig(goal_terminates=False)")
+ap.add_argument("--goal-bonus", type=float, default=0.0, help="ExcavatorConfig.goal_bonus (reward on reaching the goal)")
+ap.add_argument("--anneal-lr", action="store_true", help="PPOConfig.anneal_lr (step size decays linearly to 0)")
 ap.add_argument("--num-envs", type=int, default=64)
 ap.add_argument("--minibatches", type=int, default=8)
 ap.add_argument("--lr", type=float, default=3e-4)
@@ -41,9 +43,9 @@ ap.add_argument("--reward-scale", type=float, default=1.0)
 args = ap.parse_args()
 
 env = ExcavatorEnv(ExcavatorConfig(task_reward=args.task_reward, reward_floor=args.reward_floor,
-                                goal_terminates=not args.no_goal_termination), engine=operators.engine_params("thesis"))
+                                goal_terminates=not args.no_goal_termination, goal_bonus=args.goal_bonus), engine=operators.engine_params("thesis"))
 cfg = dataclasses.replace(medium().ppo, num_envs=args.num_envs, num_minibatches=args.minibatches,
-                          learning_rate=args.lr, gamma=args.gamma, reward_scale=args.reward_scale, episode_length=args.episode_length,
+                          learning_rate=args.lr, gamma=args.gamma, reward_scale=args.reward_scale, anneal_lr=args.anneal_lr, episode_length=args.episode_length,
                           total_env_steps=args.steps)
 ppo = make_train(cfg, env)
 per_update = cfg.num_envs * cfg.rollout_length
@@ -74,7 +76,8 @@ while updates < cfg.num_updates:
            "physics_failure_rate": float(np.mean(final["physics_failure"])),
            "train_episode_return": float(np.asarray(metrics["episode_return"])[-1]),
            "config": {"episode_length": cfg.episode_length, "task_reward": args.task_reward, "reward_floor": args.reward_floor,
-                      "goal_terminates": not args.no_goal_termination, "num_envs": cfg.num_envs,
+                      "goal_terminates": not args.no_goal_termination, "goal_bonus": args.goal_bonus,
+                      "anneal_lr": cfg.anneal_lr, "num_envs": cfg.num_envs,
                       "lr": cfg.learning_rate, "gamma": cfg.gamma, "reward_scale": cfg.reward_scale}}
     if row["physics_failure_rate"] > 0:  # keep the policy whose evaluation diverged, to replay it
         flat = {jax.tree_util.keystr(k): np.asarray(v) for k, v in

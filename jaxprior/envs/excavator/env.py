@@ -64,6 +64,9 @@ beyond 1 m from the goal, so ending the episode early pays (a physics failure, w
 In our PPO the normalised form learned much faster (docs/results/ch2_task_budget_20261218.md), and under it a
 trained policy stops short of the goal; ``goal_terminates=False`` (a deviation) lets the episode run on at
 the goal, where R_G is highest, so that incentive is gone (the trained policy still stopped 0.8 m short).
+``goal_bonus`` (a deviation, 0 by default) keeps the termination and pays a reward on the step that ends
+the episode at the goal; ``R_G(goal) / (1 - γ)`` makes the goal an absorbing state that keeps paying its
+reward, so reaching it is worth at least as much as hovering anywhere outside the tolerance.
 Dynamics and safety rewards (Eq. 2.8-2.9) are added by reward hooks from ``EnvState.info``.
 
 **Infraction counters** (Table 2.2 and the environment collision of Table 2.3; names from
@@ -112,7 +115,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior.core.config import field, validate
+from jaxprior.core.config import ConfigError, field, validate
 from jaxprior.core.env import EnvState
 from jaxprior.envs.excavator import engine as eng
 from jaxprior.envs.excavator import kinematics as kin
@@ -144,6 +147,10 @@ class ExcavatorConfig:
     goal_terminates: bool = field(True, doc="Reaching the goal ends the episode (thesis); false: the episode runs "
                                   "to its time limit, and success is read where it ends (no reward forfeited "
                                   "by ending at the goal, docs/results/ch2_task_budget_20261218.md).")
+    goal_bonus: float = field(0.0, doc="Reward added on the step that ends the episode at the goal (needs goal_terminates); "
+                              "1/(1 - gamma) x R_G at the goal makes the goal absorbing: ending there pays what staying "
+                              "would, so hovering outside the tolerance no longer pays more (a deviation; 0 = the thesis).",
+                              low=0.0)
     reset_noise: float = field(0.0, doc="Uniform noise (rad) on the start joint angles; 0 = the thesis' fixed start.", low=0.0)
     touch_release: float = field(0.02, doc="Separation (m) that ends a contact event (hysteresis).", low=0.0)
     tip_over_deg: float = field(45.0, doc="Tilt from vertical (deg) at which a pole fell / a barrel is knocked.", low=0.0, high=90.0)
@@ -156,6 +163,9 @@ class ExcavatorConfig:
 
     def __post_init__(self):
         validate(self)
+        if self.goal_bonus and not self.goal_terminates:
+            raise ConfigError(f"goal_bonus={self.goal_bonus} needs goal_terminates=true: it is paid on the step "
+                              "that ends the episode at the goal")
 
 
 @struct.dataclass
@@ -535,14 +545,15 @@ class ExcavatorEnv:
         # obs and reward, the previous step's info (so distances, averages and scores keep their last
         # finite values instead of NaN or a misleading 0) and ``physics_failure = 1``.
         ok = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        at_goal = ((dist < cfg.goal_tolerance) & cfg.goal_terminates).astype(jnp.float32)
         prev = state.info or {}
         info = {k: jnp.where(ok, v, prev[k] if k in prev else jnp.zeros_like(v)) for k, v in info.items()}
         info["physics_failure"] = (~ok).astype(jnp.float32)
         return EnvState(
             inner=inner,
             obs=jnp.where(ok, obs, 0.0),
-            reward=jnp.where(ok, reward, 0.0),
-            terminated=jnp.where(ok, ((dist < cfg.goal_tolerance) & cfg.goal_terminates).astype(jnp.float32), 1.0),
+            reward=jnp.where(ok, reward + cfg.goal_bonus * at_goal, 0.0),
+            terminated=jnp.where(ok, at_goal, 1.0),
             info=info,
         )
 
