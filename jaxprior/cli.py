@@ -73,7 +73,39 @@ def _demo(argv: Sequence[str]) -> int:
     return commands.run_verb("jaxprior demo", run)
 
 
+_OFF = ("0", "off", "false", "no")
+
+
+def use_compile_cache() -> Optional[str]:
+    """Keep compiled XLA programs on disk between commands: JAX's persistent compilation cache.
+
+    A chapter's programs take minutes to compile on a CPU (about 2 min per STRIDE behaviour, while its PPO
+    iterations take seconds), and a rerun, a ``--resume`` or the next seed compiles the same programs again.
+    The cache lives in ``$JAXPRIOR_COMPILE_CACHE`` (default ``$XDG_CACHE_HOME/jaxprior/xla``, else
+    ``~/.cache/jaxprior/xla``); ``JAXPRIOR_COMPILE_CACHE=off`` turns this default off, and a ``JAX_COMPILATION_CACHE_DIR``
+    already set (the user's, or the test suite's) is left alone.  Programs that compile in under a second are
+    not stored.  Returns the directory in use, or None.
+    """
+    choice = os.environ.get("JAXPRIOR_COMPILE_CACHE", "")
+    if choice.lower() in _OFF:
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    path = choice or os.path.join(base, "jaxprior", "xla")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+    if "jax" in sys.modules:  # imported before us (a Python caller): its config has read the environment already
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                          float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    return path
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
+    use_compile_cache()
     try:  # argparse's --help (0) and usage errors (2, one line on stderr) are returned as the status
         status = _dispatch(sys.argv[1:] if argv is None else list(argv))
         sys.stdout.flush()  # a closed pipe shows here, not as "Exception ignored" at exit

@@ -1,6 +1,7 @@
 """The command line: every command lists its verbs, bad config input is rejected in one line, a run works."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -137,3 +138,31 @@ def test_chapter_help_lists_every_verb_with_one_line(command, capsys):
 def test_reward_verbs(capsys):
     assert main(["reward", "fly"]) == 2
     assert "score" in capsys.readouterr().err
+
+
+def test_commands_keep_compiled_programs_in_a_persistent_cache(monkeypatch, tmp_path):
+    """The CLI turns on JAX's persistent compilation cache unless told not to, and never overrides a set one."""
+    import jax
+
+    from jaxprior import cli
+
+    updates = {}
+    monkeypatch.setattr(jax.config, "update", lambda name, value: updates.__setitem__(name, value))
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("JAXPRIOR_COMPILE_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cli.use_compile_cache() == str(tmp_path / "jaxprior" / "xla")
+    assert updates["jax_compilation_cache_dir"] == str(tmp_path / "jaxprior" / "xla")
+    assert updates["jax_persistent_cache_min_compile_time_secs"] > 0
+
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))  # the user's own: left alone
+    updates.clear()
+    assert cli.use_compile_cache() == str(tmp_path / "mine") and updates == {}
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    monkeypatch.setenv("JAXPRIOR_COMPILE_CACHE", str(tmp_path / "chosen"))
+    assert cli.use_compile_cache() == str(tmp_path / "chosen")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    monkeypatch.setenv("JAXPRIOR_COMPILE_CACHE", "off")
+    updates.clear()
+    assert cli.use_compile_cache() is None and updates == {} and "JAX_COMPILATION_CACHE_DIR" not in os.environ
