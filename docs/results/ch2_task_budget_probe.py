@@ -35,6 +35,7 @@ ap.add_argument("--reward-floor", type=float, default=-1.0)
 ap.add_argument("--no-goal-termination", action="store_true", help="ExcavatorConfig(goal_terminates=False)")
 ap.add_argument("--goal-bonus", type=float, default=0.0, help="ExcavatorConfig.goal_bonus (reward on reaching the goal)")
 ap.add_argument("--anneal-lr", action="store_true", help="PPOConfig.anneal_lr (step size decays linearly to 0)")
+ap.add_argument("--value-lr", type=float, default=None, help="PPOConfig.value_learning_rate (critic step size; thesis 1e-3)")
 ap.add_argument("--num-envs", type=int, default=64)
 ap.add_argument("--minibatches", type=int, default=8)
 ap.add_argument("--lr", type=float, default=3e-4)
@@ -45,7 +46,7 @@ args = ap.parse_args()
 env = ExcavatorEnv(ExcavatorConfig(task_reward=args.task_reward, reward_floor=args.reward_floor,
                                 goal_terminates=not args.no_goal_termination, goal_bonus=args.goal_bonus), engine=operators.engine_params("thesis"))
 cfg = dataclasses.replace(medium().ppo, num_envs=args.num_envs, num_minibatches=args.minibatches,
-                          learning_rate=args.lr, gamma=args.gamma, reward_scale=args.reward_scale, anneal_lr=args.anneal_lr, episode_length=args.episode_length,
+                          learning_rate=args.lr, gamma=args.gamma, reward_scale=args.reward_scale, anneal_lr=args.anneal_lr, value_learning_rate=args.value_lr, episode_length=args.episode_length,
                           total_env_steps=args.steps)
 ppo = make_train(cfg, env)
 per_update = cfg.num_envs * cfg.rollout_length
@@ -75,10 +76,11 @@ while updates < cfg.num_updates:
            "episode_steps": float(np.mean(length)),
            "physics_failure_rate": float(np.mean(final["physics_failure"])),
            "train_episode_return": float(np.asarray(metrics["episode_return"])[-1]),
+           **{f"train_{k}": float(np.asarray(metrics[k])[-1]) for k in ("value_loss", "grad_norm", "entropy") if k in metrics},
            "config": {"episode_length": cfg.episode_length, "task_reward": args.task_reward, "reward_floor": args.reward_floor,
                       "goal_terminates": not args.no_goal_termination, "goal_bonus": args.goal_bonus,
                       "anneal_lr": cfg.anneal_lr, "num_envs": cfg.num_envs,
-                      "lr": cfg.learning_rate, "gamma": cfg.gamma, "reward_scale": cfg.reward_scale}}
+                      "lr": cfg.learning_rate, "value_lr": cfg.value_learning_rate, "gamma": cfg.gamma, "reward_scale": cfg.reward_scale}}
     if row["physics_failure_rate"] > 0:  # keep the policy whose evaluation diverged, to replay it
         flat = {jax.tree_util.keystr(k): np.asarray(v) for k, v in
                 jax.tree_util.tree_leaves_with_path((state.params, state.obs_stats))}
