@@ -77,7 +77,6 @@ RESERVED_METADATA_KEYS = ("step", "saved_at", "versions", "checkpoint_path")
 DEFAULT_CONFIG_IGNORE = (
     "total_steps",
     "total_timesteps",
-    "seed",
     "log_every",
     "eval_every",
     "eval_episodes",
@@ -88,11 +87,11 @@ DEFAULT_CONFIG_IGNORE = (
     "log_dir",
     "num_devices",
 )
-"""Config fields that may change between a run and its resumption (run length, seed of a *new* run,
-logging/checkpoint cadence and paths, the device count of a data-parallel run); none of them changes the
-shape of the saved state. The seed is listed because a resumed run takes its keys from the checkpoint, not
-from the config; ``num_devices`` because a checkpoint holds whole (global) arrays, restored into the layout
-of the resuming run's mesh."""
+"""Config fields that may change between a run and its resumption (run length, logging/checkpoint cadence
+and paths, the device count of a data-parallel run); none of them changes the shape of the saved state or
+the run's results. ``num_devices`` is listed because a checkpoint holds whole (global) arrays, restored
+into the layout of the resuming run's mesh. The seed is not: a resumed run takes its PRNG keys from the
+checkpoint, but its evaluations draw from the config's seed, so another seed would be another run."""
 
 _STATE_ITEM = "state"
 _INDEX_ITEM = "index"

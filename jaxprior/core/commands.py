@@ -118,11 +118,22 @@ def help_config(args: argparse.Namespace, cfg: Any) -> bool:
     return False
 
 
-def require_run_dir(args: argparse.Namespace) -> str:
-    """``args.run_dir``; refuses a missing option and a path that exists but is not a directory."""
+def require_run_dir(args: argparse.Namespace, reusable: Sequence[str] = ()) -> str:
+    """``args.run_dir``; refuses a missing option, a path that exists but is not a directory and, for a new run
+    (no ``--resume``), a directory that holds anything but its ``reusable`` entries (inputs the verb reads
+    there, such as ``reward train``'s ``dataset/``): an earlier run of this verb, another command's run or any
+    other file. A new run so never writes among files it did not make."""
     if not getattr(args, "run_dir", None):
         raise UsageError("--run-dir is required: the directory for the run's metrics, checkpoints and report")
     check_out_dir("--run-dir", args.run_dir)
+    path = pathlib.Path(args.run_dir)
+    if not resume_of(args)["resume"] and path.is_dir():
+        there = sorted(entry.name for entry in path.iterdir() if entry.name not in reusable)
+        if there:
+            shown = ", ".join(there[:4]) + (f" and {len(there) - 4} more" if len(there) > 4 else "")
+            besides = f" (it may hold {', '.join(reusable)})" if reusable else ""
+            raise UsageError(f"--run-dir {path} already holds {shown}; choose another --run-dir, new or empty"
+                             f"{besides}, or pass --resume to continue a run of this command there")
     return args.run_dir
 
 

@@ -129,7 +129,7 @@ def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) ->
     cfg = commands.load_config(args, presets)
     if commands.help_config(args, cfg):
         return 0
-    run_dir = commands.require_run_dir(args)
+    run_dir = commands.require_run_dir(args, reusable=("dataset",))  # a dataset there is the run's input
     _check_inputs(pathlib.Path(run_dir), **commands.resume_of(args))
     from jaxprior.reward.experiment import run
 
