@@ -61,6 +61,17 @@ def verb_parser(prog: str, description: str, verbs: Mapping[str, str]) -> tuple[
     return parser, sub
 
 
+def _example_override(presets: Presets, preset: str) -> str:
+    """A ``key=value`` of this verb's own config (its first dotted numeric key at the default preset's value)."""
+    from jaxprior.core.checkpoint import flatten_config
+
+    if preset in presets:
+        for key, value in flatten_config(cfglib.to_dict(presets[preset]())).items():
+            if "." in key and isinstance(value, (int, float)) and not isinstance(value, bool):
+                return f"{key}={value}"
+    return "key=value"
+
+
 def add_run_args(p: argparse.ArgumentParser, presets: Presets, *, default_preset: str = "cpu",
                  default_run_dir: Optional[str] = None, run_dir: bool = True) -> None:
     """The arguments of a verb that runs a config: preset, overrides, run directory, resume, output switches."""
@@ -76,7 +87,8 @@ def add_run_args(p: argparse.ArgumentParser, presets: Presets, *, default_preset
                             "metrics after N are discarded); with several sub-runs, each one holding checkpoint N")
     p.add_argument("--set", dest="set_overrides", nargs="+", action="extend", default=[], metavar="key=value",
                    help="config overrides (same as the positional key=value words)")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. ppo.num_envs=128")
+    p.add_argument("overrides", nargs="*", metavar="key=value",
+                   help=f"config overrides, e.g. {_example_override(presets, default_preset)}")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.add_argument("--help-config", action="store_true", help="print every config key with its doc and exit")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line at the end")
@@ -105,8 +117,8 @@ def load_config(args: argparse.Namespace, presets: Presets, extra: Sequence[str]
     for word in words:
         key, eq, _ = word.partition("=")
         if not eq or not all(part.isidentifier() for part in key.strip().split(".")):
-            raise cfglib.ConfigError(f"override {word!r}: expected key=value with a dotted key such as "
-                                     "ppo.num_envs=128 (--help-config lists the keys)")
+            raise cfglib.ConfigError(f"override {word!r}: expected key=value with a dotted key "
+                                     "(--help-config lists the keys)")
     return cfglib.override(presets[args.preset](), list(extra) + words)
 
 

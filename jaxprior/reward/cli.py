@@ -186,7 +186,8 @@ def score(args: argparse.Namespace) -> int:
     if not prior.exists():
         raise commands.UsageError(
             f"--prior {prior}: prior file not found; fit one with `jaxprior reward fit-priors --dataset DIR --out "
-            f"{prior.parent}` (a dataset comes from `jaxprior reward make-dataset --out DIR`), or run `make train-reward`")
+            f"{prior.parent}` (it writes {prior.parent / 'prior.npz'}; a dataset comes from `jaxprior reward "
+            "make-dataset --out DIR`), or run `make train-reward`")
     try:
         fb = feedback(args.session, args.prior)
     except OSError as e:  # those run_verb does not list (e.g. a device error) are still the input's

@@ -359,7 +359,9 @@ def _write_csv(path: Path, header: Sequence[str], columns: Sequence[list[str]]) 
 
 def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     if not path.is_file():
-        raise DatasetError(f"{path}: file not found")
+        session = path.suffix == ".csv" and path.name != INDEX_FILE
+        raise DatasetError(f"{path}: file not found" + ("; expected an operator session CSV (`jaxprior reward "
+                                                        "make-dataset --out DIR` writes DIR/operator_NNN.csv)" if session else ""))
     try:
         with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))

@@ -695,7 +695,10 @@ def load_params(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, Any]
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: np.array(z[k]) for k in z.files}
     except Exception as err:  # zipfile/zlib/numpy raise many types for a damaged file
-        raise PriorFileError(f"{path}: corrupt or unreadable prior file ({type(err).__name__}: {err})") from err
+        # numpy's own text for a non-array file (its allow_pickle advice) would mislead: a prior holds no objects
+        why = "not an .npz of arrays" if "pickle" in str(err) else f"{type(err).__name__}: {err}"
+        raise PriorFileError(f"{path}: corrupt or unreadable prior file ({why}); expected the prior.npz that "
+                             "`jaxprior reward fit-priors` or `reward train` writes") from err
     if _META_KEY not in arrays:
         raise PriorFileError(f"{path}: not a jaxprior prior file (no {_META_KEY} entry)")
     try:

@@ -125,21 +125,21 @@ def load_policy(directory) -> PolicyCheckpoint:
     and damaged files (:class:`jaxprior.core.checkpoint.CorruptCheckpointError`)."""
     d = pathlib.Path(directory)
     if not d.is_dir():
-        raise FileNotFoundError(f"load_policy: no STRIDE policy checkpoint directory at {d}")
+        raise FileNotFoundError(f"no STRIDE policy checkpoint directory at {d}")
     ck = Checkpointer(d, create=False, max_to_keep=None)
     try:
         if ck.latest_step() is None:
-            raise FileNotFoundError(f"load_policy: {d} holds no checkpoint step (expected a policy/ directory of a STRIDE run)")
+            raise FileNotFoundError(f"{d} holds no checkpoint step (expected a policy/ directory of a STRIDE run)")
         meta = ck.restore_metadata()
         user = meta.get("user", meta)
         kind = user.get("kind")
         if kind != POLICY_KIND:
-            raise ValueError(f"load_policy: {d} is not a STRIDE policy checkpoint (metadata kind {kind!r}, expected {POLICY_KIND!r})")
+            raise ValueError(f"{d} is not a STRIDE policy checkpoint (metadata kind {kind!r}, expected {POLICY_KIND!r})")
         try:
             config = cfglib.from_dict(StrideConfig, user["stride"])
             k = int(user["behaviour"])
         except (KeyError, TypeError, cfglib.ConfigError) as err:
-            raise ValueError(f"load_policy: {d}: metadata 'stride'/'behaviour' missing or invalid ({err})") from err
+            raise ValueError(f"{d}: metadata 'stride'/'behaviour' missing or invalid ({err})") from err
         policy = StridePolicy(config, k)
         target = {
             "params": jax.eval_shape(lambda key: policy.init(key, config.observation_size), jax.random.PRNGKey(0)),
@@ -234,9 +234,9 @@ def apply_surgery(
     """
     src, dst = pathlib.Path(checkpoint).absolute(), pathlib.Path(out).absolute()
     if src == dst or src in dst.parents:
-        raise ValueError(f"surgery: --out {dst} must be a new directory outside the input checkpoint {src}")
+        raise ValueError(f"--out {dst} must be a new directory outside the input checkpoint {src}")
     if dst.exists() and any(dst.iterdir()):
-        raise FileExistsError(f"surgery: --out {dst} exists and is not empty; surgery never overwrites")
+        raise FileExistsError(f"--out {dst} exists and is not empty; surgery never overwrites")
     ck = load_policy(src)
     for a, b in swap:
         ck = swap_codes(ck, a, b)
