@@ -87,6 +87,11 @@ def test_hook_reward_carry_and_update_run_inside_the_compiled_loop():
     # the carry counted every step of every world
     np.testing.assert_array_equal(np.asarray(s_hook.hook_carries[0]), np.full(16, 5 * 16))
     assert float(s_hook.hook_states[0]["p"]) != 0.0  # its own learner was updated
+    # scale_hook_rewards: reward_scale multiplies the whole learned reward, the hook's term included
+    scaled = make_train(PPOConfig(total_env_steps=16 * 16 * 5, reward_scale=0.5, scale_hook_rewards=True, **SMALL),
+                        PointEnv(), hooks=[BonusHook()])
+    _, m_scaled = _run_chunks(scaled, jax.random.PRNGKey(0), 1)
+    np.testing.assert_allclose(m_scaled["reward"][0], 0.5 * (m_plain["reward"][0] + 1.0), rtol=1e-6)
 
 
 def test_config_checks():

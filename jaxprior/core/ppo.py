@@ -78,7 +78,12 @@ class PPOConfig:
     value_coef: float = field(0.5, doc="Weight of the value loss.", low=0.0)
     normalize_obs: bool = field(True, doc="Normalise observations with running mean/variance (Welford/Chan).")
     normalize_advantages: bool = field(True, doc="Standardise advantages per minibatch.")
-    reward_scale: float = field(1.0, doc="Multiply env rewards by this before learning (hook rewards are not scaled).")
+    reward_scale: float = field(1.0, doc="Multiply env rewards by this before learning (hook rewards are not scaled "
+                                "unless scale_hook_rewards).")
+    scale_hook_rewards: bool = field(False, doc="reward_scale multiplies the hooks' reward terms too: the whole "
+                                     "learned reward is then scaled by one constant, which changes the critic's "
+                                     "scale but not the weights of the terms against each other (e.g. Eq. 2.6's "
+                                     "R_G + R_D + R_S).")
     policy_hidden: tuple[int, ...] = field((64, 64), doc="Hidden layer widths of the actor MLP.")
     value_hidden: tuple[int, ...] = field((64, 64), doc="Hidden layer widths of the critic MLP.")
     activation: Literal["tanh", "relu", "swish", "elu"] = field("tanh", doc="Hidden activation of both MLPs.")
@@ -298,7 +303,7 @@ class PPO:
                 if i == self._objective_hook:  # (num_envs, K) objective rewards, kept apart from the scalar
                     objectives = r
                 else:
-                    reward = reward + r
+                    reward = reward + (r * c.reward_scale if c.scale_hook_rewards else r)
                 new_carries.append(hc)
                 hook_metrics[f"{h.name}/reward"] = jnp.mean(r)
                 hook_metrics.update({f"{h.name}/{k}": jnp.mean(v) for k, v in m.items()})
