@@ -140,3 +140,14 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
     with pytest.raises(Enough):
         experiment.run(cfg, tmp_path, resume=True, show_progress=False)
     assert labels == ["reward task seed 3", "reward dynamic_safety seed 3"]
+
+
+def test_goal_bonus_reaches_the_ppo_env_only_when_set():
+    from jaxprior.envs.excavator.env import ExcavatorConfig
+    from jaxprior.reward.experiment import ppo_env_config
+
+    assert ppo_env_config(RewardExperimentConfig()) is None  # the thesis' env, as before
+    own = ExcavatorConfig(reset_noise=0.01)
+    assert ppo_env_config(RewardExperimentConfig(), own) is own
+    assert ppo_env_config(RewardExperimentConfig(goal_bonus=100.0)) == ExcavatorConfig(goal_bonus=100.0)
+    assert ppo_env_config(RewardExperimentConfig(goal_bonus=100.0), own) == ExcavatorConfig(reset_noise=0.01, goal_bonus=100.0)

@@ -82,6 +82,10 @@ class RewardExperimentConfig:
     score_aggregate: str = field("total", doc="Session score from per-step rewards: total = sum of (R - 1), mean = mean R.",
                                  choices=("total", "mean"))
     bootstrap: int = field(1000, doc="Bootstrap resamples of the separation's 95 % intervals (0 = none).", low=0)
+    goal_bonus: float = field(0.0, doc="Reward on the step that ends a PPO episode at the goal (ExcavatorConfig."
+                              "goal_bonus; 0 = the thesis). 1/(1 - gamma) makes the goal absorbing: under our "
+                              "normalised R_G, ending at the goal otherwise forfeits the rest of the episode's "
+                              "reward (docs/results/ch2_task_budget_20261218b.md).", low=0.0)
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the deterministic evaluation of each final policy.", low=1)
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
@@ -355,6 +359,15 @@ def has_checkpoint(run_dir: pathlib.Path) -> bool:
         return ckpt.latest_step() is not None
 
 
+def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
+    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``
+    (the PPO env's only: the operators' sessions are simulated without it)."""
+    from jaxprior.envs.excavator.env import ExcavatorConfig
+
+    base = env_config if env_config is not None else ExcavatorConfig()
+    return dataclasses.replace(base, goal_bonus=cfg.goal_bonus) if cfg.goal_bonus else env_config
+
+
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
         env_config=None, resume_step: int | None = None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
@@ -393,7 +406,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     prior, prior_info = fit_priors(dataset, cfg, out, show_progress=show_progress)
     timings["prior_s"] = time.perf_counter() - t1
 
-    env = ExcavatorEnv(env_config, engine=operators.engine_params(cfg.calibration))  # the engine the experts drove
+    env = ExcavatorEnv(ppo_env_config(cfg, env_config), engine=operators.engine_params(cfg.calibration))  # the experts' engine
     finals: dict = {s: [] for s in cfg.settings}
     curves: dict = {s: [] for s in cfg.settings}
     t2 = time.perf_counter()
