@@ -143,6 +143,10 @@ def paper() -> CurriculumConfig:
         min_updates=50,
         success_window=20,
         style_from_below=True,  # with α_D = 1e-5 the untrained D's high style reward lasts hundreds of iterations
+        # the thresholds argued from the reward scales in docs/results/ch4_style_criterion_20261217.md: style
+        # 0.357 = D >= 0.3 on the agent's windows; task 0.70 = about 0.1 m/s of progress (standing earns 0.669)
+        style_threshold=0.357,
+        task_threshold=0.70,
         eval_envs=64,
         eval_steps=300,
         trace_steps=300,
