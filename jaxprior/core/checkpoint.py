@@ -89,7 +89,7 @@ DEFAULT_CONFIG_IGNORE = (
 )
 """Config fields that may change between a run and its resumption (run length, logging/checkpoint cadence
 and paths, the device count of a data-parallel run); none of them changes the shape of the saved state or
-the run's results. ``num_devices`` is listed because a checkpoint holds whole (global) arrays, restored
+how it is trained. ``num_devices`` is listed because a checkpoint holds whole (global) arrays, restored
 into the layout of the resuming run's mesh. The seed is not: a resumed run takes its PRNG keys from the
 checkpoint, but its evaluations draw from the config's seed, so another seed would be another run."""
 
