@@ -551,3 +551,30 @@ def test_goal_ends_the_episode_unless_goal_terminates_is_off(env):
     assert float(bonus.info["task_reward"]) == pytest.approx(float(on.info["task_reward"]))
     with pytest.raises(ConfigError, match="goal_bonus=5.0 needs goal_terminates=true"):
         ExcavatorConfig(goal_bonus=5.0, goal_terminates=False)
+
+
+def test_a_12hz_agent_sees_the_60hz_session_resampled(runs):
+    """frames_per_step=5 with each action held for 5 frames reports what the 60 Hz run's rows, merged by
+    ``Session.at_rate(5)``, hold: the priors fitted on resampled sessions see the PPO agent's rate. The
+    dynamic features (running averages) agree within 5 %: the 12 Hz engine integrates 5-frame mean powers
+    in steps of 1/12 s. (Counters are compared in test_reward_dataset: this scenario touches nothing.)"""
+    from jaxprior.reward.dataset import DYNAMIC_FEATURES, Session
+
+    k, ref = 5, runs["sat_low"]
+    frames = ref["end"] - ref["end"] % k
+    env5 = ExcavatorEnv(ExcavatorConfig(frames_per_step=k))
+    actions = _scenarios(env5)["sat_low"][1][:frames:k]  # constant over each 5-frame block (changes at 200)
+    vs = vec_reset(env5, jax.random.PRNGKey(0), 1)
+
+    def body(vs, a):
+        vs, out = vec_step(env5, vs, a[None], episode_length=T + 1)
+        return vs, out.info
+
+    _, info5 = jax.device_get(jax.jit(lambda vs: jax.lax.scan(body, vs, jnp.asarray(actions)))(vs))
+    names = (*DYNAMIC_FEATURES, *scoring.COUNTERS)
+    cols = {n: np.asarray(ref["info"][n][:frames]) for n in names}
+    resampled = Session("sat_low", {"step": np.arange(frames), **cols}).at_rate(k)
+    assert resampled.steps == frames // k == len(actions)
+    for n in DYNAMIC_FEATURES:
+        want, got = resampled[n], np.asarray(info5[n][:, 0])
+        assert np.max(np.abs(got - want) / np.maximum(np.abs(want), 1e-6)) < 0.05, n

@@ -255,3 +255,22 @@ def test_synthetic_operators_differ_as_intended(tmp_path):
         assert ds.index[sid].score <= events.EXPERT_THRESHOLD
     power = {sid: ds[sid]["engine_avg_power_pct"][-1] for sid in ds.ids}
     assert max(power[s] for s in ds.expert_ids) < min(power[s] for s in ds.novice_ids)
+
+
+def test_at_rate_merges_rows_as_a_slower_agent_sees_them():
+    """Counters summed over each block of k rows, states read at its last row, a short last block kept."""
+    cols = _columns(steps=62, counts={"poles_touched": 3, "balls_knocked": 1})
+    cols["step"], cols["time_s"] = np.arange(62), np.arange(62) / 60.0
+    cols["bucket_self_contact"] = np.r_[np.zeros(60), 1.0, 1.0]
+    s = D.Session("s", cols)
+    assert s.at_rate(1) is s
+    r = s.at_rate(5)
+    assert r.steps == 13 and list(r["step"]) == list(range(13))
+    ends = [4, 9, 14, 19, 24, 29, 34, 39, 44, 49, 54, 59, 61]
+    np.testing.assert_array_equal(r["time_s"], cols["time_s"][ends])
+    np.testing.assert_array_equal(r.features(), s.features()[ends])
+    np.testing.assert_array_equal(r["poles_touched"][:2], [3, 0])  # rows 0-2 fall into the first block
+    assert r.counter_totals() == s.counter_totals() and r["bucket_self_contact"][-1] == 2
+    np.testing.assert_array_equal(r["bucket_goal_distance"], cols["bucket_goal_distance"][ends])
+    with pytest.raises(ValueError, match="positive integer"):
+        s.at_rate(0)

@@ -130,6 +130,7 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
     (tmp_path / "prior.json").write_text("{}")
     monkeypatch.setattr(kl_reward, "load_prior", lambda path: None)
     monkeypatch.setattr(kl_reward, "prior_calibration", lambda path: None)  # the empty fake prior records none
+    monkeypatch.setattr(kl_reward, "prior_frames_per_step", lambda path: 1)  # nor a rate
     monkeypatch.setattr(excavator_env, "ExcavatorEnv", lambda *a, **k: None)
     monkeypatch.setattr(experiment, "RewardPriorHook", FakeHook)
     monkeypatch.setattr(experiment, "make_train", lambda *a, **k: FakePPO())
@@ -151,3 +152,6 @@ def test_goal_bonus_reaches_the_ppo_env_only_when_set():
     assert ppo_env_config(RewardExperimentConfig(), own) is own
     assert ppo_env_config(RewardExperimentConfig(goal_bonus=100.0)) == ExcavatorConfig(goal_bonus=100.0)
     assert ppo_env_config(RewardExperimentConfig(goal_bonus=100.0), own) == ExcavatorConfig(reset_noise=0.01, goal_bonus=100.0)
+    fast = RewardExperimentConfig(goal_bonus=100.0, frames_per_step=5)  # the thesis code's 12 Hz agent
+    assert ppo_env_config(fast) == ExcavatorConfig(goal_bonus=100.0, frames_per_step=5)
+    assert ppo_env_config(RewardExperimentConfig(frames_per_step=5), own) == ExcavatorConfig(reset_noise=0.01, frames_per_step=5)

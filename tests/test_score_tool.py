@@ -121,3 +121,29 @@ def test_prior_and_session_calibrations_must_agree(prior_and_data, tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "calibration=uncalibrated" in err[0] and "calibration=thesis" in err[0]
     assert not out_dir.exists() or not any(out_dir.iterdir())
+
+
+def test_a_prior_of_a_slower_agent_rate_scores_and_refits_at_that_rate(prior_and_data, tmp_path, capsys):
+    """A prior records the agent rate (frames per step) of its sessions; `score` resamples a session to it,
+    and a run directory's prior of another rate is refused, not reused."""
+    from jaxprior.reward import experiment
+    from jaxprior.reward.experiment import RewardExperimentConfig
+
+    ds, split, prior_path = prior_and_data
+    assert kl_reward.prior_frames_per_step(prior_path) == 1
+    slow = kl_reward.save_prior(tmp_path / "prior5.npz", kl_reward.load_prior(prior_path), frames_per_step=5)
+    assert kl_reward.prior_frames_per_step(slow) == 5
+    session = ds[split.heldout[0]]
+    assert main([str(session.path), "--prior", str(slow), "--plot", str(tmp_path / "s.png"), "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    fb = json.loads(lines[-1])
+    assert fb["frames_per_step"] == 5 and fb["steps"] == -(-session.steps // 5) == len(fb["per_step"]["safety"])
+    assert "steps of 5 frames" in lines[0]
+    # 120-200-row synthetic sessions leave 24-40 rows at 5 frames per step: few windows, so a small batch
+    cfg = RewardExperimentConfig(n_train_experts=5, prior_epochs=2, prior_stride=1, prior_batch_size=2, bootstrap=0,
+                                 frames_per_step=5)
+    out = tmp_path / "run"
+    _, info = experiment.fit_priors(ds, cfg, out, show_progress=False)
+    assert info["frames_per_step"] == 5 and kl_reward.prior_frames_per_step(out / "prior.npz") == 5
+    with pytest.raises(ValueError, match="at 5 frame.s. per step.*frames_per_step=1"):
+        experiment.fit_priors(ds, RewardExperimentConfig(n_train_experts=5), out, show_progress=False)

@@ -10,6 +10,7 @@ took, how many ended in a physics failure, and the wall-clock so far.
 """
 
 import argparse
+import functools
 import dataclasses
 import json
 import time
@@ -41,10 +42,14 @@ ap.add_argument("--minibatches", type=int, default=8)
 ap.add_argument("--lr", type=float, default=3e-4)
 ap.add_argument("--gamma", type=float, default=0.99)
 ap.add_argument("--reward-scale", type=float, default=1.0)
+ap.add_argument("--eval-sample", action="store_true", help="also evaluate the policy acting as in training "
+                "(sampled actions, not the mode): sample_* fields")
+ap.add_argument("--frames-per-step", type=int, default=1, help="ExcavatorConfig.frames_per_step (60 Hz frames per action; thesis code: 5)")
 args = ap.parse_args()
 
 env = ExcavatorEnv(ExcavatorConfig(task_reward=args.task_reward, reward_floor=args.reward_floor,
-                                goal_terminates=not args.no_goal_termination, goal_bonus=args.goal_bonus), engine=operators.engine_params("thesis"))
+                                goal_terminates=not args.no_goal_termination, goal_bonus=args.goal_bonus,
+                                frames_per_step=args.frames_per_step), engine=operators.engine_params("thesis"))
 cfg = dataclasses.replace(medium().ppo, num_envs=args.num_envs, num_minibatches=args.minibatches,
                           learning_rate=args.lr, gamma=args.gamma, reward_scale=args.reward_scale, anneal_lr=args.anneal_lr, value_learning_rate=args.value_lr, episode_length=args.episode_length,
                           total_env_steps=args.steps)
@@ -54,12 +59,23 @@ chunk = max(1, args.eval_every // per_update)
 keys = ("bucket_goal_distance", "success", "physics_failure")
 
 
-@jax.jit
-def evaluate(params, stats, key):
-    act = lambda obs, _k: ppo.act(params, stats, obs)  # noqa: E731  (the policy's mode)
+@functools.partial(jax.jit, static_argnames="sample")
+def evaluate(params, stats, key, sample=False):
+    if sample:  # the policy as it acts in training: one sampled action per world and step
+        act = lambda obs, k: ppo.act(params, stats, obs, k)  # noqa: E731
+    else:
+        act = lambda obs, _k: ppo.act(params, stats, obs)  # noqa: E731  (the policy's mode)
+    action_keys = jax.random.split(jax.random.fold_in(key, 1), cfg.episode_length) if sample else None
     out = policy_rollout(act, env, key, num_envs=args.eval_envs, steps=cfg.episode_length,
-                         episode_length=cfg.episode_length, final_info=keys)
+                         episode_length=cfg.episode_length, action_keys=action_keys, final_info=keys)
     return out["final"], out["length"]
+
+
+def sample_row(state):
+    final, length = jax.device_get(evaluate(state.params, state.obs_stats, jax.random.PRNGKey(2000 + args.seed), sample=True))
+    return {"sample_success_rate": float(np.mean(final["success"])),
+            "sample_final_goal_distance": float(np.mean(final["bucket_goal_distance"])),
+            "sample_episode_steps": float(np.mean(length))}
 
 
 state = jax.jit(ppo.init)(jax.random.PRNGKey(args.seed))
@@ -75,10 +91,12 @@ while updates < cfg.num_updates:
            "min_goal_distance": float(np.min(final["bucket_goal_distance"])),
            "episode_steps": float(np.mean(length)),
            "physics_failure_rate": float(np.mean(final["physics_failure"])),
+           **(sample_row(state) if args.eval_sample else {}),
            "train_episode_return": float(np.asarray(metrics["episode_return"])[-1]),
            **{f"train_{k}": float(np.asarray(metrics[k])[-1]) for k in ("value_loss", "grad_norm", "entropy") if k in metrics},
            "config": {"episode_length": cfg.episode_length, "task_reward": args.task_reward, "reward_floor": args.reward_floor,
                       "goal_terminates": not args.no_goal_termination, "goal_bonus": args.goal_bonus,
+                      "frames_per_step": args.frames_per_step,
                       "anneal_lr": cfg.anneal_lr, "num_envs": cfg.num_envs,
                       "lr": cfg.learning_rate, "value_lr": cfg.value_learning_rate, "gamma": cfg.gamma, "reward_scale": cfg.reward_scale}}
     if row["physics_failure_rate"] > 0:  # keep the policy whose evaluation diverged, to replay it

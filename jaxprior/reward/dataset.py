@@ -143,6 +143,10 @@ INDEX_COLUMNS = ("session_id", "score", "expert", "steps", *events.COUNTERS)
 """The exact column set of ``index.csv``."""
 
 _INT_COLUMNS = frozenset(("step", *events.COUNTERS))
+
+INCREMENT_COLUMNS = (*events.COUNTERS, "bucket_self_contact")
+"""Columns that count events *during* a row (summed when :meth:`Session.at_rate` merges rows); every other
+column is a state read at the row's end (an elapsed-time average, a cumulative total, a distance)."""
 _ID_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _SCORE_TOL = 1e-6
 
@@ -196,6 +200,31 @@ class Session:
 
     def counter_totals(self) -> dict[str, int]:
         return {name: int(self[name].sum()) for name in events.COUNTERS}
+
+    def at_rate(self, frames_per_step: int) -> "Session":
+        """The session as an agent acting every ``frames_per_step`` rows (60 Hz frames) records it.
+
+        Row ``j`` stands for the frames ``[j k, (j + 1) k)``: the :data:`INCREMENT_COLUMNS` are summed over
+        them and every other column is read at the block's last frame, which is what the excavator env
+        reports at the end of an agent step of ``ExcavatorConfig.frames_per_step = k`` frames (its info
+        holds the step's events and the running averages after it). A last, shorter block is kept, so the
+        session's end and its counter totals are unchanged. ``step`` counts the agent steps 0, 1, ...;
+        ``time_s`` is the block end's time. ``frames_per_step = 1`` returns the session itself.
+        """
+        k = int(frames_per_step)
+        if k < 1:
+            raise ValueError(f"Session.at_rate: frames_per_step must be a positive integer, got {frames_per_step!r}")
+        if k == 1:
+            return self
+        n = self.steps
+        starts = np.arange(0, n, k)
+        ends = np.minimum(starts + k, n) - 1
+        columns = {}
+        for name, values in self.columns.items():
+            values = np.asarray(values)
+            columns[name] = np.add.reduceat(values, starts) if name in INCREMENT_COLUMNS else values[ends]
+        columns["step"] = np.arange(len(starts), dtype=np.int64)
+        return Session(self.session_id, columns, self.path)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,6 +284,12 @@ class Dataset:
             return self.sessions[session_id]
         except KeyError:
             raise DatasetError(f"{self.directory / INDEX_FILE}: column 'session_id' has no session {session_id!r}") from None
+
+    def at_rate(self, frames_per_step: int) -> "Dataset":
+        """Every session resampled with :meth:`Session.at_rate` (the index, made from the 60 Hz rows, is kept)."""
+        if int(frames_per_step) == 1:
+            return self
+        return Dataset(self.directory, {sid: s.at_rate(frames_per_step) for sid, s in self.sessions.items()}, self.index)
 
 
 @dataclasses.dataclass(frozen=True)

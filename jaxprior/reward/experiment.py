@@ -86,6 +86,10 @@ class RewardExperimentConfig:
                               "goal_bonus; 0 = the thesis). 1/(1 - gamma) makes the goal absorbing: under our "
                               "normalised R_G, ending at the goal otherwise forfeits the rest of the episode's "
                               "reward (docs/results/ch2_task_budget_20261218b.md).", low=0.0)
+    frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
+                                 "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
+                                 "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
+                                 "PPO hook's windows cover.", low=1)
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the deterministic evaluation of each final policy.", low=1)
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
@@ -361,11 +365,17 @@ def has_checkpoint(run_dir: pathlib.Path) -> bool:
 
 def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
     """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``
-    (the PPO env's only: the operators' sessions are simulated without it)."""
+    and ``cfg.frames_per_step`` (the PPO env's only: the operators' sessions are simulated at 60 Hz without a
+    bonus). Returns ``env_config`` itself when neither is set."""
     from jaxprior.envs.excavator.env import ExcavatorConfig
 
+    if not cfg.goal_bonus and cfg.frames_per_step == 1:
+        return env_config
     base = env_config if env_config is not None else ExcavatorConfig()
-    return dataclasses.replace(base, goal_bonus=cfg.goal_bonus) if cfg.goal_bonus else env_config
+    changes = {"goal_bonus": cfg.goal_bonus} if cfg.goal_bonus else {}
+    if cfg.frames_per_step != 1:
+        changes["frames_per_step"] = cfg.frames_per_step
+    return dataclasses.replace(base, **changes)
 
 
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
@@ -484,6 +494,11 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
             raise ValueError(
                 f"{prior_path} was fitted on operators of calibration={fitted_on}, but the config asks for "
                 f"calibration={cfg.calibration}; move it away to fit new priors, or set calibration={fitted_on}")
+        rate = kl_reward.prior_frames_per_step(prior_path)
+        if rate != cfg.frames_per_step:
+            raise ValueError(
+                f"{prior_path} was fitted on sessions at {rate} frame(s) per step, but the config asks for "
+                f"frames_per_step={cfg.frames_per_step}; move it away to fit new priors, or set frames_per_step={rate}")
         return kl_reward.load_prior(prior_path), json.loads((out / "prior.json").read_text())
     if len(dataset.expert_ids) < cfg.n_train_experts + 1:
         raise ValueError(
@@ -492,6 +507,7 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
         )
     out.mkdir(parents=True, exist_ok=True)
     split = split_experts(dataset, cfg.n_train_experts, seed=cfg.dataset_seed)
+    dataset = dataset.at_rate(cfg.frames_per_step)  # the rows the PPO agent's hook will see
     if show_progress:
         print(f"priors: training on {len(split.train)} experts for {cfg.prior_epochs} epochs, then scoring "
               f"{len(split.evaluation)} held-out sessions", flush=True)
@@ -502,6 +518,7 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
                                         bootstrap=cfg.bootstrap, seed=cfg.dataset_seed)
     prior_info = {
         "calibration": made_with,
+        "frames_per_step": cfg.frames_per_step,
         "train_experts": list(split.train),
         "heldout_experts": list(split.heldout),
         "novices": len(split.novices),
@@ -516,7 +533,7 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
                                                     default=float) + "\n")
     plot_separation(heldout, sep, out / "separation_roc.png", out / "separation_scatter.png")
     (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
-    kl_reward.save_prior(prior_path, prior, calibration=made_with)  # last: a prior.npz means every file above is complete
+    kl_reward.save_prior(prior_path, prior, calibration=made_with, frames_per_step=cfg.frames_per_step)  # last: a prior.npz means every file above is complete
     return prior, prior_info
 
 

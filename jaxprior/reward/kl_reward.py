@@ -88,6 +88,7 @@ __all__ = [
     "evaluate_separation",
     "save_prior",
     "prior_calibration",
+    "prior_frames_per_step",
     "load_prior",
 ]
 
@@ -286,7 +287,12 @@ def fit_expert_prior(
         raise ValueError("fit_expert_prior: split.train lists no expert session")
 
     def windows(ids, step):
-        pairs = [models.make_windows(dataset[i], dyn_config.window, features=dyn_config.features, stride=step) for i in ids]
+        # a session shorter than one window and its target (at a slow agent rate, Session.at_rate) has none
+        long = [i for i in ids if dataset[i].steps > dyn_config.window]
+        if not long:
+            raise ValueError(f"fit_expert_prior: no session of {list(ids)} has more than one {dyn_config.window}-step "
+                             f"window (they have {[dataset[i].steps for i in ids]} steps)")
+        pairs = [models.make_windows(dataset[i], dyn_config.window, features=dyn_config.features, stride=step) for i in long]
         return np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
 
     def safety(ids):
@@ -410,8 +416,14 @@ SCORE_AGGREGATES = ("total", "mean")
 
 def session_rewards(prior: ExpertPrior, session: Session, batch: int = 1024) -> dict[str, np.ndarray]:
     """Per-step rewards over a recorded session: ``dynamic`` for each full window (steps − 31 values)
-    and ``safety`` for every step, with the prior's safety mode."""
+    and ``safety`` for every step, with the prior's safety mode.
+
+    A session shorter than one window (possible at a slow agent rate, :meth:`~jaxprior.reward.dataset.
+    Session.at_rate`) gets one ``dynamic`` value: its rows padded in front with the first row, as the PPO
+    hook pads an episode's first steps (:func:`reward_step`)."""
     x = session.features(prior.dyn_config.features)
+    if len(x) < prior.dyn_config.window:
+        x = np.concatenate([np.repeat(x[:1], prior.dyn_config.window - len(x), axis=0), x])
     windows = models.sliding_windows(x, prior.dyn_config.window)
     safety = models.safety_inputs(session, prior.inf_config.mode, prior.inf_config.window, inputs=prior.inf_config.inputs)
     return {
@@ -564,12 +576,14 @@ def evaluate_separation(prior: ExpertPrior, dataset: Dataset, ids: Sequence[str]
 _EXPERT_KEYS = ("dyn_mean", "dyn_logvar", "dyn_kappa", "inf_mean", "inf_logvar", "inf_kappa")
 
 
-def save_prior(path: str | Path, prior: ExpertPrior, *, calibration: str | None = None) -> Path:
+def save_prior(path: str | Path, prior: ExpertPrior, *, calibration: str | None = None, frames_per_step: int = 1) -> Path:
     """Writes the whole :class:`ExpertPrior` (params, normalisers, expert distributions, configs) to one file.
 
     ``calibration`` names the operator population the experts came from (``thesis`` / ``uncalibrated``, see
     :mod:`jaxprior.reward.operators`); ``None`` for sessions that were not simulated (or not known). It is
-    read back by :func:`prior_calibration`, so a prior is never silently used on another population."""
+    read back by :func:`prior_calibration`, so a prior is never silently used on another population.
+    ``frames_per_step`` is the agent rate of the sessions it was fitted on (:meth:`~jaxprior.reward.dataset.
+    Session.at_rate`; 1 = every 60 Hz row), read back by :func:`prior_frames_per_step`."""
     tree = {
         "dynamics": prior.dynamics,
         "infraction": prior.infraction,
@@ -581,6 +595,7 @@ def save_prior(path: str | Path, prior: ExpertPrior, *, calibration: str | None 
         "inf_config": cfglib.to_dict(prior.inf_config),
         "reward_config": cfglib.to_dict(prior.reward_config),
         "calibration": calibration,
+        "frames_per_step": int(frames_per_step),
     }
     return models.save_params(path, tree, meta)
 
@@ -589,6 +604,13 @@ def prior_calibration(path: str | Path) -> str | None:
     """The operator calibration a file of :func:`save_prior` was fitted on (``None``: not recorded or unknown)."""
     _, meta = models.load_params(Path(path))
     return meta.get("calibration")
+
+
+def prior_frames_per_step(path: str | Path) -> int:
+    """The 60 Hz frames per row of the sessions a file of :func:`save_prior` was fitted on (1 when not recorded:
+    files written before the option existed were fitted on every row)."""
+    _, meta = models.load_params(Path(path))
+    return int(meta.get("frames_per_step", 1))
 
 
 def _check_like(path: Path, what: str, got: Any, expected: Any) -> None:

@@ -45,9 +45,13 @@ def low_segments(values: np.ndarray, offset: int, threshold: float = 0.0, min_le
 def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -> dict:
     """All feedback for one session as a JSON-serialisable dict (see the module docstring).
 
-    Raises ``ValueError`` when the prior was fitted on another calibration than the session's dataset."""
-    session = load_session(session_path)
+    Raises ``ValueError`` when the prior was fitted on another calibration than the session's dataset. A prior
+    fitted at an agent rate of k frames per step (:func:`~jaxprior.reward.kl_reward.prior_frames_per_step`)
+    scores the session resampled to that rate (:meth:`~jaxprior.reward.dataset.Session.at_rate`), so ``steps``
+    and every step index are rows at that rate."""
     prior = kl_reward.load_prior(prior_path)
+    rate = kl_reward.prior_frames_per_step(prior_path)
+    session = load_session(session_path).at_rate(rate)
     prior_cal = kl_reward.prior_calibration(prior_path)
     session_cal = dataset_calibration(pathlib.Path(session_path).parent)
     if prior_cal is not None and session_cal is not None and prior_cal != session_cal:
@@ -57,11 +61,12 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
             f"(`jaxprior reward fit-priors calibration={session_cal} ...`)")
     r = kl_reward.session_rewards(prior, session)
     window = prior.dyn_config.window
-    dyn = np.asarray(r["dynamic"], np.float64)  # one value per full window, ending at step window-1+i
+    dyn = np.asarray(r["dynamic"], np.float64)  # one value per full window, ending at step first+i
+    first = min(window, session.steps) - 1  # a session shorter than a window: one padded window (session_rewards)
     saf = np.asarray(r["safety"], np.float64)  # one value per step
     counts = {c: float(np.sum(session[c])) for c in COUNTERS if c in session.columns}
     mistakes = []
-    for term, values, offset in (("dynamic", dyn, window - 1), ("safety", saf, 0)):
+    for term, values, offset in (("dynamic", dyn, first), ("safety", saf, 0)):
         for a, b in low_segments(values, offset):
             hit = {c: int(np.sum(session[c][a : b + 1])) for c in counts if np.sum(session[c][a : b + 1]) > 0}
             mistakes.append({"term": term, "start_step": a, "end_step": b,
@@ -75,6 +80,7 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
     return {
         "session": session.session_id,
         "steps": session.steps,
+        "frames_per_step": rate,
         "prior_calibration": prior_cal,
         "session_calibration": session_cal,
         "learned_score": learned,
@@ -85,7 +91,7 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
         "table_2_2_score": table_score(counts) if counts else None,
         "infractions": counts,
         "mistakes": mistakes,
-        "per_step": {"dynamic_first_step": window - 1, "dynamic": dyn.tolist(), "safety": saf.tolist()},
+        "per_step": {"dynamic_first_step": first, "dynamic": dyn.tolist(), "safety": saf.tolist()},
     }
 
 
