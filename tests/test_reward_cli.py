@@ -128,6 +128,13 @@ def test_evaluator_is_the_first_episode_of_the_mode_policy_and_compiles_once():
     np.testing.assert_allclose(got["final_goal_distance"], mean("bucket_goal_distance"), rtol=1e-5)
     assert got["success_rate"] == pytest.approx(mean("success"), rel=1e-5)
 
+    # eval_policy=sample: actions drawn as in training, reproducible for a key, another key other episodes
+    sampled = Evaluator(ppo, sample=True)
+    a = sampled.evaluate(state, key, 5)
+    assert sampled.evaluate(state, key, 5) == a and a != got
+    assert sampled.evaluate(state, jax.random.PRNGKey(4), 5) != a
+    assert sampled.compiled[5]._cache_size() == 1
+
 
 def test_make_dataset_never_writes_over_existing_files(tmp_path, capsys):
     import experiments

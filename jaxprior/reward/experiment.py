@@ -18,8 +18,8 @@
    reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
    tested setting by setting (:func:`direction_checks`).
 
-The final-policy numbers of Table 2.6 come from a deterministic evaluation episode per world of the trained
-policy (:class:`Evaluator`): the Table 2.1 running averages at the end of the episode (they are averages
+The final-policy numbers of Table 2.6 come from an evaluation episode per world of the trained policy
+(:class:`Evaluator`; its mode, or its sampled actions with ``eval_policy=sample``): the Table 2.1 running averages at the end of the episode (they are averages
 since the start, as the thesis' simulator reports them) and the total infractions of the episode.
 """
 
@@ -91,7 +91,11 @@ class RewardExperimentConfig:
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
                                  "PPO hook's windows cover.", low=1)
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
-    eval_envs: int = field(16, doc="Worlds in the deterministic evaluation of each final policy.", low=1)
+    eval_envs: int = field(16, doc="Worlds in the evaluation of each final policy.", low=1)
+    eval_policy: str = field("mode", doc="How the final policy acts in the Table 2.6 evaluation: mode = its "
+                             "deterministic mean action (every world then runs the same episode from the fixed "
+                             "start); sample = sampled actions, as in training (the thesis does not say which).",
+                             choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
                              "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
     ppo: PPOConfig = field(
@@ -112,14 +116,18 @@ EVAL_INFO = (*TABLE_ROWS.values(), *(f"total_{c}" for c in COUNTERS), "bucket_go
 
 
 class Evaluator:
-    """The Table 2.6 evaluation of the policies of one PPO object: a deterministic episode per world.
+    """The Table 2.6 evaluation of the policies of one PPO object: one episode per world.
 
-    Holds one jitted :func:`~jaxprior.core.rollout.policy_rollout` per world count, so evaluating several
-    seeds or settings that share the PPO object compiles it once.
+    ``sample=False``: the policy's mode (deterministic; with the thesis' fixed start every world runs the same
+    episode). ``sample=True``: actions sampled from the policy as in training, one key per step drawn from the
+    evaluation key, so the worlds' episodes differ and their averages are over a distribution. Holds one
+    jitted :func:`~jaxprior.core.rollout.policy_rollout` per world count, so evaluating several seeds or
+    settings that share the PPO object compiles it once.
     """
 
-    def __init__(self, ppo):
+    def __init__(self, ppo, sample: bool = False):
         self.ppo = ppo
+        self.sample = bool(sample)
         self.compiled: dict[int, Callable] = {}
 
     def rollout_fn(self, num_envs: int) -> Callable:
@@ -128,9 +136,13 @@ class Evaluator:
             ppo, length = self.ppo, self.ppo.config.episode_length
 
             def final_info(params, stats, key):
-                act = lambda obs, _key: ppo.act(params, stats, obs)  # noqa: E731  (the policy's mode)
+                if self.sample:
+                    act = lambda obs, k: ppo.act(params, stats, obs, k)  # noqa: E731  (as in training)
+                    keys = jax.random.split(jax.random.fold_in(key, 1), length)
+                else:
+                    act, keys = (lambda obs, _key: ppo.act(params, stats, obs)), None  # noqa: E731  (the mode)
                 return policy_rollout(act, ppo.env, key, num_envs=num_envs, steps=length, episode_length=length,
-                                      final_info=EVAL_INFO)["final"]
+                                      action_keys=keys, final_info=EVAL_INFO)["final"]
 
             self.compiled[num_envs] = jax.jit(final_info)
         return self.compiled[num_envs]
@@ -425,7 +437,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     hook = RewardPriorHook(prior, cfg.settings[0])
     mesh = parallel.mesh_for(cfg.num_devices)  # None for one device: the single-device program
     ppo = make_train(cfg.ppo, env, hooks=[hook], mesh=mesh)
-    evaluator = Evaluator(ppo)
+    evaluator = Evaluator(ppo, sample=cfg.eval_policy == "sample")
     init = jax.jit(ppo.init)  # run_ppo places an initial state on the mesh
     sub_runs = [out / "ppo" / setting / f"seed{seed}" for setting in cfg.settings for seed in cfg.seeds]
     at_step = set(runs_holding_step(sub_runs, resume_step)) if resume_step is not None else set()
@@ -621,6 +633,9 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
         + "\n".join(lines) + "\n\n"
         "![ROC](separation_roc.png) ![scatter](separation_scatter.png)\n\n"
         f"## Table 2.6 (ours over seeds {list(cfg.seeds)}; thesis values in the last column)\n\n"
+        f"Each final policy: one episode in each of {cfg.eval_envs} worlds, acting by its "
+        + ("sampled actions (eval_policy=sample)" if cfg.eval_policy == "sample" else "mode (eval_policy=mode)")
+        + f"; the agent acts every {cfg.frames_per_step} frame(s) of 60 Hz for {cfg.ppo.episode_length} steps at most.\n\n"
         + (out / "table_2_6.md").read_text()
         + ("\n## The thesis' direction (setting − Task, mean over seeds, 95 % Welch interval)\n\n"
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
