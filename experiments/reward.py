@@ -2,24 +2,33 @@
 
 * ``cpu``: the whole pipeline in minutes on 2 CPU cores — 40 operator sessions, priors for 20 epochs on
   every 2nd window, the four reward settings × 2 seeds of short PPO runs.
-* ``medium``: the chapter's claims at a budget the 2-core CPU runs in <= 90 min — 200 operators (about 40
-  experts), priors on 20 of them (the other experts and every novice are held out), 5 PPO seeds per setting
-  of 98,304 env steps each, staggered episode starts.
+* ``medium``: the chapter's claims at a budget the 2-core CPU can run — 200 operators (about 40 experts),
+  priors on 20 of them (the other experts and every novice are held out), 5 PPO seeds per setting of
+  65,536 agent steps each (327,680 frames of 60 Hz), staggered episode starts. Since 2026-12-18
+  (docs/results/ch2_task_budget_20261218c.md) it is the thesis code's **12 Hz agent**: ``frames_per_step=5``
+  and 280-step episodes (23.3 s), the priors fitted on the sessions resampled to that rate (150 epochs, the
+  gradient steps that 30 epochs made on the 60 Hz windows); the absorbing-goal bonus ``goal_bonus=100`` with
+  ``ppo.reward_scale=0.1`` (``scale_hook_rewards`` keeps Eq. 2.6's weights), both deviations
+  (ch2_task_budget_20261218b.md); and the policies evaluated by their sampled actions
+  (``eval_policy=sample``: the mode hovers just outside the 0.3 m goal tolerance while the sampled policy
+  finishes, ch2_task_budget_20261218c.md). Earlier results of this preset (ch2_medium*.md) were made with
+  its 60 Hz version (98,304 env steps, 30 prior epochs on the 60 Hz rows, mode evaluation, no bonus); their
+  summary.json holds that config.
 * ``paper-literal``: ``medium`` with Eq. 2.1-2.9 as printed — no decoder-input dropout, no level-skip term,
   β_I = 1 and no count grid in the infraction VAE, the KL reward R = 1 − KL (no scale κ, no clip), actor
-  3e-4 / critic 1e-3, and the thesis' budget of 500 episodes of 280 steps (140,000 env steps) per policy.
-  Beside ``medium`` it is the ablation of our deviations (docs/results/ch2_*). Kept from ``medium``: the
-  dataset (200 simulated operators, 20 training experts), the prior epochs, the 64 parallel worlds of PPO.
+  3e-4 / critic 1e-3, no goal bonus, reward scale 1, and the thesis' budget of 500 episodes of 280 steps
+  (140,000 agent steps) per policy. Beside ``medium`` it is the ablation of our deviations
+  (docs/results/ch2_*). Kept from ``medium``: the dataset (200 simulated operators, 20 training experts),
+  the prior epochs, the 12 Hz agent, the 64 parallel worlds of PPO, the sampled evaluation.
 * ``demo``: ``make demo``'s smallest honest size: 24 operators, priors on 2 experts for 5 epochs, Task and
   Dynamic+Safety for 2 PPO updates each (one seed). It shows every phase running, not the chapter's claims.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
-  PPO with a 2-layer ELU MLP, lr 3e-4; 5 seeds; GPU-sized world count and budget. Episodes of 1,400 steps
-  (23.3 s at our 60 Hz control rate), not 280: the thesis' "280 steps per episode" were steps of its released
-  code, which advanced 5 simulator frames (60 Hz) per action, i.e. 23.3 s; 280 of our 60 Hz steps are 4.7 s,
-  less than our simulated experts need (median 382 steps, docs/results/ch2_calibrated_dataset.json), and
-  a Task-only policy with them never reached the goal (docs/results/ch2_medium.md, ch2_task_budget_20261218.md).
-  (``env frames_per_step=5`` with 280 steps would be the released code's 12 Hz agent, but the priors read
-  32-step windows of the operators' 60 Hz sessions.)
+  PPO with a 2-layer ELU MLP, lr 3e-4; 5 seeds; GPU-sized world count and budget. The thesis' "280 steps
+  per episode" were steps of its released code, which advanced 5 simulator frames (60 Hz) per action, i.e.
+  23.3 s: the preset is that 12 Hz agent (``frames_per_step=5``, 280 steps; the priors read the sessions at
+  the same rate). 280 steps at 60 Hz (4.7 s) are less than our simulated experts need (median 382 frames,
+  docs/results/ch2_calibrated_dataset.json); a Task-only policy with them never reached the goal
+  (docs/results/ch2_medium.md, ch2_task_budget_20261218.md).
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; this preset uses 3e-4 for both, and
   ``paper-literal`` sets the critic's 1e-3 through ``ppo.value_learning_rate``.)
   Staggered episode starts (``ppo.stagger_starts``) keep 4096 worlds from resetting together, which made
@@ -53,18 +62,21 @@ def cpu() -> RewardExperimentConfig:
 
 
 def medium() -> RewardExperimentConfig:
-    """The chapter's claims on 2 CPU cores in <= 90 min: 200 operators, priors on 20 experts, 4 settings x 5 seeds."""
+    """The chapter's claims on 2 CPU cores: 200 operators, priors on 20 experts, 4 settings x 5 seeds of a 12 Hz agent."""
     return RewardExperimentConfig(
         operators=200,
         n_train_experts=20,
-        prior_epochs=30,
+        prior_epochs=150,
         prior_stride=1,
         seeds=(0, 1, 2, 3, 4),
         eval_envs=16,
-        ppo=PPOConfig(num_envs=64, rollout_length=32, total_env_steps=98_304, episode_length=280,
+        eval_policy="sample",
+        frames_per_step=5,
+        goal_bonus=100.0,
+        ppo=PPOConfig(num_envs=64, rollout_length=32, total_env_steps=65_536, episode_length=280,
                       num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
                       policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=4,
-                      stagger_starts=True),
+                      stagger_starts=True, reward_scale=0.1, scale_hook_rewards=True),
     )
 
 
@@ -76,12 +88,14 @@ def paper_literal() -> RewardExperimentConfig:
         dynamics=DynamicsVAEConfig(decoder_input_dropout=0.0, level_skip=False),
         infraction=InfractionVAEConfig(beta=1.0, grid_max=0),
         reward=RewardConfig(form="literal"),
-        ppo=dataclasses.replace(base.ppo, learning_rate=3e-4, value_learning_rate=1e-3, total_env_steps=THESIS_EPISODES * 280),
+        goal_bonus=0.0,
+        ppo=dataclasses.replace(base.ppo, learning_rate=3e-4, value_learning_rate=1e-3, total_env_steps=THESIS_EPISODES * 280,
+                                reward_scale=1.0, scale_hook_rewards=False),
     )
 
 
 def paper() -> RewardExperimentConfig:
-    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds, 23.3 s episodes, 20M env steps per PPO run."""
+    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds, a 12 Hz agent, 280-step episodes, 20M env steps per PPO run."""
     return RewardExperimentConfig(
         operators=40,
         prior_epochs=1000,
@@ -90,7 +104,8 @@ def paper() -> RewardExperimentConfig:
         prior_stride=1,
         seeds=(0, 1, 2, 3, 4),
         eval_envs=256,
-        ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=20_000_000, episode_length=1400,
+        frames_per_step=5,
+        ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=20_000_000, episode_length=280,
                       num_minibatches=32, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
                       policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=10,
                       stagger_starts=True),
