@@ -10,7 +10,8 @@ Three measurements, each of the real code path of ``jaxprior reward train`` (:mo
 3. **PPO**: the compiled PPO iteration with the learned reward in the loop (``RewardPriorHook``, setting
    ``dynamic_safety``; every setting computes both LSTM-VAE and infraction-VAE posteriors per world and
    step, since all four log both terms) and, as the reference, PPO on the bare env with no hook — steady env-steps/s over ``--ppo-updates`` iterations at
-   ``--num-envs`` worlds (compilation excluded, reported apart).
+   ``--num-envs`` worlds (compilation excluded, reported apart), on the preset's env (its ``frames_per_step``
+   and goal bonus: an env step is an agent step of that many 60 Hz frames).
 
 The projection for the preset: dataset + priors (measured s/epoch × epochs) + one compile + settings ×
 seeds × total_env_steps / steady rate (all runs share one compiled PPO iteration, as
@@ -30,13 +31,13 @@ import jax
 import numpy as np
 
 
-def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int) -> dict:
+def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int, env_config=None) -> dict:
     from jaxprior.core.ppo import make_train
     from jaxprior.envs.excavator.env import ExcavatorEnv
     from jaxprior.reward.hook import RewardPriorHook
 
     hooks = [] if setting == "none" else [RewardPriorHook(prior, setting)]
-    ppo = make_train(ppo_cfg, ExcavatorEnv(), hooks=hooks)
+    ppo = make_train(ppo_cfg, ExcavatorEnv(env_config), hooks=hooks)
     state = jax.block_until_ready(jax.jit(ppo.init)(jax.random.PRNGKey(seed)))
     t0 = time.perf_counter()
     state, m = ppo.chunk(state, 1)  # compiles the 1-iteration chunk
@@ -72,6 +73,7 @@ def run(argv=None) -> dict:
     from experiments import get as get_preset
     from jaxprior.reward import kl_reward, operators
     from jaxprior.reward.dataset import split_experts
+    from jaxprior.reward.experiment import ppo_env_config
 
     if not args.preset:
         args.preset = "cpu" if jax.devices()[0].platform == "cpu" else "paper"
@@ -90,6 +92,7 @@ def run(argv=None) -> dict:
         figures["dataset"] = operators.dataset_summary(dataset)
         print(f"dataset: {figures['dataset_s']:.1f} s {figures['dataset']}", flush=True)
         split = split_experts(dataset, cfg.n_train_experts, seed=args.seed)
+        dataset = dataset.at_rate(cfg.frames_per_step)  # the preset's agent rate, as reward train fits them
         # Each fit compiles its own epoch function, so two fits of different lengths pay the same compile and
         # their difference is the cost of the extra epochs.
         short, long_ = 2, max(args.prior_epochs, 3)
@@ -108,7 +111,7 @@ def run(argv=None) -> dict:
         print(f"priors: {figures['prior']}", flush=True)
     figures["ppo"] = {}
     for setting in ("none", "dynamic_safety"):
-        figures["ppo"][setting] = _ppo_rate(prior, setting, ppo_cfg, args.ppo_updates, args.seed)
+        figures["ppo"][setting] = _ppo_rate(prior, setting, ppo_cfg, args.ppo_updates, args.seed, ppo_env_config(cfg))
         print(f"ppo {setting}: {figures['ppo'][setting]}", flush=True)
     runs = len(cfg.settings) * len(cfg.seeds)
     rate = figures["ppo"]["dynamic_safety"]["env_steps_per_s"]
@@ -116,6 +119,7 @@ def run(argv=None) -> dict:
     ppo_s = compile_s + runs * ppo_cfg.total_env_steps / rate
     figures["projection"] = {
         "preset": args.preset, "runs": runs, "env_steps_per_run": ppo_cfg.total_env_steps, "num_envs": ppo_cfg.num_envs,
+        "frames_per_step": cfg.frames_per_step,
         "ppo_s": ppo_s, "dataset_s": figures["dataset_s"], "dataset_generated": not args.dataset,
         "total_s": figures["dataset_s"] + figures["prior"]["projected_s"] + ppo_s,
         "note": "projection from the measured rates above, not a timed end-to-end run",

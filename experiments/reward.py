@@ -26,7 +26,8 @@
   PPO with a 2-layer ELU MLP, lr 3e-4; 5 seeds; GPU-sized world count and budget. The thesis' "280 steps
   per episode" were steps of its released code, which advanced 5 simulator frames (60 Hz) per action, i.e.
   23.3 s: the preset is that 12 Hz agent (``frames_per_step=5``, 280 steps; the priors read the sessions at
-  the same rate). 280 steps at 60 Hz (4.7 s) are less than our simulated experts need (median 382 frames,
+  the same rate), 4M agent steps per run (20M frames, the physics of the earlier 20M 60 Hz steps). 280
+  steps at 60 Hz (4.7 s) are less than our simulated experts need (median 382 frames,
   docs/results/ch2_calibrated_dataset.json); a Task-only policy with them never reached the goal
   (docs/results/ch2_medium.md, ch2_task_budget_20261218.md).
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; this preset uses 3e-4 for both, and
@@ -95,7 +96,7 @@ def paper_literal() -> RewardExperimentConfig:
 
 
 def paper() -> RewardExperimentConfig:
-    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds, a 12 Hz agent, 280-step episodes, 20M env steps per PPO run."""
+    """The thesis' settings (§2.2.5): 1000 prior epochs, 5 seeds, 4096 worlds, a 12 Hz agent, 280-step episodes, 4M agent steps (20M frames) per PPO run."""
     return RewardExperimentConfig(
         operators=40,
         prior_epochs=1000,
@@ -105,7 +106,7 @@ def paper() -> RewardExperimentConfig:
         seeds=(0, 1, 2, 3, 4),
         eval_envs=256,
         frames_per_step=5,
-        ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=20_000_000, episode_length=280,
+        ppo=PPOConfig(num_envs=4096, rollout_length=32, total_env_steps=4_000_000, episode_length=280,
                       num_minibatches=32, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
                       policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=10,
                       stagger_starts=True),
