@@ -195,10 +195,9 @@ def score(args: argparse.Namespace) -> int:
             raise
         raise commands.UsageError(str(e)) from None
     png = plot_feedback(fb, png)
-    mean_d = "n/a" if fb["mean_dynamic_reward"] is None else f"{fb['mean_dynamic_reward']:.3f}"
     rate = "" if fb["frames_per_step"] == 1 else f" of {fb['frames_per_step']} frames (the prior's agent rate)"
     print(f"session {fb['session']}: {fb['steps']} steps{rate}, learned score {fb['learned_score']:.1f} "
-          f"(total shortfall, 0 = expert-like everywhere; per-step mean R_D {mean_d}, R_S {fb['mean_safety_reward']:.3f})"
+          f"(total shortfall, 0 = expert-like everywhere; per-step mean R_D {fb['mean_dynamic_reward']:.3f}, R_S {fb['mean_safety_reward']:.3f})"
           + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else "")
           + f"; prior fitted on calibration={fb['prior_calibration'] or 'unknown'}")
     for m in fb["mistakes"]:

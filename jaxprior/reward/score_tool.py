@@ -72,11 +72,8 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
             mistakes.append({"term": term, "start_step": a, "end_step": b,
                              "min_reward": float(values[a - offset : b - offset + 1].min()), "infractions": hit})
     mistakes.sort(key=lambda m: m["start_step"])
-    if dyn.size:
-        learned = kl_reward.session_score(r, "total")["combined"]
-        learned_mean = kl_reward.session_score(r, "mean")["combined"]
-    else:  # a session shorter than one dynamics window: the safety term alone
-        learned, learned_mean = float(np.sum(saf - 1.0)), float(saf.mean())
+    learned = kl_reward.session_score(r, "total")["combined"]  # session_rewards gives >= 1 dynamic value
+    learned_mean = kl_reward.session_score(r, "mean")["combined"]
     return {
         "session": session.session_id,
         "steps": session.steps,
@@ -86,7 +83,7 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
         "learned_score": learned,
         "learned_score_aggregate": "total",
         "learned_score_mean": learned_mean,
-        "mean_dynamic_reward": float(dyn.mean()) if dyn.size else None,
+        "mean_dynamic_reward": float(dyn.mean()),
         "mean_safety_reward": float(saf.mean()),
         "table_2_2_score": table_score(counts) if counts else None,
         "infractions": counts,
