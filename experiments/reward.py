@@ -11,7 +11,10 @@
   ``ppo.reward_scale=0.1`` (``scale_hook_rewards`` keeps Eq. 2.6's weights), both deviations
   (ch2_task_budget_20261218b.md); and the policies evaluated by their sampled actions
   (``eval_policy=sample``: the mode hovers just outside the 0.3 m goal tolerance while the sampled policy
-  finishes, ch2_task_budget_20261218c.md). Earlier results of this preset (ch2_medium*.md) were made with
+  finishes, ch2_task_budget_20261218c.md). Since 2026-12-18 (second run) the goal is absorbing for the
+  enabled prior terms too (``goal_bonus_priors``: the goal step also pays 100 per enabled term), because
+  with the bonus for R_G alone the prior settings learned not to finish (ch2_medium_12hz_20261218.md;
+  RewardPriorHook's docstring). Earlier results of this preset (ch2_medium*.md) were made with
   its 60 Hz version (98,304 env steps, 30 prior epochs on the 60 Hz rows, mode evaluation, no bonus); their
   summary.json holds that config.
 * ``paper-literal``: ``medium`` with Eq. 2.1-2.9 as printed — no decoder-input dropout, no level-skip term,
@@ -74,6 +77,7 @@ def medium() -> RewardExperimentConfig:
         eval_policy="sample",
         frames_per_step=5,
         goal_bonus=100.0,
+        goal_bonus_priors=True,
         ppo=PPOConfig(num_envs=64, rollout_length=32, total_env_steps=65_536, episode_length=280,
                       num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99, entropy_coef=1e-3,
                       policy_hidden=(64, 64), value_hidden=(64, 64), activation="elu", updates_per_chunk=4,
@@ -90,6 +94,7 @@ def paper_literal() -> RewardExperimentConfig:
         infraction=InfractionVAEConfig(beta=1.0, grid_max=0),
         reward=RewardConfig(form="literal"),
         goal_bonus=0.0,
+        goal_bonus_priors=False,
         ppo=dataclasses.replace(base.ppo, learning_rate=3e-4, value_learning_rate=1e-3, total_env_steps=THESIS_EPISODES * 280,
                                 reward_scale=1.0, scale_hook_rewards=False),
     )

@@ -155,3 +155,5 @@ def test_goal_bonus_reaches_the_ppo_env_only_when_set():
     fast = RewardExperimentConfig(goal_bonus=100.0, frames_per_step=5)  # the thesis code's 12 Hz agent
     assert ppo_env_config(fast) == ExcavatorConfig(goal_bonus=100.0, frames_per_step=5)
     assert ppo_env_config(RewardExperimentConfig(frames_per_step=5), own) == ExcavatorConfig(reset_noise=0.01, frames_per_step=5)
+    with pytest.raises(ValueError, match="goal_bonus_priors=true .* needs goal_bonus > 0"):
+        RewardExperimentConfig(goal_bonus_priors=True)

@@ -97,3 +97,27 @@ def test_unknown_setting_is_rejected(prior):
         RewardPriorHook(prior, "both")
     with pytest.raises(ValueError, match="unknown reward setting 'neither'"):
         RewardPriorHook(prior, "task").state_for("neither")
+
+
+def test_goal_value_pays_each_enabled_term_on_the_goal_step_only(prior):
+    """goal_value makes the goal absorbing for the prior terms: goal_value x (w_D + w_S) on a step that
+    terminates at the goal; nothing on a step that terminates otherwise (time out, physics failure) or not at all."""
+    from jaxprior.core.ppo import StepData
+
+    env = FeatureEnv()
+    info = jax.vmap(lambda a: env._info(jnp.zeros(()), a))(jnp.zeros(4))
+    info["success"] = jnp.asarray([1.0, 1.0, 0.0, 1.0])
+    info["physics_failure"] = jnp.asarray([0.0, 1.0, 0.0, 0.0])
+    step = StepData(obs=jnp.zeros((4, 1)), action=jnp.zeros((4, 1)), next_obs=jnp.zeros((4, 1)), reward=jnp.zeros(4),
+                    terminated=jnp.asarray([1.0, 1.0, 1.0, 0.0]), done=jnp.asarray([1.0, 1.0, 1.0, 0.0]), info=info)
+    plain, absorbing = RewardPriorHook(prior, "task"), RewardPriorHook(prior, "task", goal_value=100.0)
+    carry = plain.init_carry(None, 4)
+    for setting, terms in (("task", 0), ("dynamic", 1), ("safety", 1), ("dynamic_safety", 2)):
+        _, r0, _ = plain.reward(plain.state_for(setting), carry, step)
+        _, r1, _ = absorbing.reward(absorbing.state_for(setting), carry, step)
+        np.testing.assert_allclose(np.asarray(r1 - r0), [100.0 * terms, 0.0, 0.0, 0.0], atol=1e-4)
+    del info["success"]
+    with pytest.raises(ValueError, match=r"needs the env's per-step info\['success'\]"):
+        absorbing.reward(absorbing.state_for("safety"), carry, step)
+    with pytest.raises(ValueError, match="goal_value must be >= 0"):
+        RewardPriorHook(prior, "task", goal_value=-1.0)

@@ -86,6 +86,11 @@ class RewardExperimentConfig:
                               "goal_bonus; 0 = the thesis). 1/(1 - gamma) makes the goal absorbing: under our "
                               "normalised R_G, ending at the goal otherwise forfeits the rest of the episode's "
                               "reward (docs/results/ch2_task_budget_20261218b.md).", low=0.0)
+    goal_bonus_priors: bool = field(False, doc="Make the goal absorbing for the enabled prior terms too: the step that "
+                                    "ends at the goal also pays goal_bonus x (w_D + w_S) (RewardPriorHook.goal_value; "
+                                    "needs goal_bonus > 0). Without it, finishing forfeits the R_D, R_S an idle "
+                                    "excavator keeps earning, and the prior settings learn not to finish "
+                                    "(docs/results/ch2_medium_12hz_20261218.md).")
     frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
@@ -109,6 +114,9 @@ class RewardExperimentConfig:
         bad = [s for s in self.settings if s not in SETTINGS]
         if bad:
             raise ValueError(f"RewardExperimentConfig.settings: unknown {bad}; expected a subset of {sorted(SETTINGS)}")
+        if self.goal_bonus_priors and not self.goal_bonus:
+            raise ValueError("RewardExperimentConfig.goal_bonus_priors=true pays the prior terms' share of the goal "
+                             "bonus and needs goal_bonus > 0 (e.g. 100 = 1/(1 - gamma))")
 
 
 #: Env info entries the evaluation records at each world's first episode end.
@@ -434,7 +442,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     t2 = time.perf_counter()
     # One hook and one PPO for every setting and seed: the setting's weights live in the hook state, so the
     # compiled PPO iteration (and the evaluation) is built once, not once per run.
-    hook = RewardPriorHook(prior, cfg.settings[0])
+    hook = RewardPriorHook(prior, cfg.settings[0], goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
     mesh = parallel.mesh_for(cfg.num_devices)  # None for one device: the single-device program
     ppo = make_train(cfg.ppo, env, hooks=[hook], mesh=mesh)
     evaluator = Evaluator(ppo, sample=cfg.eval_policy == "sample")

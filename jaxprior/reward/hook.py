@@ -12,6 +12,16 @@ Python constants), so the four settings share one compiled PPO iteration: :meth:
 builds the state of another setting, to be put into a fresh train state, without a recompile. Both terms are always computed and logged (``prior/dynamic_reward``,
 ``prior/safety_reward``, the KLs) so the four reward settings of Table 2.6 / Fig. 2.12 can be compared
 on the same curves; only the enabled ones are added to the reward.
+
+**Absorbing goal for the prior terms** (``goal_value``, a deviation, 0 = off). With the env's
+``goal_bonus`` the goal is absorbing for R_G: the step that ends the episode at the goal pays
+1/(1 − γ), the discounted value of R_G's best reward (1) forever. The prior terms have the same best
+reward (1), but a finished episode earns no more of them, while an idle excavator earns R_S ≈ 1 at every
+step it keeps going (no infractions). So, with the bonus paid for R_G only, finishing the task forfeits up
+to 1/(1 − γ) per enabled prior term, and the prior settings learn not to finish
+(docs/results/ch2_medium_12hz_20261218.md). ``goal_value`` > 0 adds ``goal_value · (w_D + w_S)`` on that
+step, the same absorbing value for each enabled term; the step is one where the env terminates with
+``info["success"]`` = 1 and no ``info["physics_failure"]``.
 """
 
 from __future__ import annotations
@@ -37,7 +47,9 @@ class RewardPriorHook(Hook):
     name = "prior"
 
     def __init__(self, prior: kl_reward.ExpertPrior, setting: str = "dynamic_safety", *,
-                 dynamic_weight: float = 1.0, safety_weight: float = 1.0):
+                 dynamic_weight: float = 1.0, safety_weight: float = 1.0, goal_value: float = 0.0):
+        if goal_value < 0:
+            raise ValueError(f"RewardPriorHook: goal_value must be >= 0 (the absorbing value of one prior term), got {goal_value}")
         if setting not in SETTINGS:
             raise ValueError(f"RewardPriorHook: unknown reward setting {setting!r}; expected one of {sorted(SETTINGS)}")
         self.prior = prior
@@ -45,6 +57,7 @@ class RewardPriorHook(Hook):
         self.safety_weight = float(safety_weight)
         use_d, use_s = SETTINGS[setting]
         self.setting = setting
+        self.goal_value = float(goal_value)
         self.w_d = self.dynamic_weight if use_d else 0.0
         self.w_s = self.safety_weight if use_s else 0.0
 
@@ -69,6 +82,12 @@ class RewardPriorHook(Hook):
         increments = kl_reward.increments_from_info(prior, step.info)
         carry, r_d, r_s, kls = kl_reward.reward_step(prior, carry, features, increments, step.done)
         reward = w_d * r_d + w_s * r_s
+        if self.goal_value:
+            if "success" not in step.info:
+                raise ValueError("RewardPriorHook(goal_value > 0) needs the env's per-step info['success'] (the "
+                                 f"excavator's); this env's info has {sorted(step.info)}")
+            at_goal = step.terminated * step.info["success"] * (1.0 - step.info.get("physics_failure", 0.0))
+            reward = reward + self.goal_value * (w_d + w_s) * at_goal
         metrics = {"dynamic_reward": r_d, "safety_reward": r_s, **kls}
         if "bucket_goal_distance" in step.info:  # the goal error of Fig. 2.12a
             metrics["goal_distance"] = step.info["bucket_goal_distance"]
