@@ -31,12 +31,12 @@ import jax
 import numpy as np
 
 
-def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int, env_config=None) -> dict:
+def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int, env_config=None, goal_value: float = 0.0) -> dict:
     from jaxprior.core.ppo import make_train
     from jaxprior.envs.excavator.env import ExcavatorEnv
     from jaxprior.reward.hook import RewardPriorHook
 
-    hooks = [] if setting == "none" else [RewardPriorHook(prior, setting)]
+    hooks = [] if setting == "none" else [RewardPriorHook(prior, setting, goal_value=goal_value)]
     ppo = make_train(ppo_cfg, ExcavatorEnv(env_config), hooks=hooks)
     state = jax.block_until_ready(jax.jit(ppo.init)(jax.random.PRNGKey(seed)))
     t0 = time.perf_counter()
@@ -111,7 +111,8 @@ def run(argv=None) -> dict:
         print(f"priors: {figures['prior']}", flush=True)
     figures["ppo"] = {}
     for setting in ("none", "dynamic_safety"):
-        figures["ppo"][setting] = _ppo_rate(prior, setting, ppo_cfg, args.ppo_updates, args.seed, ppo_env_config(cfg))
+        figures["ppo"][setting] = _ppo_rate(prior, setting, ppo_cfg, args.ppo_updates, args.seed, ppo_env_config(cfg),
+                                            cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
         print(f"ppo {setting}: {figures['ppo'][setting]}", flush=True)
     runs = len(cfg.settings) * len(cfg.seeds)
     rate = figures["ppo"]["dynamic_safety"]["env_steps_per_s"]

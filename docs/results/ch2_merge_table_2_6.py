@@ -9,6 +9,10 @@ writes what one run would have written: ``table_2_6.csv|md``, ``table_2_6_ci.csv
 ``fig_2_12.png`` into ``--out``, reading each run's ``summary.json`` and each sub-run's ``metrics.jsonl``.
 
     python docs/results/ch2_merge_table_2_6.py --runs RUN_A RUN_B --out DIR
+    python docs/results/ch2_merge_table_2_6.py --runs RUN_A:task RUN_B RUN_C --out DIR
+
+``RUN:SETTING[,SETTING...]`` takes only those settings of a run (e.g. the Task column of an earlier run whose
+Task config is the same: a setting whose prior weights are zero is unaffected by the prior-only options).
 """
 
 import argparse
@@ -25,7 +29,12 @@ ap.add_argument("--runs", nargs="+", required=True)
 ap.add_argument("--out", required=True)
 args = ap.parse_args()
 
-runs = [pathlib.Path(r) for r in args.runs]
+runs, wanted = [], {}
+for arg in args.runs:
+    path, _, only = arg.partition(":")
+    runs.append(pathlib.Path(path))
+    if only:
+        wanted[runs[-1]] = only.split(",")
 digest = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
 for name in ("dataset/index.csv", "prior.npz"):
     found = {digest(r / name) for r in runs}
@@ -34,7 +43,9 @@ for name in ("dataset/index.csv", "prior.npz"):
 finals, curves, settings = {}, {}, []
 for r in runs:
     summary = json.loads((r / "summary.json").read_text())
-    for setting in summary["config"]["settings"]:
+    for setting in wanted.get(r, summary["config"]["settings"]):
+        if setting not in summary["config"]["settings"]:
+            raise SystemExit(f"{r} has no setting {setting}; it has {summary['config']['settings']}")
         if setting in finals:
             raise SystemExit(f"setting {setting} is in more than one of the runs")
         settings.append(setting)
