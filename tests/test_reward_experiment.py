@@ -14,15 +14,22 @@ def test_table_2_6_and_expert_ranges(tmp_path):
     ranges = expert_ranges(ds, ds.expert_ids)
     torque_end = [float(ds[i]["engine_torque_avg_pct"][-1]) for i in ds.expert_ids]
     assert ranges["Avg. Torque (in %)"] == (min(torque_end), max(torque_end))
+    iqr = expert_ranges(ds, ds.expert_ids, (0.25, 0.75))
+    assert iqr["Avg. Torque (in %)"] == pytest.approx(tuple(np.quantile(torque_end, [0.25, 0.75])))
+    with pytest.raises(ValueError, match="0 <= lo <= hi <= 1"):
+        expert_ranges(ds, ds.expert_ids, (0.75, 0.25))
     finals = {s: [{"engine_torque_avg_pct": 40.0 + k, "engine_avg_power_pct": 20.0, "fuel_rate_avg_lph": 5.0,
                    "total_infractions": float(k)} for k in (0, 2)] for s in ("task", "safety")}
-    write_table(tmp_path / "t.csv", tmp_path / "t.md", finals, ranges, ("task", "safety"))
+    write_table(tmp_path / "t.csv", tmp_path / "t.md", finals, ranges, ("task", "safety"), iqr)
     rows = (tmp_path / "t.csv").read_text().splitlines()
     assert rows[0].startswith("quantity,expert_range_ours,task_mean,task_std")
     torque = rows[1].split(",")
     assert float(torque[2]) == 41.0 and float(torque[3]) == 1.0  # mean and s.d. over the two seeds
     md = (tmp_path / "t.md").read_text()
     assert "51.73" in md and "Total Infractions" in md  # the thesis values sit beside ours
+    lo, hi = iqr["Avg. Torque (in %)"]
+    assert "Expert IQR (ours)" in md and f"| {lo:.1f}-{hi:.1f} | 41.00" in md
+    assert all(line.count("|") == md.splitlines()[2].count("|") for line in md.splitlines()[2:] if line)
     ci = (tmp_path / "t_ci.csv").read_text().splitlines()
     assert ci[0].startswith("quantity,task_mean,task_ci_lo,task_ci_hi")
     mean, lo, hi = map(float, ci[1].split(",")[1:4])
@@ -53,6 +60,10 @@ def test_direction_checks_read_the_sign_and_the_interval():
     assert checks[("Avg. Torque (in %)", "dynamic")]["holds"] is True
     assert checks[("Avg. Torque (in %)", "dynamic_safety")]["holds"] is None  # interval straddles 0
     assert checks[("Avg. Power (in %)", "dynamic")]["setting_minus_task"] == 0.0  # both inside the range
+    narrow = {k: (v[0] + 2.0, v[1] - 2.0) for k, v in ranges.items()}
+    by_iqr = direction_checks(finals, narrow, "expert IQR", infractions=False)
+    assert {c["quantity"] for c in by_iqr} == {"Avg. Torque (in %)", "Avg. Power (in %)", "Avg. Fuel Consumption (in %)"}
+    assert all(c["measure"] == "distance to the expert IQR" for c in by_iqr)
     finals["safety"] = [final(50.0, 60.0 + k) for k in range(5)]
     checks = {(c["quantity"], c["setting"]): c for c in direction_checks(finals, ranges)}
     assert checks[("Total Infractions", "safety")]["holds"] is False
@@ -108,7 +119,7 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
         init = staticmethod(lambda key: State())
 
     class FakeHook:
-        def __init__(self, prior, setting):
+        def __init__(self, prior, setting, goal_value=0.0):
             pass
 
         def state_for(self, setting):

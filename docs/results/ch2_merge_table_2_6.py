@@ -58,11 +58,14 @@ for r in runs:
 order = [s for s in experiment.SETTINGS if s in finals]
 dataset = load_dataset(runs[0] / "dataset")
 ranges = experiment.expert_ranges(dataset, dataset.expert_ids)
+iqr = experiment.expert_ranges(dataset, dataset.expert_ids, experiment.EXPERT_IQR)
 out = pathlib.Path(args.out)
 out.mkdir(parents=True, exist_ok=True)
-experiment.write_table(out / "table_2_6.csv", out / "table_2_6.md", {s: finals[s] for s in order}, ranges, order)
+experiment.write_table(out / "table_2_6.csv", out / "table_2_6.md", {s: finals[s] for s in order}, ranges, order, iqr)
 checks = experiment.direction_checks({s: finals[s] for s in order}, ranges)
-(out / "direction.json").write_text(json.dumps({"direction_checks": checks, "finals": finals, "expert_ranges": ranges},
+checks += experiment.direction_checks({s: finals[s] for s in order}, iqr, "expert IQR", infractions=False)
+(out / "direction.json").write_text(json.dumps({"direction_checks": checks, "finals": finals, "expert_ranges": ranges,
+                                                "expert_iqr": iqr},
                                                indent=1, default=float) + "\n")
 experiment.plot_fig_2_12({s: curves[s] for s in order}, out / "fig_2_12.png")
 print((out / "table_2_6.md").read_text())

@@ -165,15 +165,24 @@ class Evaluator:
         return result
 
 
-def expert_ranges(dataset, ids) -> dict:
-    """Min-max over expert sessions of each Table 2.6 quantity at the session end (our dataset)."""
+def expert_ranges(dataset, ids, quantiles: tuple[float, float] = (0.0, 1.0)) -> dict:
+    """The range over expert sessions of each Table 2.6 quantity at the session end (our dataset): the
+    ``quantiles`` of the expert values, by default min-max; ``(0.25, 0.75)`` is the interquartile range, the
+    "typical expert" (with tens of experts the min-max is set by the two most extreme sessions)."""
+    lo_q, hi_q = quantiles
+    if not 0.0 <= lo_q <= hi_q <= 1.0:
+        raise ValueError(f"expert_ranges: quantiles must satisfy 0 <= lo <= hi <= 1, got {quantiles}")
     out = {}
     for label, key in TABLE_ROWS.items():
         vals = [float(dataset[i][key][-1]) for i in ids]
-        out[label] = (min(vals), max(vals))
+        out[label] = (float(np.quantile(vals, lo_q)), float(np.quantile(vals, hi_q)))
     totals = [sum(float(np.sum(dataset[i][c])) for c in COUNTERS) for i in ids]
-    out["Total Infractions"] = (min(totals), max(totals))
+    out["Total Infractions"] = (float(np.quantile(totals, lo_q)), float(np.quantile(totals, hi_q)))
     return out
+
+
+#: The quantiles of :func:`expert_ranges` for the second "closer to the experts" measure of Table 2.6.
+EXPERT_IQR = (0.25, 0.75)
 
 
 def _fmt_range(lo_hi) -> str:
@@ -193,10 +202,12 @@ def t_interval(values) -> tuple[float, float, float]:
     return m, m - half, m + half
 
 
-def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ranges: dict, settings) -> None:
+def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ranges: dict, settings,
+                iqr: dict | None = None) -> None:
     """Table 2.6: ``path_csv`` (mean and s.d. over seeds, the columns of docs/results/ch2_cpu_table_2_6.csv),
     ``<path_csv stem>_ci.csv`` (mean and 95 % t-interval over seeds) and ``path_md`` (mean [95 % CI], with the
-    success rate and the final goal distance below the thesis' rows)."""
+    success rate and the final goal distance below the thesis' rows; with ``iqr`` (:func:`expert_ranges` at
+    :data:`EXPERT_IQR`) a column of the experts' interquartile range beside their min-max)."""
     rows, ci_rows = [], []
     for label, key in list(TABLE_ROWS.items()) + [("Total Infractions", "total_infractions")]:
         row = {"quantity": label, "expert_range_ours": _fmt_range(ranges[label])}
@@ -212,31 +223,33 @@ def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ran
         cols = list(table[0])
         path.write_text(",".join(cols) + "\n" + "".join(",".join(str(r[c]) for c in cols) + "\n" for r in table))
     n_seeds = min(len(finals[s]) for s in settings)
-    head = (f"| | Expert (ours) | " + " | ".join(settings) + " | thesis (Expert / " + " / ".join(settings) + ") |\n")
-    head += "|---" * (len(settings) + 3) + "|\n"
+    iqr_head = "Expert IQR (ours) | " if iqr else ""
+    head = (f"| | Expert (ours) | {iqr_head}" + " | ".join(settings) + " | thesis (Expert / " + " / ".join(settings) + ") |\n")
+    head += "|---" * (len(settings) + 3 + bool(iqr)) + "|\n"
     body = ""
     for r, c in zip(rows, ci_rows):
         th = THESIS_TABLE_2_6[r["quantity"]]
         thesis = " / ".join(str(th[k]) for k in ["Expert", *settings])
         cells = " | ".join(f"{c[f'{s}_mean']:.2f} [{c[f'{s}_ci_lo']:.2f}, {c[f'{s}_ci_hi']:.2f}]" for s in settings)
-        body += f"| {r['quantity']} | {r['expert_range_ours']} | {cells} | {thesis} |\n"
+        iqr_cell = f"{_fmt_range(iqr[r['quantity']])} | " if iqr else ""
+        body += f"| {r['quantity']} | {r['expert_range_ours']} | {iqr_cell}{cells} | {thesis} |\n"
     has = lambda key: all(key in f for s in settings for f in finals[s])  # noqa: E731
     for label, key in (("Success rate (goal reached)", "success_rate"), ("Final goal distance (m)", "final_goal_distance")):
         if has(key):
             cells = " | ".join(f"{np.mean([f[key] for f in finals[s]]):.2f}" for s in settings)
-            body += f"| {label} | — | {cells} | — |\n"
+            body += f"| {label} | — | {'— | ' if iqr else ''}{cells} | — |\n"
     if has("success_rate"):
         seeds_ok = " | ".join(f"{sum(f['success_rate'] >= 0.5 for f in finals[s])}/{len(finals[s])}" for s in settings)
-        body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | — | {seeds_ok} | — |\n"
+        body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | — | {'— | ' if iqr else ''}{seeds_ok} | — |\n"
     path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
 
 
-def direction_checks(finals: dict, ranges: dict) -> list[dict]:
+def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range", infractions: bool = True) -> list[dict]:
     """The thesis' direction of Table 2.6, each as a difference of seed means with a 95 % Welch interval.
 
-    Fewer infractions than Task for Safety and Dynamic+Safety; torque, power and fuel closer to our expert
-    range than Task for Dynamic and Dynamic+Safety (closeness = distance to the nearest end of the range,
-    0 inside it). ``holds`` is True when the whole interval is on the thesis' side, False when the whole
+    Fewer infractions than Task for Safety and Dynamic+Safety (``infractions``); torque, power and fuel
+    closer to ``ranges`` than Task for Dynamic and Dynamic+Safety (closeness = distance to the nearest end of
+    the range, 0 inside it; ``measure`` = "distance to the ``range_name``"). ``holds`` is True when the whole interval is on the thesis' side, False when the whole
     interval is on the other side, None when it contains 0.
     """
     from scipy import stats
@@ -246,7 +259,7 @@ def direction_checks(finals: dict, ranges: dict) -> list[dict]:
         return np.maximum(0.0, np.maximum(lo - v, v - hi))
 
     checks = []
-    plan = [("Total Infractions", "total_infractions", s, None) for s in ("safety", "dynamic_safety")]
+    plan = [("Total Infractions", "total_infractions", s, None) for s in ("safety", "dynamic_safety")] if infractions else []
     plan += [(label, key, s, label) for label, key in TABLE_ROWS.items() for s in ("dynamic", "dynamic_safety")]
     for label, key, setting, range_label in plan:
         if setting not in finals or "task" not in finals:
@@ -265,7 +278,7 @@ def direction_checks(finals: dict, ranges: dict) -> list[dict]:
             half = 0.0
         lo, hi = diff - half, diff + half
         checks.append({"quantity": label, "setting": setting,
-                       "measure": "distance to the expert range" if range_label else "value",
+                       "measure": f"distance to the {range_name}" if range_label else "value",
                        "setting_minus_task": diff, "ci": [lo, hi],
                        "holds": True if hi < 0 else (False if lo > 0 else None)})
     return checks
@@ -469,12 +482,13 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     timings["ppo_s"] = time.perf_counter() - t2
 
     ranges = expert_ranges(dataset, dataset.expert_ids)
-    write_table(out / "table_2_6.csv", out / "table_2_6.md", finals, ranges, cfg.settings)
-    checks = direction_checks(finals, ranges)
+    iqr = expert_ranges(dataset, dataset.expert_ids, EXPERT_IQR)
+    write_table(out / "table_2_6.csv", out / "table_2_6.md", finals, ranges, cfg.settings, iqr)
+    checks = direction_checks(finals, ranges) + direction_checks(finals, iqr, "expert IQR", infractions=False)
     plot_fig_2_12(curves, out / "fig_2_12.png")
     timings["total_s"] = time.perf_counter() - t0
     summary = {"config": to_dict(cfg), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
-               "prior": prior_info, "finals": finals, "expert_ranges": ranges, "direction_checks": checks, "timings": timings,
+               "prior": prior_info, "finals": finals, "expert_ranges": ranges, "expert_iqr": iqr, "direction_checks": checks, "timings": timings,
                "device": jax.devices()[0].device_kind}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     _write_report(out, summary, cfg)
