@@ -384,6 +384,9 @@ CASES += [
     Case("reward-binary-dataset-index", lambda r: [*_REWARD, "--run-dir", r / "run", "--no-progress"],
          lambda r: [r / "run" / "dataset" / "index.csv", "UTF-8"],
          setup=lambda r: write(r / "run" / "dataset" / "index.csv", BINARY)),
+    Case("reward-goal-bonus-priors-without-bonus", lambda r: [*_REWARD, "--run-dir", r / "run", "--no-progress",
+                                                               "goal_bonus_priors=true"],
+         ["goal_bonus_priors=true", "needs goal_bonus > 0"]),
 ]
 
 _MD = ["reward", "make-dataset"]
