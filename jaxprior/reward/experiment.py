@@ -89,8 +89,9 @@ class RewardExperimentConfig:
     goal_bonus_priors: bool = field(False, doc="Make the goal absorbing for the enabled prior terms too: the step that "
                                     "ends at the goal also pays goal_bonus x (w_D + w_S) (RewardPriorHook.goal_value; "
                                     "needs goal_bonus > 0). Without it, finishing forfeits the R_D, R_S an idle "
-                                    "excavator keeps earning, and the prior settings learn not to finish "
-                                    "(docs/results/ch2_medium_12hz_20261218.md).")
+                                    "excavator keeps earning. At the medium budget it changed nothing measurable: the "
+                                    "prior settings hardly reach the goal in training (docs/results/"
+                                    "ch2_absorbing_20261218.md).")
     frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
@@ -249,8 +250,9 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
 
     Fewer infractions than Task for Safety and Dynamic+Safety (``infractions``); torque, power and fuel
     closer to ``ranges`` than Task for Dynamic and Dynamic+Safety (closeness = distance to the nearest end of
-    the range, 0 inside it; ``measure`` = "distance to the ``range_name``"). ``holds`` is True when the whole interval is on the thesis' side, False when the whole
-    interval is on the other side, None when it contains 0.
+    the range, 0 inside it; ``measure`` = "distance to the ``range_name``"). ``holds`` is True when the whole
+    interval is on the thesis' side, False when the whole interval is on the other side, None when it
+    contains 0.
     """
     from scipy import stats
 

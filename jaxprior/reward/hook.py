@@ -18,10 +18,12 @@ on the same curves; only the enabled ones are added to the reward.
 1/(1 − γ), the discounted value of R_G's best reward (1) forever. The prior terms have the same best
 reward (1), but a finished episode earns no more of them, while an idle excavator earns R_S ≈ 1 at every
 step it keeps going (no infractions). So, with the bonus paid for R_G only, finishing the task forfeits up
-to 1/(1 − γ) per enabled prior term, and the prior settings learn not to finish
+to 1/(1 − γ) per enabled prior term: a reason not to finish, in the settings that did not finish
 (docs/results/ch2_medium_12hz_20261218.md). ``goal_value`` > 0 adds ``goal_value · (w_D + w_S)`` on that
 step, the same absorbing value for each enabled term; the step is one where the env terminates with
-``info["success"]`` = 1 and no ``info["physics_failure"]``.
+``info["success"]`` = 1 and no ``info["physics_failure"]``. At the ``medium`` budget this changed nothing
+measurable, because those settings hardly ever reach the goal while training
+(docs/results/ch2_absorbing_20261218.md).
 """
 
 from __future__ import annotations
