@@ -119,8 +119,8 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
         init = staticmethod(lambda key: State())
 
     class FakeHook:
-        def __init__(self, prior, setting, goal_value=0.0):
-            pass
+        def __init__(self, prior, setting, **weights):
+            hooks.append(weights)
 
         def state_for(self, setting):
             return ()
@@ -128,7 +128,7 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
     class Enough(Exception):
         pass
 
-    labels = []
+    labels, hooks = [], []
 
     def fake_run_ppo(ppo, *, desc, **kwargs):
         labels.append(desc)
@@ -142,16 +142,19 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
     monkeypatch.setattr(kl_reward, "load_prior", lambda path: None)
     monkeypatch.setattr(kl_reward, "prior_calibration", lambda path: None)  # the empty fake prior records none
     monkeypatch.setattr(kl_reward, "prior_frames_per_step", lambda path: 1)  # nor a rate
-    monkeypatch.setattr(excavator_env, "ExcavatorEnv", lambda *a, **k: None)
+    monkeypatch.setattr(excavator_env, "ExcavatorEnv", lambda *a, **k: type("Env", (), {"start_goal_distance": 8.0})())
     monkeypatch.setattr(experiment, "RewardPriorHook", FakeHook)
     monkeypatch.setattr(experiment, "make_train", lambda *a, **k: FakePPO())
     monkeypatch.setattr(driver, "run_ppo", fake_run_ppo)
     monkeypatch.setattr(experiment.Evaluator, "evaluate", lambda self, *a: {})
     monkeypatch.setattr(reporting, "read_metrics", lambda path: [])
-    cfg = RewardExperimentConfig(n_train_experts=1, settings=("task", "dynamic_safety"), seeds=(3,))
+    cfg = RewardExperimentConfig(n_train_experts=1, settings=("task", "dynamic_safety"), seeds=(3,), goal_bonus=100.0,
+                                 goal_bonus_priors=True, prior_weights="start_distance")
     with pytest.raises(Enough):
         experiment.run(cfg, tmp_path, resume=True, show_progress=False)
     assert labels == ["reward task seed 3", "reward dynamic_safety seed 3"]
+    # the weights 1/||G - B_0|| of the env's start-goal distance, and the absorbing value of the goal bonus
+    assert hooks == [{"dynamic_weight": 0.125, "safety_weight": 0.125, "goal_value": 100.0}]
 
 
 def test_goal_bonus_reaches_the_ppo_env_only_when_set():

@@ -92,6 +92,12 @@ class RewardExperimentConfig:
                                     "excavator keeps earning. At the medium budget it changed nothing measurable: the "
                                     "prior settings hardly reach the goal in training (docs/results/"
                                     "ch2_absorbing_20261218.md).")
+    prior_weights: str = field("one", doc="w_D = w_S in R = R_G + w_D R_D + w_S R_S. one = Eq. 2.6 as printed. "
+                               "start_distance = 1/||G - B_0|| (0.100 for the thesis' task): our R_G is Eq. 2.7 divided "
+                               "by the start-goal distance (ExcavatorConfig.task_reward), which weakens the task term "
+                               "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
+                               "(a deviation in form, not in effect; docs/results/ch2_absorbing_20261218.md).",
+                               choices=("one", "start_distance"))
     frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
@@ -457,7 +463,9 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     t2 = time.perf_counter()
     # One hook and one PPO for every setting and seed: the setting's weights live in the hook state, so the
     # compiled PPO iteration (and the evaluation) is built once, not once per run.
-    hook = RewardPriorHook(prior, cfg.settings[0], goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
+    weight = 1.0 if cfg.prior_weights == "one" else 1.0 / env.start_goal_distance
+    hook = RewardPriorHook(prior, cfg.settings[0], dynamic_weight=weight, safety_weight=weight,
+                           goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
     mesh = parallel.mesh_for(cfg.num_devices)  # None for one device: the single-device program
     ppo = make_train(cfg.ppo, env, hooks=[hook], mesh=mesh)
     evaluator = Evaluator(ppo, sample=cfg.eval_policy == "sample")
@@ -490,7 +498,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     plot_fig_2_12(curves, out / "fig_2_12.png")
     timings["total_s"] = time.perf_counter() - t0
     summary = {"config": to_dict(cfg), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
-               "prior": prior_info, "finals": finals, "expert_ranges": ranges, "expert_iqr": iqr, "direction_checks": checks, "timings": timings,
+               "prior": prior_info, "finals": finals, "expert_ranges": ranges, "expert_iqr": iqr, "prior_weight": weight, "direction_checks": checks, "timings": timings,
                "device": jax.devices()[0].device_kind}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     _write_report(out, summary, cfg)
@@ -659,7 +667,8 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
         f"## Table 2.6 (ours over seeds {list(cfg.seeds)}; thesis values in the last column)\n\n"
         f"Each final policy: one episode in each of {cfg.eval_envs} worlds, acting by its "
         + ("sampled actions (eval_policy=sample)" if cfg.eval_policy == "sample" else "mode (eval_policy=mode)")
-        + f"; the agent acts every {cfg.frames_per_step} frame(s) of 60 Hz for {cfg.ppo.episode_length} steps at most.\n\n"
+        + f"; the agent acts every {cfg.frames_per_step} frame(s) of 60 Hz for {cfg.ppo.episode_length} steps at most; "
+        + f"prior weights w_D = w_S = {s.get('prior_weight', 1.0):.4g} ({cfg.prior_weights}).\n\n"
         + (out / "table_2_6.md").read_text()
         + ("\n## The thesis' direction (setting − Task, mean over seeds, 95 % Welch interval)\n\n"
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
