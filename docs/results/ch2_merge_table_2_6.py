@@ -13,6 +13,8 @@ writes what one run would have written: ``table_2_6.csv|md``, ``table_2_6_ci.csv
 
 ``RUN:SETTING[,SETTING...]`` takes only those settings of a run (e.g. the Task column of an earlier run whose
 Task config is the same: a setting whose prior weights are zero is unaffected by the prior-only options).
+A setting may take its seeds from several runs (``seeds=0`` in one, ``seeds=1,2,3,4`` in another); a seed
+in two runs is refused.
 """
 
 import argparse
@@ -40,18 +42,19 @@ for name in ("dataset/index.csv", "prior.npz"):
     found = {digest(r / name) for r in runs}
     if len(found) != 1:
         raise SystemExit(f"{name} differs between {[str(r) for r in runs]}: not one dataset and prior")
-finals, curves, settings = {}, {}, []
+finals, curves, seeds_of = {}, {}, {}
 for r in runs:
     summary = json.loads((r / "summary.json").read_text())
     for setting in wanted.get(r, summary["config"]["settings"]):
         if setting not in summary["config"]["settings"]:
             raise SystemExit(f"{r} has no setting {setting}; it has {summary['config']['settings']}")
-        if setting in finals:
-            raise SystemExit(f"setting {setting} is in more than one of the runs")
-        settings.append(setting)
-        finals[setting] = summary["finals"][setting]
-        curves[setting] = []
-        for seed in summary["config"]["seeds"]:
+        seeds = list(summary["config"]["seeds"])
+        if set(seeds) & set(seeds_of.get(setting, [])):
+            raise SystemExit(f"setting {setting}: seeds {sorted(set(seeds) & set(seeds_of[setting]))} are in more than one run")
+        seeds_of.setdefault(setting, []).extend(seeds)  # a setting's seeds may come from several runs
+        finals.setdefault(setting, []).extend(summary["finals"][setting])
+        curves.setdefault(setting, [])
+        for seed in seeds:
             rows = read_metrics(r / "ppo" / setting / f"seed{seed}" / "metrics.jsonl")
             curves[setting].append({k: [row[k] for row in rows] for k in ("env_steps", "prior/goal_distance",
                                                                         "prior/dynamic_reward", "prior/safety_reward")})
@@ -64,8 +67,8 @@ out.mkdir(parents=True, exist_ok=True)
 experiment.write_table(out / "table_2_6.csv", out / "table_2_6.md", {s: finals[s] for s in order}, ranges, order, iqr)
 checks = experiment.direction_checks({s: finals[s] for s in order}, ranges)
 checks += experiment.direction_checks({s: finals[s] for s in order}, iqr, "expert IQR", infractions=False)
-(out / "direction.json").write_text(json.dumps({"direction_checks": checks, "finals": finals, "expert_ranges": ranges,
-                                                "expert_iqr": iqr},
+(out / "direction.json").write_text(json.dumps({"direction_checks": checks, "finals": finals, "seeds": seeds_of,
+                                                "expert_ranges": ranges, "expert_iqr": iqr},
                                                indent=1, default=float) + "\n")
 experiment.plot_fig_2_12({s: curves[s] for s in order}, out / "fig_2_12.png")
 print((out / "table_2_6.md").read_text())
