@@ -31,13 +31,14 @@ import jax
 import numpy as np
 
 
-def _ppo_rate(prior, setting: str, ppo_cfg, updates: int, seed: int, env_config=None, goal_value: float = 0.0) -> dict:
+def _ppo_rate(prior, setting: str, cfg, ppo_cfg, updates: int, seed: int) -> dict:
     from jaxprior.core.ppo import make_train
     from jaxprior.envs.excavator.env import ExcavatorEnv
-    from jaxprior.reward.hook import RewardPriorHook
+    from jaxprior.reward.experiment import ppo_env_config, prior_hook
 
-    hooks = [] if setting == "none" else [RewardPriorHook(prior, setting, goal_value=goal_value)]
-    ppo = make_train(ppo_cfg, ExcavatorEnv(env_config), hooks=hooks)
+    env = ExcavatorEnv(ppo_env_config(cfg))
+    hooks = [] if setting == "none" else [prior_hook(prior, cfg, env, setting)]  # as reward train builds it
+    ppo = make_train(ppo_cfg, env, hooks=hooks)
     state = jax.block_until_ready(jax.jit(ppo.init)(jax.random.PRNGKey(seed)))
     t0 = time.perf_counter()
     state, m = ppo.chunk(state, 1)  # compiles the 1-iteration chunk
@@ -73,7 +74,6 @@ def run(argv=None) -> dict:
     from experiments import get as get_preset
     from jaxprior.reward import kl_reward, operators
     from jaxprior.reward.dataset import split_experts
-    from jaxprior.reward.experiment import ppo_env_config
 
     if not args.preset:
         args.preset = "cpu" if jax.devices()[0].platform == "cpu" else "paper"
@@ -111,8 +111,7 @@ def run(argv=None) -> dict:
         print(f"priors: {figures['prior']}", flush=True)
     figures["ppo"] = {}
     for setting in ("none", "dynamic_safety"):
-        figures["ppo"][setting] = _ppo_rate(prior, setting, ppo_cfg, args.ppo_updates, args.seed, ppo_env_config(cfg),
-                                            cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
+        figures["ppo"][setting] = _ppo_rate(prior, setting, cfg, ppo_cfg, args.ppo_updates, args.seed)
         print(f"ppo {setting}: {figures['ppo'][setting]}", flush=True)
     runs = len(cfg.settings) * len(cfg.seeds)
     rate = figures["ppo"]["dynamic_safety"]["env_steps_per_s"]

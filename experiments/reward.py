@@ -14,8 +14,8 @@
   finishes, ch2_task_budget_20261218c.md). Since 2026-12-18 (second run) the goal is absorbing for the
   enabled prior terms too (``goal_bonus_priors``: the goal step also pays 100 per enabled term), so that
   finishing forfeits no prior reward in any setting (RewardPriorHook's docstring); at this budget it changed
-  nothing measurable, since the prior settings hardly reach the goal in training (ch2_absorbing_20261218.md). Earlier results of this preset (ch2_medium*.md) were made with
-  its 60 Hz version (98,304 env steps, 30 prior epochs on the 60 Hz rows, mode evaluation, no bonus); their
+  nothing measurable, since the prior settings hardly reach the goal in training (ch2_absorbing_20261218.md).
+  Earlier results of this preset (ch2_medium*.md) were made with its 60 Hz version (98,304 env steps, 30 prior epochs on the 60 Hz rows, mode evaluation, no bonus); their
   summary.json holds that config.
 * ``paper-literal``: ``medium`` with Eq. 2.1-2.9 as printed — no decoder-input dropout, no level-skip term,
   β_I = 1 and no count grid in the infraction VAE, the KL reward R = 1 − KL (no scale κ, no clip), actor

@@ -241,13 +241,14 @@ def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ran
         iqr_cell = f"{_fmt_range(iqr[r['quantity']])} | " if iqr else ""
         body += f"| {r['quantity']} | {r['expert_range_ours']} | {iqr_cell}{cells} | {thesis} |\n"
     has = lambda key: all(key in f for s in settings for f in finals[s])  # noqa: E731
+    no_range = "— | — | " if iqr else "— | "  # the expert columns of the rows below
     for label, key in (("Success rate (goal reached)", "success_rate"), ("Final goal distance (m)", "final_goal_distance")):
         if has(key):
             cells = " | ".join(f"{np.mean([f[key] for f in finals[s]]):.2f}" for s in settings)
-            body += f"| {label} | — | {'— | ' if iqr else ''}{cells} | — |\n"
+            body += f"| {label} | {no_range}{cells} | — |\n"
     if has("success_rate"):
         seeds_ok = " | ".join(f"{sum(f['success_rate'] >= 0.5 for f in finals[s])}/{len(finals[s])}" for s in settings)
-        body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | — | {'— | ' if iqr else ''}{seeds_ok} | — |\n"
+        body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | {no_range}{seeds_ok} | — |\n"
     path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
 
 
@@ -419,6 +420,19 @@ def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
     return dataclasses.replace(base, **changes)
 
 
+def prior_weight(cfg: RewardExperimentConfig, env) -> float:
+    """w_D = w_S of ``cfg.prior_weights`` on the PPO ``env``: 1, or 1/``env.start_goal_distance``."""
+    return 1.0 if cfg.prior_weights == "one" else 1.0 / env.start_goal_distance
+
+
+def prior_hook(prior, cfg: RewardExperimentConfig, env, setting: str) -> RewardPriorHook:
+    """The learned-reward hook of ``cfg`` on the PPO ``env``: the weights of :func:`prior_weight` and the
+    prior terms' absorbing goal value from ``cfg.goal_bonus_priors``."""
+    weight = prior_weight(cfg, env)
+    return RewardPriorHook(prior, setting, dynamic_weight=weight, safety_weight=weight,
+                           goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
+
+
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
         env_config=None, resume_step: int | None = None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
@@ -463,9 +477,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     t2 = time.perf_counter()
     # One hook and one PPO for every setting and seed: the setting's weights live in the hook state, so the
     # compiled PPO iteration (and the evaluation) is built once, not once per run.
-    weight = 1.0 if cfg.prior_weights == "one" else 1.0 / env.start_goal_distance
-    hook = RewardPriorHook(prior, cfg.settings[0], dynamic_weight=weight, safety_weight=weight,
-                           goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
+    hook, weight = prior_hook(prior, cfg, env, cfg.settings[0]), prior_weight(cfg, env)
     mesh = parallel.mesh_for(cfg.num_devices)  # None for one device: the single-device program
     ppo = make_train(cfg.ppo, env, hooks=[hook], mesh=mesh)
     evaluator = Evaluator(ppo, sample=cfg.eval_policy == "sample")
