@@ -1,0 +1,47 @@
+"""Table 2.6 of two presets side by side: per setting and quantity, both seed means and B − A with a 95 % Welch interval.
+
+Usage: python ch2_paper_literal_20261218_compare.py A_DIRECTION_JSON B_DIRECTION_JSON OUT_JSON
+Each input is the ``direction.json`` that ``ch2_merge_table_2_6.py`` (or ``reward train``) wrote: its
+``finals`` hold one dict per seed and setting. Prints a markdown table and writes the numbers to OUT_JSON.
+"""
+import json
+import sys
+
+import numpy as np
+from scipy import stats
+
+QUANTITIES = {"success_rate": "success rate", "final_goal_distance": "final goal distance (m)",
+              "total_infractions": "total infractions", "engine_torque_avg_pct": "avg. torque (%)",
+              "engine_avg_power_pct": "avg. power (%)", "fuel_rate_avg_lph": "avg. fuel (L/h)"}
+
+
+def welch(b, a):
+    """Mean of b − mean of a and its 95 % Welch interval."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    diff = float(b.mean() - a.mean())
+    if va + vb == 0:
+        return diff, [diff, diff]
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    half = float(stats.t.ppf(0.975, dof) * np.sqrt(va + vb))
+    return diff, [diff - half, diff + half]
+
+
+def main(a_path, b_path, out_path):
+    fa, fb = json.load(open(a_path))["finals"], json.load(open(b_path))["finals"]
+    rows = []
+    print("| setting | quantity | A | B | B − A [95 % Welch] |")
+    print("|---|---|---|---|---|")
+    for setting in [s for s in fa if s in fb]:
+        for key, label in QUANTITIES.items():
+            a = [f[key] for f in fa[setting]]
+            b = [f[key] for f in fb[setting]]
+            diff, ci = welch(b, a)
+            rows.append({"setting": setting, "quantity": key, "a_mean": float(np.mean(a)), "b_mean": float(np.mean(b)),
+                         "b_minus_a": diff, "ci": ci, "n_a": len(a), "n_b": len(b)})
+            print(f"| {setting} | {label} | {np.mean(a):.2f} | {np.mean(b):.2f} | {diff:+.2f} [{ci[0]:+.2f}, {ci[1]:+.2f}] |")
+    json.dump({"a": a_path, "b": b_path, "rows": rows}, open(out_path, "w"), indent=1)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:4])
