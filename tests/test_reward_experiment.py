@@ -6,7 +6,8 @@ import pytest
 import experiments
 from jaxprior.reward.dataset import write_synthetic_dataset
 from jaxprior.reward.experiment import (RewardExperimentConfig, _roc_curve, direction_checks, expert_ranges, plot_fig_2_12,
-                                        plot_separation, t_interval, write_table)
+                                        plot_separation, t_interval, welch_interval,
+                                        write_table)
 
 
 def test_table_2_6_and_expert_ranges(tmp_path):
@@ -40,6 +41,17 @@ def test_t_interval():
     m, lo, hi = t_interval([1.0, 2.0, 3.0, 4.0, 5.0])
     assert m == 3.0 and hi - m == pytest.approx(2.776 * np.std([1, 2, 3, 4, 5], ddof=1) / np.sqrt(5), rel=1e-3)
     assert t_interval([2.0]) == (2.0, 2.0, 2.0)
+
+
+def test_welch_interval_matches_scipys_unequal_variance_t_test():
+    from scipy import stats
+
+    a, b = [3.1, 0.4, 7.3, 6.0, 4.1], [8.2, 12.5, 6.6, 9.9]
+    diff, lo, hi = welch_interval(a, b)
+    ref = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert diff == pytest.approx(np.mean(a) - np.mean(b)) and (lo, hi) == pytest.approx((ref.low, ref.high))
+    assert welch_interval([2.0], b)[1:] == (np.mean([2.0]) - np.mean(b),) * 2  # one seed: no interval
+    assert welch_interval([1.0, 1.0], [3.0, 3.0]) == (-2.0, -2.0, -2.0)  # no spread
 
 
 def test_direction_checks_read_the_sign_and_the_interval():

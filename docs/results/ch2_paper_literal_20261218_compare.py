@@ -8,7 +8,8 @@ import json
 import sys
 
 import numpy as np
-from scipy import stats
+
+from jaxprior.reward.experiment import welch_interval
 
 QUANTITIES = {"success_rate": "success rate", "final_goal_distance": "final goal distance (m)",
               "total_infractions": "total infractions", "engine_torque_avg_pct": "avg. torque (%)",
@@ -16,15 +17,9 @@ QUANTITIES = {"success_rate": "success rate", "final_goal_distance": "final goal
 
 
 def welch(b, a):
-    """Mean of b − mean of a and its 95 % Welch interval."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    diff = float(b.mean() - a.mean())
-    if va + vb == 0:
-        return diff, [diff, diff]
-    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
-    half = float(stats.t.ppf(0.975, dof) * np.sqrt(va + vb))
-    return diff, [diff - half, diff + half]
+    """Mean of b − mean of a and its 95 % Welch interval as ``(diff, [lo, hi])``."""
+    diff, lo, hi = welch_interval(b, a)
+    return diff, [lo, hi]
 
 
 def main(a_path, b_path, out_path):

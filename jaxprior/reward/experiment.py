@@ -252,6 +252,24 @@ def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ran
     path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
 
 
+def welch_interval(a, b) -> tuple[float, float, float]:
+    """``mean(a) − mean(b)`` and its 95 % Welch interval ``(diff, lo, hi)`` (Welch 1947: unequal variances,
+    Welch–Satterthwaite degrees of freedom). ``lo = hi = diff`` when either side has one value or both have
+    no spread."""
+    from scipy import stats
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    diff = float(a.mean() - b.mean())
+    if len(a) < 2 or len(b) < 2:
+        return diff, diff, diff
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    if va + vb == 0:
+        return diff, diff, diff
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    half = float(stats.t.ppf(0.975, dof) * np.sqrt(va + vb))
+    return diff, diff - half, diff + half
+
+
 def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range", infractions: bool = True) -> list[dict]:
     """The thesis' direction of Table 2.6, each as a difference of seed means with a 95 % Welch interval.
 
@@ -259,9 +277,8 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
     closer to ``ranges`` than Task for Dynamic and Dynamic+Safety (closeness = distance to the nearest end of
     the range, 0 inside it; ``measure`` = "distance to the ``range_name``"). ``holds`` is True when the whole
     interval is on the thesis' side, False when the whole interval is on the other side, None when it
-    contains 0.
+    contains 0 (:func:`welch_interval`).
     """
-    from scipy import stats
 
     def dist(label, v):
         lo, hi = ranges[label]
@@ -277,15 +294,7 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
         b = np.asarray([f[key] for f in finals["task"]], np.float64)
         if range_label is not None:
             a, b = dist(range_label, a), dist(range_label, b)
-        diff = float(a.mean() - b.mean())
-        va, vb = a.var(ddof=1) / len(a) if len(a) > 1 else 0.0, b.var(ddof=1) / len(b) if len(b) > 1 else 0.0
-        se = float(np.sqrt(va + vb))
-        if se > 0 and len(a) > 1 and len(b) > 1:
-            dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if (va + vb) > 0 else 1.0
-            half = float(stats.t.ppf(0.975, dof) * se)
-        else:
-            half = 0.0
-        lo, hi = diff - half, diff + half
+        diff, lo, hi = welch_interval(a, b)
         checks.append({"quantity": label, "setting": setting,
                        "measure": f"distance to the {range_name}" if range_label else "value",
                        "setting_minus_task": diff, "ci": [lo, hi],
