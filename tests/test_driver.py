@@ -34,6 +34,9 @@ def test_interrupted_and_extended_run_is_bit_identical_to_the_longer_run(tmp_pat
     part = run_ppo(make_train(short, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=short_dict,
                    show_progress=False, stop_after_updates=7, budget=budget)
     assert part["updates"] == 7 and "eval" not in part
+    with Checkpointer(tmp_path / "cut" / "checkpoints") as ckpt:
+        wall_at_7 = ckpt.restore_metadata(7)["train_wall_s"]
+    assert 0.0 < wall_at_7 <= part["train_wall_s"] == part["wall_s"]
     # ... then resumed with the budget raised to 12 updates (a fresh PPO object, as in a new process): it goes on
     # from update 7 to 12 exactly as the run that had the larger budget from the start.
     with pytest.raises(RunDirError, match=r"ppo.total_env_steps = 320: the run has already done 448 .*>= 448"):
@@ -42,6 +45,7 @@ def test_interrupted_and_extended_run_is_bit_identical_to_the_longer_run(tmp_pat
     resumed = run_ppo(make_train(CFG, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=cfg_dict,
                       resume=True, show_progress=False, budget=budget)
     assert resumed["updates"] == full["updates"] == 12 and resumed["updates_this_call"] == 5
+    assert resumed["train_wall_s"] == pytest.approx(wall_at_7 + resumed["wall_s"])  # both calls' training time
     for a, b in zip(_params(full["state"]), _params(resumed["state"])):
         np.testing.assert_array_equal(a, b)
     rows_full = read_metrics(tmp_path / "full" / "metrics.jsonl")

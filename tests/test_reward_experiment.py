@@ -146,7 +146,7 @@ def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, m
         labels.append(desc)
         if len(labels) == 2:
             raise Enough
-        return {"state": None}
+        return {"state": None, "train_wall_s": 0.0}
 
     write_synthetic_dataset(tmp_path / "dataset", n_expert=3, n_novice=1, steps=(60, 60), seed=0)
     (tmp_path / "prior.npz").write_bytes(b"")

@@ -350,6 +350,8 @@ def run_ppo(
       postfix: the metrics the progress bar shows.
 
     Returns a summary dict (updates, env steps, wall-clock, steps/s, last metrics, evaluation, ``state``).
+    ``wall_s`` is this call's training time; ``train_wall_s`` adds that of the earlier calls up to the checkpoint
+    this call resumed from (each checkpoint's metadata carries it), i.e. the whole run's training time.
     """
     c = ppo.config
     run_dir = pathlib.Path(run_dir)
@@ -389,9 +391,16 @@ def run_ppo(
                 row["env_steps"] = float(step * c.batch_size)
             return out
 
+        # Training wall-clock over every call of this run, up to each checkpoint: what the earlier calls had
+        # when the checkpoint resumed here was written (0 for checkpoints older than this key), plus this call's
+        # time since it started training.
+        wall_before = float(metadata.get("train_wall_s", 0.0)) if metadata is not None else 0.0
+        t_call = time.perf_counter()
+
         def save(checkpointer, done, state):
             checkpointer.save(done, state, metadata={"config": dict(config_dict), "update": done,
-                                                      "env_steps": done * c.batch_size})
+                                                      "env_steps": done * c.batch_size,
+                                                      "train_wall_s": wall_before + time.perf_counter() - t_call})
 
         steps_at_start = done
         try:
@@ -415,6 +424,7 @@ def run_ppo(
             "updates_this_call": done - steps_at_start,
             "env_steps": done * c.batch_size,
             "wall_s": wall,
+            "train_wall_s": wall_before + wall,
             "env_steps_per_s": (done - steps_at_start) * c.batch_size / wall if done > steps_at_start else math.nan,
             "last": last,
         }

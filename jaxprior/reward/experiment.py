@@ -484,6 +484,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     finals: dict = {s: [] for s in cfg.settings}
     curves: dict = {s: [] for s in cfg.settings}
     t2 = time.perf_counter()
+    ppo_train_s = 0.0  # every sub-run's training time over all calls (run_ppo's train_wall_s)
     # One hook and one PPO for every setting and seed: the setting's weights live in the hook state, so the
     # compiled PPO iteration (and the evaluation) is built once, not once per run.
     hook, weight = prior_hook(prior, cfg, env, cfg.settings[0]), prior_weight(cfg, env)
@@ -506,11 +507,14 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
                               resume=sub_resume, resume_step=resume_step if run_dir in at_step else None,
                               show_progress=show_progress, evaluate=False, initial_state=fresh,
                               desc=progress_label(setting, seed))
+            ppo_train_s += summary["train_wall_s"]
             finals[setting].append(evaluator.evaluate(summary["state"], jax.random.PRNGKey(1000 + seed), cfg.eval_envs))
             rows = read_metrics(run_dir / "metrics.jsonl")
             curves[setting].append({k: [r[k] for r in rows] for k in ("env_steps", "prior/goal_distance",
                                                                         "prior/dynamic_reward", "prior/safety_reward")})
     timings["ppo_s"] = time.perf_counter() - t2
+    timings["resumed"] = resume  # then the *_s above are this call's; ppo_train_s covers the earlier calls too
+    timings["ppo_train_s"] = ppo_train_s
 
     ranges = expert_ranges(dataset, dataset.expert_ids)
     iqr = expert_ranges(dataset, dataset.expert_ids, EXPERT_IQR)
@@ -675,7 +679,9 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
     text = (
         "# Chapter 2 — reward prior from expert demonstrations (our run)\n\n"
         f"Device: {s['device']}; total {s['timings']['total_s']:.0f} s "
-        f"(dataset {s['timings']['dataset_s']:.0f} s, priors {s['timings']['prior_s']:.0f} s, PPO {s['timings']['ppo_s']:.0f} s).\n\n"
+        f"(dataset {s['timings']['dataset_s']:.0f} s, priors {s['timings']['prior_s']:.0f} s, PPO {s['timings']['ppo_s']:.0f} s)"
+        + (f" in this resumed call; PPO training over every call {s['timings']['ppo_train_s']:.0f} s"
+           if s['timings'].get('resumed') else "") + ".\n\n"
         f"Dataset: {s['dataset']['sessions']} simulated operator sessions on the MJX excavator, "
         f"{s['dataset']['experts']} experts (score > -25). Priors trained on {len(s['prior']['train_experts'])} experts "
         f"for {cfg.prior_epochs} epochs.\n\n"
