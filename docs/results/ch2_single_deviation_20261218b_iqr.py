@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from jaxprior.reward.experiment import TABLE_ROWS, welch_interval
+from jaxprior.reward.experiment import TABLE_ROWS, distance_to_range, welch_interval
 
 
 def main(medium_path, setting, out_path, dirs):
@@ -28,8 +28,7 @@ def main(medium_path, setting, out_path, dirs):
         lo, hi = iqr[label]
 
         def dist(fs):
-            v = np.asarray([f[key] for f in fs], np.float64)
-            return np.maximum(0.0, np.maximum(lo - v, v - hi))
+            return distance_to_range([f[key] for f in fs], lo, hi)
 
         dv, dt, dm = dist(variant), dist(finals["task"]), dist(finals[setting])
         vs_task, vs_med = welch_interval(dv, dt), welch_interval(dv, dm)

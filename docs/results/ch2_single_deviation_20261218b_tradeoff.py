@@ -12,7 +12,8 @@ import pathlib
 import sys
 
 import numpy as np
-from scipy import stats
+
+from jaxprior.reward.kl_reward import bootstrap_ci, spearman
 
 HERE = pathlib.Path(__file__).parent
 VARIANTS = {  # label: committed summaries of its two processes (seeds 0-2 and 3-4)
@@ -28,15 +29,9 @@ SEED_FILES = {"ppo.total_env_steps=140000": ("0", "1", "2", "3", "4")}
 
 
 def spearman_ci(x, y, reps=10_000, seed=0):
-    rng = np.random.default_rng(seed)
-    rho = float(stats.spearmanr(x, y).statistic)
-    boot = []
-    for _ in range(reps):
-        i = rng.integers(0, len(x), len(x))
-        if np.ptp(x[i]) > 0 and np.ptp(y[i]) > 0:
-            boot.append(stats.spearmanr(x[i], y[i]).statistic)
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    return rho, [float(lo), float(hi)]
+    """Spearman's rho and its percentile bootstrap interval over policies (pairs resampled together)."""
+    rho = spearman(x, y)
+    return rho, bootstrap_ci(lambda idx: spearman(x[idx], y[idx]), np.arange(len(x)), n=reps, seed=seed)
 
 
 def main(prefix):

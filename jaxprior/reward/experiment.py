@@ -270,6 +270,12 @@ def welch_interval(a, b) -> tuple[float, float, float]:
     return diff, diff - half, diff + half
 
 
+def distance_to_range(values, lo: float, hi: float) -> np.ndarray:
+    """Each value's distance to ``[lo, hi]``: 0 inside it, else to the nearer end."""
+    v = np.asarray(values, np.float64)
+    return np.maximum(0.0, np.maximum(lo - v, v - hi))
+
+
 def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range", infractions: bool = True) -> list[dict]:
     """The thesis' direction of Table 2.6, each as a difference of seed means with a 95 % Welch interval.
 
@@ -280,10 +286,6 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
     contains 0 (:func:`welch_interval`).
     """
 
-    def dist(label, v):
-        lo, hi = ranges[label]
-        return np.maximum(0.0, np.maximum(lo - v, v - hi))
-
     checks = []
     plan = [("Total Infractions", "total_infractions", s, None) for s in ("safety", "dynamic_safety")] if infractions else []
     plan += [(label, key, s, label) for label, key in TABLE_ROWS.items() for s in ("dynamic", "dynamic_safety")]
@@ -293,7 +295,7 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
         a = np.asarray([f[key] for f in finals[setting]], np.float64)
         b = np.asarray([f[key] for f in finals["task"]], np.float64)
         if range_label is not None:
-            a, b = dist(range_label, a), dist(range_label, b)
+            a, b = distance_to_range(a, *ranges[range_label]), distance_to_range(b, *ranges[range_label])
         diff, lo, hi = welch_interval(a, b)
         checks.append({"quantity": label, "setting": setting,
                        "measure": f"distance to the {range_name}" if range_label else "value",
