@@ -17,12 +17,16 @@
   nothing measurable, since the prior settings hardly reach the goal in training (ch2_absorbing_20261218.md).
   Earlier results of this preset (ch2_medium*.md) were made with its 60 Hz version (98,304 env steps, 30 prior epochs on the 60 Hz rows, mode evaluation, no bonus); their
   summary.json holds that config.
-* ``paper-literal``: ``medium`` with Eq. 2.1-2.9 as printed — no decoder-input dropout, no level-skip term,
-  β_I = 1 and no count grid in the infraction VAE, the KL reward R = 1 − KL (no scale κ, no clip), actor
-  3e-4 / critic 1e-3, no goal bonus, reward scale 1, and the thesis' budget of 500 episodes of 280 steps
-  (140,000 agent steps) per policy. Beside ``medium`` it is the ablation of our deviations
-  (docs/results/ch2_*). Kept from ``medium``: the dataset (200 simulated operators, 20 training experts),
-  the prior epochs, the 12 Hz agent, the 64 parallel worlds of PPO, the sampled evaluation.
+* ``paper-literal``: ``medium`` with Eq. 2.1-2.9 and §2.2.5 as printed — the task reward R_G = 1 − d in
+  metres (Eq. 2.7, ``task_reward=literal``, not floored), no decoder-input dropout, no level-skip term, β_I = 1
+  and no count grid in the infraction VAE, the KL reward R = 1 − KL (no scale κ, no clip), w_D = w_S = 1
+  (Eq. 2.6), actor 3e-4 / critic 1e-3, a 2-layer ELU MLP, no goal bonus, reward scale 1, and the thesis' budget
+  of 500 episodes of 280 steps (140,000 agent steps) per policy. Beside ``medium`` it is the ablation of our
+  deviations (docs/results/ch2_*). The deviations it keeps are listed in :func:`paper_literal`'s docstring
+  (and by ``jaxprior reward train --preset paper-literal --help-config``). Until 2026-12-25 this preset kept
+  our normalised R_G = 1 − d/d₀ (floored at −1), about 10× weaker against the prior terms than Eq. 2.7; every
+  results file made with it says so (docs/results/ch2_paper_literal_20261218.md,
+  ch2_single_deviation_20261218*.md).
 * ``demo``: ``make demo``'s smallest honest size: 24 operators, priors on 2 experts for 5 epochs, Task and
   Dynamic+Safety for 2 PPO updates each (one seed). It shows every phase running, not the chapter's claims.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
@@ -86,13 +90,37 @@ def medium() -> RewardExperimentConfig:
 
 
 def paper_literal() -> RewardExperimentConfig:
-    """The medium preset with Eq. 2.1-2.9 exactly as printed: no dropout, no level skip, beta_I = 1, R = 1 - KL, critic 1e-3."""
+    """The medium preset with Eq. 2.1-2.9 as printed: R_G = 1 - d, no dropout, no level skip, beta_I = 1, R = 1 - KL, critic 1e-3.
+
+    As printed in the thesis: R_G = 1 - ||G - B_L|| in metres (Eq. 2.7, task_reward=literal, no floor), R = R_G +
+    R_D + R_S (Eq. 2.6, w_D = w_S = 1), R_D = R_S = 1 - KL (Eq. 2.8-2.9, reward.form=literal), the VAE losses of
+    Eq. 2.1-2.4 (no decoder-input dropout, no level-skip term, beta_I = 1, no count grid), PPO with a 2-layer ELU
+    MLP, actor 3e-4 and critic 1e-3 (ppo.value_learning_rate), 500 episodes of 280 steps (140,000 agent steps),
+    the episode ending at the goal with no bonus, reward scale 1.
+
+    Deviations it keeps (each also a key of --help-config):
+    - simulator and operators: the MJX excavator (envs/excavator) and 200 simulated operators (operators,
+      calibration=thesis) instead of Vortex and 40 students; priors trained on 20 experts (n_train_experts;
+      thesis: 5) for 150 epochs (prior_epochs; thesis: 1000), every window (prior_stride=1);
+    - PPO details the thesis does not print, ours: 64 worlds (ppo.num_envs), 32-step rollouts, 8 minibatches,
+      4 epochs, gamma 0.99, GAE lambda 0.95, clip 0.2, entropy 1e-3, 64 units per layer, observation and
+      advantage normalisation, staggered episode starts (ppo.stagger_starts);
+    - the agent acts every 5 frames of 60 Hz (frames_per_step=5, the rate of the thesis' released code; the text
+      gives only the simulator's 60 Hz);
+    - the episode also ends on a physics failure (MJX divergence), which under R_G = 1 - d also ends the
+      negative task reward;
+    - evaluation: one episode in each of 16 worlds with sampled actions (eval_policy=sample; the thesis does
+      not say which);
+    - the actor's Gaussian is squashed to [-1, 1] by tanh (ppo.distribution=tanh_gaussian; the thesis says only
+      that actions lie in [-1, 1]).
+    """
     base = medium()
     return dataclasses.replace(
         base,
         dynamics=DynamicsVAEConfig(decoder_input_dropout=0.0, level_skip=False),
         infraction=InfractionVAEConfig(beta=1.0, grid_max=0),
         reward=RewardConfig(form="literal"),
+        task_reward="literal",
         goal_bonus=0.0,
         goal_bonus_priors=False,
         ppo=dataclasses.replace(base.ppo, learning_rate=3e-4, value_learning_rate=1e-3, total_env_steps=THESIS_EPISODES * 280,

@@ -10,6 +10,7 @@ the error path are those of :mod:`jaxprior.core.commands`: a bad input prints on
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import pathlib
 from typing import Any, Callable, Mapping, Sequence
@@ -60,11 +61,20 @@ def _fit_priors_args(p: argparse.ArgumentParser, presets: Mapping[str, Callable[
     commands.add_run_args(p, presets, default_preset="cpu", run_dir=False)
 
 
+def _help_config(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]], cfg) -> bool:
+    """``--help-config``: the preset's docstring (what it keeps from the thesis and where it deviates), then
+    every key with its value and doc."""
+    if getattr(args, "help_config", False):
+        doc = inspect.getdoc(presets[args.preset]) or ""
+        print(f"preset {args.preset}: {doc}\n")
+    return commands.help_config(args, cfg)
+
+
 def fit_priors(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
     """``reward fit-priors [--dataset DIR] [--out DIR] [--preset P] [key=value]``: the priors stage of ``train`` alone
     (:func:`jaxprior.reward.experiment.fit_priors`, with the preset's prior keys); prints the separation."""
     cfg = commands.load_config(args, presets)
-    if commands.help_config(args, cfg):
+    if _help_config(args, presets, cfg):
         return 0
     from jaxprior.reward.dataset import INDEX_FILE, load_dataset
     from jaxprior.reward.experiment import PRIOR_FILES, fit_priors as fit
@@ -127,7 +137,7 @@ def make_dataset(args: argparse.Namespace) -> int:
 def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
     """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``."""
     cfg = commands.load_config(args, presets)
-    if commands.help_config(args, cfg):
+    if _help_config(args, presets, cfg):
         return 0
     run_dir = commands.require_run_dir(args, reusable=("dataset",))  # a dataset there is the run's input
     _check_inputs(pathlib.Path(run_dir), **commands.resume_of(args))

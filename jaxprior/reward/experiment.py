@@ -98,6 +98,10 @@ class RewardExperimentConfig:
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
                                "(a deviation in form, not in effect; docs/results/ch2_absorbing_20261218.md).",
                                choices=("one", "start_distance"))
+    task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
+                             "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "
+                             "constant), thesis = (1 - d)/d0, literal = 1 - d in metres, Eq. 2.7 as printed.",
+                             choices=("normalised", "thesis", "literal"))
     frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
@@ -417,15 +421,17 @@ def has_checkpoint(run_dir: pathlib.Path) -> bool:
 
 
 def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
-    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``
-    and ``cfg.frames_per_step`` (the PPO env's only: the operators' sessions are simulated at 60 Hz without a
-    bonus). Returns ``env_config`` itself when neither is set."""
+    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``,
+    ``cfg.frames_per_step`` and ``cfg.task_reward`` (the PPO env's only: the operators' sessions are simulated at
+    60 Hz without a bonus). Returns ``env_config`` itself when none is set."""
     from jaxprior.envs.excavator.env import ExcavatorConfig
 
-    if not cfg.goal_bonus and cfg.frames_per_step == 1:
+    if not cfg.goal_bonus and cfg.frames_per_step == 1 and cfg.task_reward == "normalised":
         return env_config
     base = env_config if env_config is not None else ExcavatorConfig()
     changes = {"goal_bonus": cfg.goal_bonus} if cfg.goal_bonus else {}
+    if cfg.task_reward != "normalised":
+        changes["task_reward"] = cfg.task_reward
     if cfg.frames_per_step != 1:
         changes["frames_per_step"] = cfg.frames_per_step
     return dataclasses.replace(base, **changes)

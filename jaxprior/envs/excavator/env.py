@@ -57,7 +57,9 @@ rest).
 ``1 - ‖G - B_L‖`` is negative for every bucket more than 1 m from a 10 m-away goal), floored at
 ``reward_floor`` (-1, a bucket twice as far as at the start).  ``B_L`` is the bucket teeth position.
 ``task_reward="thesis"`` gives Eq. 2.7 itself divided by the constant ``‖G - B_0‖``, ``(1 - ‖G - B_L‖) / ‖G - B_0‖``
-(the same optimal policy as the printed reward).  The two forms differ by a constant per step, which
+(the same optimal policy as the printed reward).  ``task_reward="literal"`` is Eq. 2.7 as printed,
+``R_G = 1 - ‖G - B_L‖`` in metres, not floored (about -9 at the start; ``reward_floor`` does not apply).  The
+normalised and thesis forms differ by a constant per step, which
 matters because reaching the goal ends the episode: the normalised form pays for every step closer than
 the start, so ending there forfeits the rest of the episode's reward, while the thesis' form is negative
 beyond 1 m from the goal, so ending the episode early pays (a physics failure, which also ends it, too).
@@ -155,11 +157,12 @@ class ExcavatorConfig:
     touch_release: float = field(0.02, doc="Separation (m) that ends a contact event (hysteresis).", low=0.0)
     tip_over_deg: float = field(45.0, doc="Tilt from vertical (deg) at which a pole fell / a barrel is knocked.", low=0.0, high=90.0)
     ball_knock_distance: float = field(0.10, doc="Ball displacement (m) from its resting point that counts as knocked.", low=0.0)
-    reward_floor: float = field(-1.0, doc="Lower clip of the normalised task reward R_G.", high=0.0)
+    reward_floor: float = field(-1.0, doc="Lower clip of the task reward R_G (normalised and thesis forms; not literal).", high=0.0)
     task_reward: str = field("normalised", doc="R_G form: normalised = 1 - d/d0 (0 at the start, 1 at the goal); "
                              "thesis = (1 - d)/d0, Eq. 2.7's 1 - d divided by the constant d0 (same optimal policy "
-                             "as the printed reward; negative until 1 m from the goal, so ending at the goal pays).",
-                             choices=("normalised", "thesis"))
+                             "as the printed reward; negative until 1 m from the goal, so ending at the goal pays); "
+                             "literal = 1 - d in metres, Eq. 2.7 as printed (not floored).",
+                             choices=("normalised", "thesis", "literal"))
 
     def __post_init__(self):
         validate(self)
@@ -396,6 +399,8 @@ class ExcavatorEnv:
         return {k: jnp.asarray(v, jnp.float32) for k, v in info.items()}
 
     def _reward(self, dist):
+        if self.config.task_reward == "literal":  # Eq. 2.7 as printed: metres, no floor
+            return 1.0 - dist
         d0 = self.start_goal_distance
         r = 1.0 - dist / d0 if self.config.task_reward == "normalised" else (1.0 - dist) / d0
         return jnp.maximum(r, self.config.reward_floor)
