@@ -1,11 +1,12 @@
-"""Data parallelism (jaxprior/core/parallel.py) on forced CPU devices: a run over 2 (virtual) devices
-matches the single-device run to float tolerance, and its arrays really are split.
+"""Data parallelism (jaxprior/core/parallel.py) on forced CPU devices: a run over 2 (virtual) devices, and
+for core PPO over 4, matches the single-device run to float tolerance, and its arrays really are split.
 
 Each test starts one subprocess with ``--xla_force_host_platform_device_count=N`` (the device count is fixed
 when jax starts) that runs the single-device program (no mesh) and the mesh programs side by side:
 
-* core PPO on the toy point env, with a hook whose carry is per world, over 1 and 2 devices (worlds and
-  carry split), the 2-device run started both from a placed single-device state and in its sharded layout;
+* core PPO on the toy point env, with a hook whose carry is per world, over 1, 2 and 4 devices (worlds and
+  carry split), the 2-device run started both from a placed single-device state and in its sharded layout
+  (the 4-device program adds about 4 s of CPU to this subprocess's 14 s);
 * one STRIDE behaviour's PPO + AMP chunk (``stride/curriculum.CurriculumSetup`` on the toy style env) over 1
   and 2 devices (worlds split, discriminator replicated);
 * DART's world-model and actor-critic (imagination) steps over 1 and 2 devices (sampled batches split,
@@ -45,7 +46,7 @@ PPO_SCRIPT = """
     from jaxprior.core import parallel
     from jaxprior.core.ppo import Hook, PPOConfig, make_train
     from jaxprior.envs.toy import PointEnv
-    assert jax.device_count() == 2, jax.devices()
+    assert jax.device_count() == 4, jax.devices()
 
     class Window(Hook):
         # a per-world carry (as the reward prior's feature window): the last 3 observations' first entries
@@ -63,7 +64,7 @@ PPO_SCRIPT = """
     out = {}
     first = None
     # one program per device count: the two 2-device starts share the compiled chunk
-    for n, start in ((1, "init"), (2, "placed"), (2, "sharded")):
+    for n, start in ((1, "init"), (2, "placed"), (2, "sharded"), (4, "placed")):
         if start != "sharded":
             mesh = parallel.mesh_for(n)
             ppo = make_train(cfg, PointEnv(), hooks=[Window()], mesh=mesh)
@@ -96,13 +97,13 @@ def test_sharded_ppo_matches_single_device(runs):
     out = _result(runs["ppo"])
     single = out["1-init"]
     assert single["world_devices"] == 1
-    for n, rows in (("2-placed", [4, 4]), ("2-sharded", [4, 4])):
+    for n, rows in (("2-placed", [4, 4]), ("2-sharded", [4, 4]), ("4-placed", [2, 2, 2, 2])):
         sharded = out[n]
-        assert sharded["world_devices"] == 2 and sharded["world_shard_rows"] == rows
+        assert sharded["world_devices"] == len(rows) and sharded["world_shard_rows"] == rows
         assert sharded["carry_shard_rows"] == rows  # a hook's per-world carry is split with the worlds
         _close(single["carry"], sharded["carry"], f"{n} devices: hook carry")
         full = single["param_shard_shapes"][0]
-        assert sharded["param_shard_shapes"] == [full] * 2  # parameters replicated, whole on every device
+        assert sharded["param_shard_shapes"] == [full] * len(rows)  # parameters replicated, whole on every device
         for k, v in single["metrics"].items():
             _close(v, sharded["metrics"][k], f"{n} devices: {k}")
         for a, b in zip(single["params"], sharded["params"]):
@@ -245,7 +246,7 @@ def test_sharded_dart_steps_match_single_device(runs):
 def runs():
     """The three comparisons, started together (each is mostly single-threaded compilation, so on two
     cores they overlap); each test waits for its own."""
-    procs = {"ppo": _start(PPO_SCRIPT, 2), "stride": _start(STRIDE_SCRIPT, 2), "dart": _start(DART_SCRIPT, 2)}
+    procs = {"ppo": _start(PPO_SCRIPT, 4), "stride": _start(STRIDE_SCRIPT, 2), "dart": _start(DART_SCRIPT, 2)}
     yield procs
     for proc in procs.values():
         if proc.poll() is None:
