@@ -250,7 +250,7 @@ def _config_cases(name: str, head: list[str]) -> list[Case]:
         Case(f"{name}-unknown-preset", lambda r: [*head, *rd(r), "--preset", "huge"], ["huge", "cpu"]),
         Case(f"{name}-set-unknown-key", lambda r: [*head, *rd(r), "--set", "nosuchkey=1"], ["nosuchkey"]),
         Case(f"{name}-more-devices-than-visible", lambda r: [*head, *rd(r), "num_devices=4096"],
-             ["num_devices = 4096", "expected 0 (all devices) or 1.."]),
+             ["num_devices = 4096", "expected 1 on the CPU" if name == "reward" else "expected 0 (all devices) or 1.."]),
     ]
 
 
@@ -592,6 +592,10 @@ CASES += [
     Case("reward-unknown-verb", lambda r: ["reward", "fly"], ["fly", "score"]),
     Case("dart-unknown-verb", lambda r: ["dart", "fly"], ["fly", "attention"]),
     Case("stride-unknown-verb", lambda r: ["stride", "fly"], ["fly", "surgery"]),
+    # the excavator PPO hung on 2 virtual CPU devices: refused before anything is written or built
+    Case("reward-several-cpu-devices", lambda r: ["reward", "train", "--run-dir", r / "run", "--no-progress",
+                                                   "num_devices=2"],
+         ["num_devices = 2", "expected 1 on the CPU", "hung"], before=("jaxprior.reward.experiment:open_experiment",)),
 ]
 
 

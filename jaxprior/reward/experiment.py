@@ -16,7 +16,8 @@
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
    ``table_2_6_ci.csv``: the same with 95 % t-intervals; ``fig_2_12.png``: goal error, dynamic reward and safety
    reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
-   tested setting by setting (:func:`direction_checks`).
+   tested setting by setting (:func:`direction_checks`), and every config key of the run (``config.*`` and the
+   PPO env's ``env.*``, also in ``summary.json``; :func:`config_table`). ``separation.json`` records its config too.
 
 The final-policy numbers of Table 2.6 come from an evaluation episode per world of the trained policy
 (:class:`Evaluator`; its mode, or its sampled actions with ``eval_policy=sample``): the Table 2.1 running averages at the end of the episode (they are averages
@@ -113,7 +114,8 @@ class RewardExperimentConfig:
                              "start); sample = sampled actions, as in training (the thesis does not say which).",
                              choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
-                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it. On the CPU only one device "
+                             "is accepted: the excavator PPO hung on 2 virtual CPU devices (check_devices).", low=0)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -450,6 +452,19 @@ def prior_hook(prior, cfg: RewardExperimentConfig, env, setting: str) -> RewardP
                            goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
 
 
+def check_devices(cfg: RewardExperimentConfig) -> None:
+    """Refuses ``num_devices`` other than one device on the CPU (a one-line ``ValueError``): the excavator
+    PPO over 2 virtual CPU devices hung (0 % CPU for 14 min, docs/multi_device.md), most likely XLA's CPU
+    thread-pool deadlock between the devices' concurrent batched LAPACK calls (docs/STATUS.md); on a GPU the
+    key works as in every trainer."""
+    if jax.default_backend() != "cpu":
+        return
+    if cfg.num_devices > 1 or (cfg.num_devices == 0 and jax.device_count() > 1):
+        raise ValueError(f"num_devices = {cfg.num_devices}: expected 1 on the CPU (the reward chapter's excavator PPO "
+                         "hung on 2 CPU devices, an XLA CPU thread-pool deadlock suspected; docs/multi_device.md); "
+                         "several devices only on GPUs")
+
+
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
         env_config=None, resume_step: int | None = None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
@@ -463,6 +478,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     the steps there are.
     """
     resume = resume or resume_step is not None
+    check_devices(cfg)
     check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
     parallel.check_batch(parallel.mesh_for(cfg.num_devices), "ppo.num_envs", cfg.ppo.num_envs)  # and this
     out = open_experiment(out_dir, cfg, resume=resume)
@@ -530,7 +546,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     checks = direction_checks(finals, ranges) + direction_checks(finals, iqr, "expert IQR", infractions=False)
     plot_fig_2_12(curves, out / "fig_2_12.png")
     timings["total_s"] = time.perf_counter() - t0
-    summary = {"config": to_dict(cfg), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
+    summary = {"config": to_dict(cfg), "env": to_dict(env.config), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
                "prior": prior_info, "finals": finals, "expert_ranges": ranges, "expert_iqr": iqr, "prior_weight": weight, "direction_checks": checks, "timings": timings,
                "device": jax.devices()[0].device_kind}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
@@ -606,8 +622,8 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
     heldout = {sid: {"expert": bool(dataset.index[sid].expert), "table_2_2_score": float(dataset.index[sid].score),
                      "steps": int(dataset.index[sid].steps), "learned": sep["predicted"][sid]}
                for sid in split.evaluation}
-    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout}, indent=1,
-                                                    default=float) + "\n")
+    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout,
+                                                     "config": to_dict(cfg)}, indent=1, default=float) + "\n")
     plot_separation(heldout, sep, out / "separation_roc.png", out / "separation_scatter.png")
     (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
     kl_reward.save_prior(prior_path, prior, calibration=made_with, frames_per_step=cfg.frames_per_step)  # last: a prior.npz means every file above is complete
@@ -709,5 +725,17 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
            if direction else "")
         + "\n## Fig. 2.12\n\n![fig 2.12](fig_2_12.png)\n"
+        + config_table(s)
     )
     (out / "report.md").write_text(text)
+
+
+def config_table(summary: dict) -> str:
+    """The ``## Config`` section of ``report.md``: every key the run was made with, one row each (the
+    experiment's ``config.*`` and the PPO env's ``env.*``, from ``summary.json``), so that a report can be
+    compared key by key with a preset (``scripts/ch2/config_diff.py``)."""
+    from jaxprior.core.checkpoint import flatten_config
+
+    flat = flatten_config({k: summary[k] for k in ("config", "env") if k in summary})
+    rows = "".join(f"| `{key}` | `{json.dumps(value)}` |\n" for key, value in flat.items())
+    return "\n## Config\n\nEvery key of this run (`summary.json`: `config`, `env`).\n\n| key | value |\n|---|---|\n" + rows
