@@ -38,7 +38,7 @@ def _log(msg: str) -> None:
 def run_stride(args, out_dir: str) -> dict:
     from benchmarks import stride_humanoid as SH
     from jaxprior.core.ppo import make_train
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     base = SH.preset(args.preset or ("paper" if jax.devices()[0].platform != "cpu" else "cpu"))
     ns = argparse.Namespace(num_envs=args.num_envs, unroll=base.ppo.rollout_length,
@@ -46,7 +46,7 @@ def run_stride(args, out_dir: str) -> dict:
                             hidden=list(base.ppo.policy_hidden), updates_per_chunk=args.updates,
                             episode_length=base.ppo.episode_length, behaviour=base.behaviours[0], updates=args.updates)
     cfg = SH.bench_config(ns, base)
-    setup = C.CurriculumSetup(cfg)
+    setup = curriculum.CurriculumSetup(cfg)
     name = cfg.behaviours[0]
     out = {"num_envs": args.num_envs, "updates_per_call": args.updates,
            "env_steps_per_call": args.updates * cfg.ppo.num_envs * cfg.ppo.rollout_length}

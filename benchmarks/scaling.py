@@ -75,14 +75,14 @@ def _worlds(args, n: int, base: int) -> int:
 
 def bench_stride(args, n: int) -> dict:
     from experiments.stride import PRESETS
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     base = PRESETS[args.stride_preset]()
     ppo_cfg = dataclasses.replace(base.ppo, num_envs=_worlds(args, n, args.stride_envs), rollout_length=args.unroll,
                                   updates_per_chunk=args.updates_per_chunk,
                                   num_minibatches=args.minibatches or base.ppo.num_minibatches)
     cfg = dataclasses.replace(base, behaviours=base.behaviours[:1], num_devices=n, ppo=ppo_cfg)
-    setup = C.CurriculumSetup(cfg)
+    setup = curriculum.CurriculumSetup(cfg)
     ppo = setup.ppo("stride", 0, cfg.behaviours[0])
     state = jax.block_until_ready(setup.init_state(ppo, jax.random.PRNGKey(args.seed)))
     out = _timed_chunks(ppo, state, args.chunks)

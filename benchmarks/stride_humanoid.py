@@ -35,7 +35,7 @@ features of every state (forward kinematics by a tree walk) and its own reward a
 ``stride`` method, through :func:`run_curriculum` itself (checkpoints, metrics, success test and the
 final re-evaluation included) into a temporary directory. A probe first compiles the behaviour's PPO and
 times two chunks of it (compilation = first chunk − second chunk); the same compiled program is then
-reused by the run (``run_curriculum(..., setup=setup)``, as ``run_experiment`` shares one setup).
+reused by the run (``run_curriculum(..., setup=setup)``, as ``jaxprior.stride.experiment.train`` shares one setup).
 If the requested ``--max-updates`` would not fit in ``--time-limit`` seconds at the probed rate, the cap
 is lowered to what fits and the run is marked **censored**. Reported: wall-clock, updates done, whether
 and at which update the success threshold was reached, s/update, and the **projected** wall-clock of the
@@ -116,7 +116,7 @@ def model_fingerprint(brax_env) -> dict:
 
 def bench_config(args, base):
     """The preset with the benchmark's PPO sizes (one behaviour; ``max_updates`` = the run's updates)."""
-    from jaxprior.stride.motion import motions as M
+    from jaxprior.stride.motion.gaits import canonical_behaviour
 
     ppo = dataclasses.replace(
         base.ppo,
@@ -129,7 +129,7 @@ def bench_config(args, base):
         updates_per_chunk=args.updates_per_chunk,
         episode_length=args.episode_length,
     )
-    return dataclasses.replace(base, behaviours=(M.canonical_behaviour(args.behaviour),), ppo=ppo,
+    return dataclasses.replace(base, behaviours=(canonical_behaviour(args.behaviour),), ppo=ppo,
                                max_updates=args.updates)
 
 
@@ -252,7 +252,7 @@ def run_brax(args, env_steps: int) -> dict:
 
 def run_throughput(args) -> tuple[dict, dict]:
     from jaxprior.core.ppo import make_train
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     base = preset(args.preset)
     for name, default in (("num_envs", 4096 if _on_gpu() else 16), ("unroll", base.ppo.rollout_length),
@@ -281,7 +281,7 @@ def run_throughput(args) -> tuple[dict, dict]:
     _log(f"throughput: {args.updates} PPO updates x {batch} = {env_steps} env steps per trainer "
          f"(asked {args.steps}; rounded to whole chunks of {chunk} and {args.brax_evals - 1} Brax epochs)")
     cfg = bench_config(args, base)
-    setup = C.CurriculumSetup(cfg)
+    setup = curriculum.CurriculumSetup(cfg)
     name = cfg.behaviours[0]
     env = setup.env(name)
     figures: dict = {"behaviour": name, "trainers": trainers}
@@ -377,17 +377,17 @@ class _Watcher:
 
 
 def run_base(args) -> tuple[dict, dict]:
-    from jaxprior.stride import curriculum as C
-    from jaxprior.stride.motion import motions as M
+    from jaxprior.stride import curriculum
+    from jaxprior.stride.motion.gaits import canonical_behaviour
 
     base = preset(args.preset)
-    name = M.canonical_behaviour(args.behaviour or base.behaviours[0])
+    name = canonical_behaviour(args.behaviour or base.behaviours[0])
     seg = base.ppo.updates_per_chunk
     asked = args.max_updates or base.max_updates
     requested = math.ceil(asked / seg) * seg  # whole segments: run_ppo compiles one chunk length only
     cfg = dataclasses.replace(base, behaviours=(name,), max_updates=requested)
     t_start = time.perf_counter()
-    setup = C.CurriculumSetup(cfg)
+    setup = curriculum.CurriculumSetup(cfg)
     ppo = setup.ppo("stride", 0, name)
     _log(f"base: probe — compile {name}'s STRIDE PPO + AMP and time 2 chunks of {seg} updates "
          f"({cfg.batch_size} env steps per update, preset {args.preset})")
@@ -418,7 +418,7 @@ def run_base(args) -> tuple[dict, dict]:
         _log(f"base: run_curriculum(stride, [{name}], max_updates={cap}) in {tmp}")
         t = time.perf_counter()
         with _Watcher(pathlib.Path(tmp), cap, every=args.watch_every) as watch:
-            out = C.run_curriculum(run_cfg, tmp, "stride", show_progress=False, setup=setup)
+            out = curriculum.run_curriculum(run_cfg, tmp, "stride", show_progress=False, setup=setup)
         run_wall = time.perf_counter() - t
     res = out["behaviours"][0]
     upd = res["updates"]

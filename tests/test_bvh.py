@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from jaxprior.envs import humanoid as H
-from jaxprior.stride.motion import bvh as B
-from jaxprior.stride.motion import motions as M
+from jaxprior.envs import humanoid
+from jaxprior.stride.motion import bvh, retarget
+from jaxprior.stride.motion.clip import make_clip
+from jaxprior.stride.motion import motions
 from jaxprior.envs import rotations as rot
 
 
@@ -13,13 +14,13 @@ from jaxprior.envs import rotations as rot
 def rich_clip():
     """A walk with every hinge (hip_z, abdomen, shoulders ... included) moved off the gait by a smooth
     wave, so the round trip exercises all 17 angles."""
-    clip = M.generate("Walk", 1.2, 30.0)
+    clip = motions.generate("Walk", 1.2, 30.0)
     jp = np.asarray(clip.joint_pos, np.float64).copy()
     t = np.arange(clip.num_frames) / clip.fps
-    phases = np.random.default_rng(0).uniform(0, 2 * np.pi, H.NUM_JOINTS)
+    phases = np.random.default_rng(0).uniform(0, 2 * np.pi, humanoid.NUM_JOINTS)
     jp += 0.15 * np.sin(2 * np.pi * 0.7 * t[:, None] + phases[None])
-    jp = np.clip(jp, H.JOINT_LOWER + 0.02, H.JOINT_UPPER - 0.02)
-    return M.make_clip(clip.root_pos, clip.root_quat, jp, clip.fps, "rich")
+    jp = np.clip(jp, humanoid.JOINT_LOWER + 0.02, humanoid.JOINT_UPPER - 0.02)
+    return make_clip(clip.root_pos, clip.root_quat, jp, clip.fps, "rich")
 
 
 SMALL = """HIERARCHY
@@ -48,11 +49,11 @@ Frame Time: 0.5
 def test_parse_any_channel_order_and_forward_kinematics(tmp_path):
     path = tmp_path / "small.bvh"
     path.write_text(SMALL)
-    m = B.parse_bvh(path)
+    m = bvh.parse_bvh(path)
     assert m.names == ("Hips", "Leg") and m.num_frames == 2 and m.fps == 2.0
     assert m.joints[0].channels == ("Zrotation", "Xposition", "Yrotation", "Yposition", "Xrotation", "Zposition")
     assert m.joints[1].parent == 0 and len(m.joints[1].end_sites) == 1
-    pos, mats = B.bvh_forward_kinematics(m)
+    pos, mats = bvh.bvh_forward_kinematics(m)
     # frame 0: root at (1, 2, 3), no rotation; the leg hangs 10 below
     np.testing.assert_allclose(pos[0], [[1, 2, 3], [1, -8, 3]], atol=1e-9)
     # frame 1: root turned 90° about z, the Leg's Yposition channel replaces its offset's y (-20):
@@ -63,8 +64,8 @@ def test_parse_any_channel_order_and_forward_kinematics(tmp_path):
 
 
 def test_format_and_parse_round_trip_preserves_everything(tmp_path):
-    m = B.parse_bvh_text(SMALL, "small")
-    again = B.parse_bvh_text(B.format_bvh(m), "again")
+    m = bvh.parse_bvh_text(SMALL, "small")
+    again = bvh.parse_bvh_text(bvh.format_bvh(m), "again")
     assert again.names == m.names and again.frame_time == m.frame_time
     for a, b in zip(m.joints, again.joints, strict=True):
         assert a.channels == b.channels and a.parent == b.parent
@@ -93,29 +94,29 @@ def test_format_and_parse_round_trip_preserves_everything(tmp_path):
 def test_errors_name_file_and_line(tmp_path, text, line, message):
     path = tmp_path / "bad.bvh"
     path.write_text(text)
-    with pytest.raises(B.BVHError, match=f"{path}:{line}: .*{message}"):
-        B.parse_bvh(path)
+    with pytest.raises(bvh.BVHError, match=f"{path}:{line}: .*{message}"):
+        bvh.parse_bvh(path)
 
 
 def test_clip_to_bvh_writes_a_lafan1_skeleton(tmp_path, rich_clip):
-    path = B.write_bvh(rich_clip, tmp_path / "walk.bvh")
-    m = B.parse_bvh(path)
-    assert m.names == tuple(B.LAFAN1_JOINT_MAP.values()) and len(m.names) == 22
+    path = bvh.write_bvh(rich_clip, tmp_path / "walk.bvh")
+    m = bvh.parse_bvh(path)
+    assert m.names == tuple(retarget.LAFAN1_JOINT_MAP.values()) and len(m.names) == 22
     assert m.joints[0].channels[:3] == ("Xposition", "Yposition", "Zposition")
     assert all(len(j.channels) == 3 for j in m.joints[1:])
     assert m.num_frames == rich_clip.num_frames and m.fps == pytest.approx(30.0)
     # centimetres, Y up: the Hips start about a metre up in +Y and walk along +Z
-    pos, _ = B.bvh_forward_kinematics(m)
+    pos, _ = bvh.bvh_forward_kinematics(m)
     hips = pos[:, m.index("Hips")]
     assert 70 < hips[0, 1] < 110
     # every BVH joint sits on its humanoid landmark (Y-up cm -> Z-up m is (x, y, z) -> (z, x, y) / 100)
-    kin = H.tree_kinematics_host(np.asarray(rich_clip.qpos()))
-    for role, name in B.LAFAN1_JOINT_MAP.items():
+    kin = humanoid.tree_kinematics_host(np.asarray(rich_clip.qpos()))
+    for role, name in retarget.LAFAN1_JOINT_MAP.items():
         np.testing.assert_allclose(
-            pos[:, m.index(name)][:, [2, 0, 1]] / 100.0, B._landmark_world(kin, role), atol=2e-5, err_msg=role
+            pos[:, m.index(name)][:, [2, 0, 1]] / 100.0, retarget._landmark_world(kin, role), atol=2e-5, err_msg=role
         )
     np.testing.assert_allclose(
-        pos[:, m.index("LeftFoot")][:, [2, 0, 1]] / 100.0, kin.ee_pos[:, H.END_EFFECTORS.index("left_foot")], atol=2e-5
+        pos[:, m.index("LeftFoot")][:, [2, 0, 1]] / 100.0, kin.ee_pos[:, humanoid.END_EFFECTORS.index("left_foot")], atol=2e-5
     )
 
 
@@ -128,8 +129,8 @@ def _compare(back, clip, *, joint_tol=1e-3, root_tol=1e-3):
 
 
 def test_round_trip_recovers_angles_and_root_path(tmp_path, rich_clip):
-    path = B.write_bvh(rich_clip, tmp_path / "rich.bvh")
-    back = B.retarget(B.parse_bvh(path), B.RetargetConfig(ground=False))
+    path = bvh.write_bvh(rich_clip, tmp_path / "rich.bvh")
+    back = retarget.retarget(bvh.parse_bvh(path), retarget.RetargetConfig(ground=False))
     assert back.fps == pytest.approx(30.0) and back.name == "rich"
     _compare(back, rich_clip)
 
@@ -139,52 +140,52 @@ def test_round_trip_with_other_actor_units_axes_and_joint_frames(tmp_path, rich_
     # (like LAFAN1's bone-aligned frames): positions are unchanged, so the retarget must be too,
     # with the root path scaled back by the leg-length ratio.
     rng = np.random.default_rng(1)
-    rest = {r: rot.euler_to_mat(rng.uniform(-3, 3, 3), "zyx") for r in B.LAFAN1_PARENTS}
-    bvh = B.clip_to_bvh(rich_clip, units_per_metre=1000.0, scale=1.3, rotation_order="XZY", rest_rotations=rest)
-    path = B.write_bvh(bvh, tmp_path / "big.bvh")
-    m = B.parse_bvh(path)
+    rest = {r: rot.euler_to_mat(rng.uniform(-3, 3, 3), "zyx") for r in retarget.LAFAN1_PARENTS}
+    motion = retarget.clip_to_bvh(rich_clip, units_per_metre=1000.0, scale=1.3, rotation_order="XZY", rest_rotations=rest)
+    path = bvh.write_bvh(motion, tmp_path / "big.bvh")
+    m = bvh.parse_bvh(path)
     assert m.joints[1].channels == ("Xrotation", "Zrotation", "Yrotation")
-    back = B.retarget(m, B.RetargetConfig(units_per_metre=1000.0, ground=False))
+    back = retarget.retarget(m, retarget.RetargetConfig(units_per_metre=1000.0, ground=False))
     _compare(back, rich_clip)
     # without scaling, the hips follow the 1.3x larger actor's path
-    unscaled = B.retarget(m, B.RetargetConfig(units_per_metre=1000.0, ground=False, scale_to_humanoid=False))
+    unscaled = retarget.retarget(m, retarget.RetargetConfig(units_per_metre=1000.0, ground=False, scale_to_humanoid=False))
 
     def hips(c):
-        return B._landmark_world(H.tree_kinematics_host(np.asarray(c.qpos())), "hips")
+        return retarget._landmark_world(humanoid.tree_kinematics_host(np.asarray(c.qpos())), "hips")
 
     np.testing.assert_allclose(hips(unscaled), 1.3 * hips(rich_clip), atol=1e-4)
     np.testing.assert_allclose(unscaled.joint_pos, rich_clip.joint_pos, atol=1e-3)
 
 
 def test_z_up_files_and_ground_alignment(tmp_path):
-    clip = M.generate("Crouch-Walk", 1.0, 30.0)
-    bvh = B.clip_to_bvh(clip, up_axis="z")
-    lifted = B.BVHMotion(bvh.joints, bvh.frames.copy(), bvh.frame_time, "lifted")
+    clip = motions.generate("Crouch-Walk", 1.0, 30.0)
+    motion = retarget.clip_to_bvh(clip, up_axis="z")
+    lifted = bvh.BVHMotion(motion.joints, motion.frames.copy(), motion.frame_time, "lifted")
     lifted.frames[:, 2] += 25.0  # the actor floats 25 cm above the ground
-    back = B.retarget(lifted, B.RetargetConfig(up_axis="z"))
+    back = retarget.retarget(lifted, retarget.RetargetConfig(up_axis="z"))
     _compare(back, clip)  # ground alignment puts the feet back on the floor
-    floating = B.retarget(lifted, B.RetargetConfig(up_axis="z", ground=False))
+    floating = retarget.retarget(lifted, retarget.RetargetConfig(up_axis="z", ground=False))
     assert np.asarray(floating.root_pos)[:, 2].mean() == pytest.approx(
         np.asarray(clip.root_pos)[:, 2].mean() + 0.25, abs=1e-4
     )
 
 
 def test_load_clip_slices_and_resamples(tmp_path, rich_clip):
-    path = B.write_bvh(rich_clip, tmp_path / "rich.bvh")
-    cut = B.load_clip(path, B.RetargetConfig(ground=False, fps=H.CONTROL_FPS), seconds=(0.2, 0.8))
-    assert cut.fps == pytest.approx(H.CONTROL_FPS) and 0.6 - 1 / cut.fps - 1e-9 <= cut.duration <= 0.6 + 1e-9
+    path = bvh.write_bvh(rich_clip, tmp_path / "rich.bvh")
+    cut = retarget.load_clip(path, retarget.RetargetConfig(ground=False, fps=humanoid.CONTROL_FPS), seconds=(0.2, 0.8))
+    assert cut.fps == pytest.approx(humanoid.CONTROL_FPS) and 0.6 - 1 / cut.fps - 1e-9 <= cut.duration <= 0.6 + 1e-9
     np.testing.assert_allclose(cut.joint_pos[0], rich_clip.joint_pos[6], atol=1e-3)
     with pytest.raises(ValueError, match="outside the file"):
-        B.load_clip(path, seconds=(0.5, 9.0))
+        retarget.load_clip(path, seconds=(0.5, 9.0))
 
 
 def test_retarget_names_a_missing_joint(tmp_path, rich_clip):
-    bvh = B.clip_to_bvh(rich_clip, joint_map={**B.LAFAN1_JOINT_MAP, "left_toe": "LeftToeBase"})
-    path = B.write_bvh(bvh, tmp_path / "renamed.bvh")
+    motion = retarget.clip_to_bvh(rich_clip, joint_map={**retarget.LAFAN1_JOINT_MAP, "left_toe": "LeftToeBase"})
+    path = bvh.write_bvh(motion, tmp_path / "renamed.bvh")
     with pytest.raises(KeyError, match="needs joint 'LeftToe' for role 'left_toe'"):
-        B.retarget(B.parse_bvh(path))
-    renamed = B.retarget(
-        B.parse_bvh(path), B.RetargetConfig(joint_map={**B.LAFAN1_JOINT_MAP, "left_toe": "LeftToeBase"}, ground=False)
+        retarget.retarget(bvh.parse_bvh(path))
+    renamed = retarget.retarget(
+        bvh.parse_bvh(path), retarget.RetargetConfig(joint_map={**retarget.LAFAN1_JOINT_MAP, "left_toe": "LeftToeBase"}, ground=False)
     )
     _compare(renamed, rich_clip)
 
@@ -192,9 +193,9 @@ def test_retarget_names_a_missing_joint(tmp_path, rich_clip):
 def test_hinge_decomposition_is_exact_for_random_rotations():
     rng = np.random.default_rng(2)
     for names in (("right_hip_x", "right_hip_z", "right_hip_y"), ("left_hip_x", "left_hip_z", "left_hip_y")):
-        axes = [H.joint(n).axis for n in names]
+        axes = [humanoid.joint(n).axis for n in names]
         q = rng.uniform(-1.2, 1.2, (40, 3))
-        target = B._hinge_chain(axes)(q)
-        np.testing.assert_allclose(B._solve_hinges(target, axes), q, atol=1e-6)
+        target = retarget._hinge_chain(axes)(q)
+        np.testing.assert_allclose(retarget._solve_hinges(target, axes), q, atol=1e-6)
     twist = rot.twist_angle(rot.axis_angle_mat(np.asarray([0.0, -1.0, 0.0]), np.asarray([0.4, -1.3])), [0.0, -1.0, 0.0])
     np.testing.assert_allclose(twist, [0.4, -1.3], atol=1e-9)

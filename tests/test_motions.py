@@ -9,7 +9,9 @@ import pytest
 
 from jaxprior.envs import humanoid as H
 from jaxprior.stride.motion import amp_obs as A
-from jaxprior.stride.motion import motions as M
+from jaxprior.stride.motion.clip import make_clip, resample_clip, transform_clip
+from jaxprior.stride.motion.gaits import BEHAVIOURS, GAITS, GaitParams
+from jaxprior.stride.motion import motions
 from jaxprior.envs import rotations as rot
 
 FRAMES_PER_CYCLE = 36  # even, so half a cycle is a whole number of frames
@@ -17,13 +19,13 @@ FRAMES_PER_CYCLE = 36  # even, so half a cycle is a whole number of frames
 
 def cycle_clip(behaviour, cycles=2.0):
     """A clip whose gait period is exactly FRAMES_PER_CYCLE frames."""
-    period = M.PRESETS[behaviour].period
-    return M.generate(behaviour, cycles * period, FRAMES_PER_CYCLE / period)
+    period = GAITS[behaviour].period
+    return motions.generate(behaviour, cycles * period, FRAMES_PER_CYCLE / period)
 
 
 @pytest.fixture(scope="module")
 def clips():
-    return {b: cycle_clip(b) for b in M.BEHAVIOURS}
+    return {b: cycle_clip(b) for b in BEHAVIOURS}
 
 
 def random_states(n, seed=0):
@@ -103,10 +105,10 @@ def test_qvel_convention_root_angular_velocity_is_body_frame():
 
 def test_leg_ik_puts_the_foot_on_the_target():
     rng = np.random.default_rng(0)
-    for side, leg in M._LEGS.items():
+    for side, leg in motions._LEGS.items():
         direction = np.stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.2, 0.2, 50), -np.ones(50)], -1)
         d = direction / np.linalg.norm(direction, axis=1, keepdims=True) * rng.uniform(0.45, 0.74, (50, 1))
-        hx, hy, kn, ok = M._leg_ik(leg, d)
+        hx, hy, kn, ok = motions._leg_ik(leg, d)
         assert ok.all()
         q = np.zeros((50, H.QPOS_SIZE), np.float32)
         q[:, 3] = 1.0
@@ -128,8 +130,8 @@ def test_leg_ik_puts_the_foot_on_the_target():
 
 
 def test_library_shapes_finite_and_within_joint_ranges():
-    lib = M.library(2.0, 30.0)
-    assert list(lib) == list(M.BEHAVIOURS)
+    lib = motions.library(2.0, 30.0)
+    assert list(lib) == list(BEHAVIOURS)
     for name, clip in lib.items():
         assert clip.name == name and clip.fps == 30.0 and clip.num_frames == 61
         shapes = {
@@ -151,7 +153,7 @@ def test_library_shapes_finite_and_within_joint_ranges():
         assert clip.qpos().shape == (61, 24) and clip.qvel().shape == (61, 23)
         # forward speed = stride x cadence / 2
         forward = (clip.root_pos[-1, 0] - clip.root_pos[0, 0]) / clip.duration
-        assert forward == pytest.approx(M.PRESETS[name].speed, rel=1e-4)
+        assert forward == pytest.approx(GAITS[name].speed, rel=1e-4)
 
 
 def test_velocities_are_finite_differences(clips):
@@ -166,7 +168,7 @@ def test_velocities_are_finite_differences(clips):
 
 def test_clips_are_periodic(clips):
     for name, clip in clips.items():
-        p = M.PRESETS[name]
+        p = GAITS[name]
         a, b = np.asarray(clip.joint_pos[:-FRAMES_PER_CYCLE]), np.asarray(clip.joint_pos[FRAMES_PER_CYCLE:])
         np.testing.assert_allclose(a, b, atol=2e-4, err_msg=name)
         shift = np.asarray(clip.root_pos[FRAMES_PER_CYCLE:]) - np.asarray(clip.root_pos[:-FRAMES_PER_CYCLE])
@@ -181,9 +183,9 @@ def test_clips_are_periodic(clips):
 def test_clips_are_smooth():
     # For a C² trajectory, halving the frame interval divides second differences by ~4 (by 2 at a kink,
     # by 1 at a jump).
-    for name in M.BEHAVIOURS:
-        period = M.PRESETS[name].period
-        d2 = [np.abs(np.diff(M.generate(name, period, k / period).joint_pos, 2, axis=0)).max() for k in (144, 288)]
+    for name in BEHAVIOURS:
+        period = GAITS[name].period
+        d2 = [np.abs(np.diff(motions.generate(name, period, k / period).joint_pos, 2, axis=0)).max() for k in (144, 288)]
         assert d2[0] / d2[1] > 3.5, (name, d2)
 
 
@@ -239,7 +241,7 @@ def test_stance_feet_stay_planted(clips):
 
 
 def test_behaviours_differ_in_their_parameters(clips):
-    summary = {b: M.clip_summary(c) for b, c in clips.items()}
+    summary = {b: motions.clip_summary(c) for b, c in clips.items()}
     assert summary["Crouch-Walk"]["root_height"] < summary["Walk"]["root_height"] - 0.08
     assert summary["Stoop-Walk"]["root_height"] < summary["Walk"]["root_height"] - 0.05
     assert summary["Run"]["speed"] > 2 * summary["Walk"]["speed"]
@@ -273,44 +275,44 @@ def test_behaviours_differ_in_their_parameters(clips):
         > 2 * np.ptp(clips["Walk"].joint_pos[:, arms], axis=0).sum()
     )
     # every pair of behaviours is measurably different
-    for i, a in enumerate(M.BEHAVIOURS):
-        for b in M.BEHAVIOURS[i + 1 :]:
+    for i, a in enumerate(BEHAVIOURS):
+        for b in BEHAVIOURS[i + 1 :]:
             assert (
                 np.mean(np.abs(clips[a].joint_pos[:FRAMES_PER_CYCLE] - clips[b].joint_pos[:FRAMES_PER_CYCLE])) > 0.03
             ), (a, b)
 
 
 def test_seed_and_variation():
-    base = M.generate("walk", 1.0, 30.0)
-    a = M.generate("Walk", 1.0, 30.0, seed=7, variation=0.1)
-    b = M.generate("Walk", 1.0, 30.0, seed=7, variation=0.1)
-    c = M.generate("Walk", 1.0, 30.0, seed=8, variation=0.1)
+    base = motions.generate("walk", 1.0, 30.0)
+    a = motions.generate("Walk", 1.0, 30.0, seed=7, variation=0.1)
+    b = motions.generate("Walk", 1.0, 30.0, seed=7, variation=0.1)
+    c = motions.generate("Walk", 1.0, 30.0, seed=8, variation=0.1)
     np.testing.assert_array_equal(a.joint_pos, b.joint_pos)
     assert np.abs(a.joint_pos - c.joint_pos).max() > 0.05 and np.abs(a.joint_pos - base.joint_pos).max() > 0.05
     assert np.all(a.joint_pos >= H.JOINT_LOWER - 1e-6) and np.all(a.joint_pos <= H.JOINT_UPPER + 1e-6)
     with pytest.raises(ValueError, match="unknown behaviour 'moonwalk'"):
-        M.generate("moonwalk", 1.0, 30.0)
+        motions.generate("moonwalk", 1.0, 30.0)
     with pytest.raises(ValueError, match="too long"):
-        M.generate_from_params(dataclasses.replace(M.PRESETS["Walk"], stride_length=2.8, cadence=0.8), 1.0, 30.0)
+        motions.generate_from_params(dataclasses.replace(GAITS["Walk"], stride_length=2.8, cadence=0.8), 1.0, 30.0)
     with pytest.raises(Exception, match="duty_factor"):
-        M.GaitParams(duty_factor=0.95)
+        GaitParams(duty_factor=0.95)
 
 
 def test_resample_and_transform():
-    clip = M.generate("Jaunty-Walk", 1.0, 30.0)
-    fine = M.resample_clip(clip, 60.0)
+    clip = motions.generate("Jaunty-Walk", 1.0, 30.0)
+    fine = resample_clip(clip, 60.0)
     assert fine.num_frames == 61 and fine.duration == pytest.approx(clip.duration)
     np.testing.assert_allclose(fine.joint_pos[::2], clip.joint_pos, atol=1e-5)
     np.testing.assert_allclose(np.abs(np.sum(fine.root_quat[::2] * clip.root_quat, -1)), 1.0, atol=1e-6)
-    turned = M.transform_clip(clip, yaw=np.pi / 2, offset=(1.0, 2.0))
+    turned = transform_clip(clip, yaw=np.pi / 2, offset=(1.0, 2.0))
     np.testing.assert_allclose(turned.root_pos[:, 0], 1.0 - clip.root_pos[:, 1], atol=1e-5)
     np.testing.assert_allclose(turned.root_pos[:, 1], 2.0 + clip.root_pos[:, 0], atol=1e-5)
     np.testing.assert_allclose(turned.joint_pos, clip.joint_pos)
 
 
 def test_plots_write_pngs(tmp_path):
-    paths = M.plot_behaviours(tmp_path, fps=15.0)
-    assert set(paths) == set(M.BEHAVIOURS)
+    paths = motions.plot_behaviours(tmp_path, fps=15.0)
+    assert set(paths) == set(BEHAVIOURS)
     for p in paths.values():
         data = p.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
@@ -340,11 +342,11 @@ def test_amp_features_ignore_heading_and_position(clips):
     clip = clips["Limp-Walk"]
     base = A.clip_features(clip)
     for yaw in (0.7, -2.5, np.pi):
-        moved = A.clip_features(M.transform_clip(clip, yaw=yaw, offset=(3.0, -4.0)))
+        moved = A.clip_features(transform_clip(clip, yaw=yaw, offset=(3.0, -4.0)))
         np.testing.assert_allclose(moved, base, atol=2e-5)
     # but a change of pitch (not a heading change) is seen
     pitch = rot.quat_from_axis_angle(np.asarray([0.0, 1.0, 0.0]), 0.3)
-    tilted = M.make_clip(
+    tilted = make_clip(
         clip.root_pos, rot.quat_mul(np.asarray(clip.root_quat, np.float64), pitch), clip.joint_pos, clip.fps
     )
     assert (
@@ -364,10 +366,10 @@ def test_amp_observation_and_reference_sampler(clips):
     with pytest.raises(ValueError, match="n must be >= 2"):
         A.amp_observation(frames, n=1)
 
-    short = M.generate("Walk", 0.2, 30.0)
+    short = motions.generate("Walk", 0.2, 30.0)
     sampler = A.reference_sampler({"Run": clips["Run"], "Walk": short}, n=2, fps=H.CONTROL_FPS)
-    run = A.amp_observation(A.clip_features(M.resample_clip(clips["Run"], H.CONTROL_FPS)), 2)
-    walk = A.amp_observation(A.clip_features(M.resample_clip(short, H.CONTROL_FPS)), 2)
+    run = A.amp_observation(A.clip_features(resample_clip(clips["Run"], H.CONTROL_FPS)), 2)
+    walk = A.amp_observation(A.clip_features(resample_clip(short, H.CONTROL_FPS)), 2)
     assert sampler.windows.shape == (len(run) + len(walk), 2 * A.AMP_FEATURE_SIZE)
     draw = jax.jit(lambda s, k: s.sample(k, 512))
     batch = np.asarray(draw(sampler, jax.random.key(0)))

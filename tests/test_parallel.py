@@ -113,11 +113,11 @@ STRIDE_SCRIPT = """
     import dataclasses, json, jax, numpy as np
     from jaxprior.core import parallel
     from jaxprior.core.ppo import PPOConfig
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
     from jaxprior.stride.amp import AMPConfig
     from jaxprior.stride.policy import StrideConfig
     assert jax.device_count() == 2, jax.devices()
-    base = C.CurriculumConfig(
+    base = curriculum.CurriculumConfig(
         behaviours=("Run",), methods=("stride",), env="toy", max_updates=4, toy_window=2, eval_envs=4, eval_steps=4,
         ppo=PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=16,
                       updates_per_chunk=2, policy_hidden=(16,), value_hidden=(16,)),
@@ -127,7 +127,7 @@ STRIDE_SCRIPT = """
                             max_behaviours=1, composer_hidden=(8,), decoder_hidden=(8,), critic_hidden=(8,)))
     out = {}
     for n in (1, 2):
-        setup = C.CurriculumSetup(dataclasses.replace(base, num_devices=n))
+        setup = curriculum.CurriculumSetup(dataclasses.replace(base, num_devices=n))
         ppo = setup.ppo("stride", 0, "Run")
         if n == 1:
             state = first = setup.init_state(ppo, jax.random.PRNGKey(3))

@@ -10,12 +10,12 @@ import pytest
 from jaxprior.core import config as cfglib
 from jaxprior.core.ppo import PPOConfig
 from jaxprior.stride import adaptation as A
-from jaxprior.stride import curriculum as C
+from jaxprior.stride import curriculum
 from jaxprior.stride import surgery
 from jaxprior.stride.amp import AMPConfig
 from jaxprior.stride.policy import StrideConfig
 
-CFG = C.CurriculumConfig(
+CFG = curriculum.CurriculumConfig(
     behaviours=("Run",), methods=("stride",), env="toy", max_updates=4, success_window=2, min_updates=2,
     style_threshold=0.3, task_threshold=0.05, eval_envs=4, eval_steps=12, trace_steps=12, toy_window=2,
     ppo=PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=16,
@@ -126,10 +126,10 @@ def test_resume_and_refusal(run):
 
 
 def test_adaptation_config_checks():
-    hum = A.adaptation_config(C.CurriculumConfig(behaviours=("Run",)))
+    hum = A.adaptation_config(curriculum.CurriculumConfig(behaviours=("Run",)))
     assert hum.task_env.task == "heading_aim" and hum.behaviours == ("Run", "Crouch-Walk")
-    loc = dataclasses.replace(C.CurriculumConfig(behaviours=("Run",)),
-                              task_env=dataclasses.replace(C.CurriculumConfig().task_env, task="location_aim"))
+    loc = dataclasses.replace(curriculum.CurriculumConfig(behaviours=("Run",)),
+                              task_env=dataclasses.replace(curriculum.CurriculumConfig().task_env, task="location_aim"))
     assert A.adaptation_config(loc).task_env.task == "location_aim"
     with pytest.raises(cfglib.ConfigError, match="base"):
         A.adaptation_config(CFG, base="Walk", targets=("Walk",))

@@ -17,7 +17,7 @@ from jaxprior.core.ppo import PPOConfig, StepData, make_train
 from jaxprior.envs import humanoid as H
 from jaxprior.core.env import EnvState
 from jaxprior.stride.motion import amp_obs
-from jaxprior.stride.motion import motions as M
+from jaxprior.stride.motion import motions
 from jaxprior.envs import rotations as rot
 from jaxprior.stride import task_env as T
 from jaxprior.stride.amp import AMPConfig, AMPHook
@@ -35,7 +35,7 @@ def _compile(fn, *args):
 
 @pytest.fixture(scope="module")
 def walk_clip():
-    return M.generate("Walk", 1.0, H.CONTROL_FPS)
+    return motions.generate("Walk", 1.0, H.CONTROL_FPS)
 
 
 @pytest.fixture(scope="module")

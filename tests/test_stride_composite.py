@@ -140,10 +140,10 @@ def test_table_4_2_row_of_composite_motion(cm_run):
 def test_adapted_policy_keeps_the_base_as_frozen_meta(cm_run):
     from jaxprior.core import rl
     from jaxprior.core.checkpoint import Checkpointer
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     out, _ = cm_run
-    setup = C.CurriculumSetup(A.adaptation_config(CM_CFG))
+    setup = curriculum.CurriculumSetup(A.adaptation_config(CM_CFG))
     size = setup.env("Run").observation_size
 
     def restore(path, depth):

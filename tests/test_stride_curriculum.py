@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from jaxprior.core.ppo import PPOConfig
-from jaxprior.stride import curriculum as C
+from jaxprior.stride import curriculum
+from jaxprior.stride import experiment
 from jaxprior.stride.amp import AMPConfig
 from jaxprior.stride.policy import StrideConfig
 
-CFG = C.CurriculumConfig(
+CFG = curriculum.CurriculumConfig(
     behaviours=("Run", "Crouch-Walk"), methods=("stride",), env="toy", max_updates=4, success_window=2, min_updates=2,
     style_threshold=0.3, task_threshold=0.05, eval_envs=4, eval_steps=12, trace_steps=12, toy_window=2,
     ppo=PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=1, episode_length=16,
@@ -40,8 +41,8 @@ def _recording_progress(total, *, desc, disable=None, **kwargs):
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cur")
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(C, "progress", _recording_progress)
-        return out, C.run_experiment(CFG, out, show_progress=False)
+        mp.setattr(curriculum, "progress", _recording_progress)
+        return out, experiment.train(CFG, out, show_progress=False)
 
 
 def test_growth_frozen_slice_and_epochs(run):
@@ -95,8 +96,8 @@ def test_reuse_matrix_and_outputs(run):
 def test_resume_skips_finished_and_refuses_without_flag(run):
     out, s = run
     with pytest.raises(FileExistsError, match="resume"):
-        C.run_curriculum(CFG, out, "stride", show_progress=False)
-    again = C.run_curriculum(CFG, out, "stride", resume=True, show_progress=False)
+        curriculum.run_curriculum(CFG, out, "stride", show_progress=False)
+    again = curriculum.run_curriculum(CFG, out, "stride", resume=True, show_progress=False)
     assert [r["epochs_to_threshold"] for r in again["behaviours"]] == [r["epochs_to_threshold"] for r in s["results"]["stride"]]
     assert json.loads((out / "stride" / "02_crouch_walk" / "result.json").read_text())["frozen_check"]["ok"]
 
@@ -106,18 +107,18 @@ def test_success_step_rule():
 
     cfg = dataclasses.replace(CFG, min_updates=3, style_threshold=0.6)
     rows = [{"step": i + 1, "amp/style_reward": v, "amp/task_reward": 1.0} for i, v in enumerate([0.9, 0.9, 0.0, 0.7, 0.7])]
-    assert C.success_step(rows, cfg) == 5  # step 2 (mean 0.9) is before min_updates; 3, 4 below threshold
-    assert C.success_step(rows, dataclasses.replace(cfg, min_updates=0)) == 2
-    assert C.success_step(rows[:4], cfg) is None
+    assert curriculum.success_step(rows, cfg) == 5  # step 2 (mean 0.9) is before min_updates; 3, 4 below threshold
+    assert curriculum.success_step(rows, dataclasses.replace(cfg, min_updates=0)) == 2
+    assert curriculum.success_step(rows[:4], cfg) is None
     low_task = [{**r, "amp/task_reward": 0.0} for r in rows]
-    assert C.success_step(low_task, cfg) is None
+    assert curriculum.success_step(low_task, cfg) is None
     # from below: the untrained discriminator's high start does not count; the curve must dip under 0.6 first
     below = dataclasses.replace(cfg, min_updates=0, success_window=1, style_from_below=True)
     start_high = [{"step": i + 1, "amp/style_reward": v, "amp/task_reward": 1.0} for i, v in enumerate([0.9, 0.7, 0.2, 0.5, 0.8])]
-    assert C.success_step(start_high, dataclasses.replace(below, style_from_below=False)) == 1
-    assert C.success_step(start_high, below) == 5  # under 0.6 at step 3, back over it at step 5
-    assert C.success_step(start_high[:4], below) is None
-    assert C.success_step(start_high, dataclasses.replace(below, style_threshold=0.0)) == 1  # no style rule: off
+    assert curriculum.success_step(start_high, dataclasses.replace(below, style_from_below=False)) == 1
+    assert curriculum.success_step(start_high, below) == 5  # under 0.6 at step 3, back over it at step 5
+    assert curriculum.success_step(start_high[:4], below) is None
+    assert curriculum.success_step(start_high, dataclasses.replace(below, style_threshold=0.0)) == 1  # no style rule: off
 
 
 def test_success_step_survival_rule():
@@ -129,11 +130,11 @@ def test_success_step_survival_rule():
     lengths = [4.0, 10.0, 13.0, 12.0, 16.0]
     rows = [{"step": i + 1, "amp/style_reward": 0.0, "amp/task_reward": 0.0, "episode_length": v}
             for i, v in enumerate(lengths)]
-    assert C.success_step(rows, cfg) == 4  # means 7, 11.5, 12.5 -> first >= 12 ends at step 4
-    assert C.success_step(rows, dataclasses.replace(cfg, survival_threshold=0.0)) == 2  # off: first full window
-    assert C.success_step(rows, dataclasses.replace(cfg, survival_threshold=1.0)) is None  # best mean is 14
+    assert curriculum.success_step(rows, cfg) == 4  # means 7, 11.5, 12.5 -> first >= 12 ends at step 4
+    assert curriculum.success_step(rows, dataclasses.replace(cfg, survival_threshold=0.0)) == 2  # off: first full window
+    assert curriculum.success_step(rows, dataclasses.replace(cfg, survival_threshold=1.0)) is None  # best mean is 14
     no_len = [{k: v for k, v in r.items() if k != "episode_length"} for r in rows]
-    assert C.success_step(no_len, cfg) is None  # a missing metric never passes
+    assert curriculum.success_step(no_len, cfg) is None  # a missing metric never passes
 
 
 def test_progress_bar_counts_what_ran_and_says_where_the_threshold_was_met(run):
@@ -157,7 +158,7 @@ def test_resumed_experiment_writes_the_same_outputs(run, tmp_path):
     shutil.copytree(out, copy)
     for name in ("skill_trace.csv", "skill_trace.png", "speedup.csv", "reuse.json", "summary.json"):
         (copy / name).unlink()
-    again = C.run_experiment(CFG, copy, resume=True, show_progress=False)
+    again = experiment.train(CFG, copy, resume=True, show_progress=False)
     assert (copy / "skill_trace.png").stat().st_size > 0
     for f in sorted(out.glob("*.csv")) + [out / "reuse.json"]:
         assert (copy / f.name).read_bytes() == f.read_bytes(), f.name
@@ -220,7 +221,7 @@ def test_release_frees_a_finished_behaviours_stride_ppo_and_keeps_the_shared_bas
     import gc
     import weakref
 
-    setup = C.CurriculumSetup(CFG)
+    setup = curriculum.CurriculumSetup(CFG)
     first = setup.ppo("stride", 0, "Run")
     assert setup.ppo("stride", 0, "Run") is first  # cached while the behaviour trains
     gone = weakref.ref(first)

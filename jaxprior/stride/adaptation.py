@@ -41,8 +41,8 @@ import numpy as np
 from jaxprior.core import config as cfglib
 from jaxprior.core.reporting import read_metrics
 from jaxprior.stride import analysis
-from jaxprior.stride import curriculum as C
-from jaxprior.stride.motion import motions as M
+from jaxprior.stride import curriculum
+from jaxprior.stride.motion.gaits import canonical_behaviour
 
 #: Table 4.2's base task and the two adaptation targets (our behaviour names).
 BASE: str = "Run"
@@ -51,12 +51,12 @@ TARGETS: tuple[str, ...] = ("Crouch-Walk", "Walk")
 ROW_LABELS = {"Run": "Aim + Run", "Crouch-Walk": "Aim + Crouch", "Walk": "Aim + Walk"}
 
 
-def adaptation_config(cfg: C.CurriculumConfig, base: str = BASE, targets: Sequence[str] = TARGETS) -> C.CurriculumConfig:
+def adaptation_config(cfg: curriculum.CurriculumConfig, base: str = BASE, targets: Sequence[str] = TARGETS) -> curriculum.CurriculumConfig:
     """``cfg`` checked and set up for the adaptation: an *aim* task (``heading_aim`` unless ``cfg`` already
     names ``location_aim``; the toy env has no aim variant and keeps its task), room for two slices, and
     ``behaviours = (base, first target)`` (the branches swap the target in)."""
-    base = M.canonical_behaviour(base)
-    targets = tuple(M.canonical_behaviour(t) for t in targets)
+    base = canonical_behaviour(base)
+    targets = tuple(canonical_behaviour(t) for t in targets)
     if not targets:
         raise cfglib.ConfigError("adaptation: expected at least one target behaviour, got ()")
     if base in targets:
@@ -69,7 +69,7 @@ def adaptation_config(cfg: C.CurriculumConfig, base: str = BASE, targets: Sequen
     return dataclasses.replace(cfg, behaviours=(base, targets[0]), **changes)
 
 
-def _branch(cfg: C.CurriculumConfig, base: str, target: str) -> C.CurriculumConfig:
+def _branch(cfg: curriculum.CurriculumConfig, base: str, target: str) -> curriculum.CurriculumConfig:
     return dataclasses.replace(cfg, behaviours=(base, target))
 
 
@@ -120,7 +120,7 @@ def adaptation_table(base_results: dict, target_results: dict, base: str, target
     return rows
 
 
-def _plot_curves(curves: dict, path: pathlib.Path, targets: Sequence[str], cfg: Optional[C.CurriculumConfig] = None) -> None:
+def _plot_curves(curves: dict, path: pathlib.Path, targets: Sequence[str], cfg: Optional[curriculum.CurriculumConfig] = None) -> None:
     """Fig. 4.4: per target, style reward, task reward and episode length per PPO iteration of every
     method, with the success thresholds in use (dashed) when ``cfg`` is given."""
     keys = ("style", "task", "episode_length")
@@ -146,7 +146,7 @@ def _plot_curves(curves: dict, path: pathlib.Path, targets: Sequence[str], cfg: 
 
 
 def run_adaptation(
-    cfg: C.CurriculumConfig,
+    cfg: curriculum.CurriculumConfig,
     out_dir,
     *,
     base: str = BASE,
@@ -169,13 +169,13 @@ def run_adaptation(
         from jaxprior.core.driver import runs_holding_step
 
         resume = True
-        runs_holding_step(C.unfinished_runs(out), resume_step)
+        runs_holding_step(curriculum.unfinished_runs(out), resume_step)
     cfg = adaptation_config(cfg, base, targets)
-    base, targets = cfg.behaviours[0], tuple(M.canonical_behaviour(t) for t in targets)
+    base, targets = cfg.behaviours[0], tuple(canonical_behaviour(t) for t in targets)
     # What the run started with, as JSON: finished behaviours are reloaded without a config check of their
     # own, so a resume must match it.
     record = json.loads(json.dumps({"curriculum": cfglib.to_dict(cfg), "base": base, "targets": list(targets)},
-                                   default=C.json_default))
+                                   default=curriculum.json_default))
     started = out / "adaptation_config.json"
     if not resume and (started.exists() or (out / "base").exists() or any(out.glob("to_*"))):
         raise FileExistsError(f"{out} already holds an adaptation run; pass resume=True (--resume) or another out dir")
@@ -189,24 +189,24 @@ def run_adaptation(
             raise ValueError(f"{out}: cannot resume with another config than the run started with (differing "
                              f"curriculum keys {keys}; base/targets then {old['base']}/{old['targets']}, now "
                              f"{base}/{list(targets)}); use another out dir")
-    setup = C.CurriculumSetup(cfg)  # one set of envs / compiled PPOs for the base and every branch
+    setup = curriculum.CurriculumSetup(cfg)  # one set of envs / compiled PPOs for the base and every branch
     out.mkdir(parents=True, exist_ok=True)
     started.write_text(json.dumps(record, indent=1) + "\n")
     t0 = time.perf_counter()
     base_cfg = dataclasses.replace(cfg, behaviours=(base,))
     base_res, tgt_res, curves, frozen = {}, {t: {} for t in targets}, {t: {} for t in targets}, {}
-    slug_b = C.behaviour_dir(0, base)
+    slug_b = curriculum.behaviour_dir(0, base)
     for m in cfg.methods:
-        r = C.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup,
+        r = curriculum.run_curriculum(base_cfg, out / "base", m, resume=True, show_progress=show_progress, setup=setup,
                              resume_step=resume_step)
         base_res[m] = r["behaviours"][0]
         for t in targets:
-            branch = out / f"to_{C.behaviour_slug(t)}"
+            branch = out / f"to_{curriculum.behaviour_slug(t)}"
             _copy_base(out / "base" / m / slug_b, branch / m / slug_b)
-            rb = C.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress,
+            rb = curriculum.run_curriculum(_branch(cfg, base, t), branch, m, resume=True, show_progress=show_progress,
                                   setup=setup, resume_step=resume_step)
             tgt_res[t][m] = rb["behaviours"][1]
-            curves[t][m] = _curve(branch / m / C.behaviour_dir(1, t))
+            curves[t][m] = _curve(branch / m / curriculum.behaviour_dir(1, t))
             if m == "stride":
                 frozen[t] = rb["behaviours"][1].get("frozen_check")
     rows = adaptation_table(base_res, tgt_res, base, targets, cfg.min_updates)
@@ -224,7 +224,7 @@ def run_adaptation(
         "wall_s": time.perf_counter() - t0,
         "curriculum": cfglib.to_dict(cfg),
     }
-    (out / "table42.json").write_text(json.dumps(summary, indent=1, default=C.json_default) + "\n")
+    (out / "table42.json").write_text(json.dumps(summary, indent=1, default=curriculum.json_default) + "\n")
     from jaxprior.stride.report import write_adapt_report
 
     write_adapt_report(out, summary, format_table(rows), preset)

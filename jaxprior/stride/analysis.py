@@ -9,6 +9,10 @@
   ("run straight → left-turn → run straight", §4.6.3), from :meth:`jaxprior.stride.policy.StridePolicy.policy_trace`.
 * :func:`usage_over_training` — how often each codeword / slice was selected between snapshots of the
   codebook's cumulative ``usage`` counter.
+* :func:`speedup_table` / :func:`plot_speedup` — Fig. 4.5's epochs ratios of the baselines to STRIDE;
+  :func:`plot_forgetting` — the style of earlier behaviours after each later one;
+  :func:`reuse_summary` — the reuse matrices, Gini coefficients and clustering order of a curriculum;
+  :func:`plot_training_curves` — the success-test inputs per PPO iteration.
 * CSV writers and PNG plots (matplotlib ``Figure`` on the Agg canvas: no pyplot, no global backend change).
 
 Conventions
@@ -45,6 +49,11 @@ __all__ = [
     "plot_reuse_matrix",
     "plot_skill_trace",
     "plot_usage",
+    "speedup_table",
+    "plot_speedup",
+    "plot_forgetting",
+    "reuse_summary",
+    "plot_training_curves",
 ]
 
 Names = Union[None, Sequence[str], Mapping[int, str]]
@@ -507,3 +516,130 @@ def plot_usage(
     ax.set_ylabel("fraction of selections")
     ax.set_title(title)
     return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Comparison of the methods of one curriculum (Fig. 4.5, forgetting table, training curves)
+# ----------------------------------------------------------------------------------------------------
+
+
+def speedup_table(results: Mapping[str, Mapping[str, Any]], names: Sequence[str]) -> list[dict]:
+    """Per behaviour: epochs of every method and baseline ÷ STRIDE epochs (Fig. 4.5); ``censored`` marks a
+    ratio whose numerator or denominator hit the cap. ``results[method]["behaviours"]`` holds the
+    per-behaviour results of :func:`jaxprior.stride.curriculum.run_curriculum`."""
+    rows = []
+    by = {m: {r["behaviour"]: r for r in results[m]["behaviours"]} for m in results}
+    for i, n in enumerate(names):
+        row = {"index": i + 1, "behaviour": n}
+        for m in results:
+            r = by[m].get(n)
+            row[f"{m}_epochs"] = r["epochs_to_threshold"] if r else None
+            row[f"{m}_reached"] = r["reached"] if r else None
+        s = by.get("stride", {}).get(n)
+        for m in results:
+            if m == "stride":
+                continue
+            b = by[m].get(n)
+            row[f"speedup_vs_{m}"] = (b["epochs_to_threshold"] / s["epochs_to_threshold"]) if (s and b) else None
+            row[f"censored_vs_{m}"] = (not (s["reached"] and b["reached"])) if (s and b) else None
+        rows.append(row)
+    return rows
+
+
+def plot_speedup(rows: Sequence[Mapping[str, Any]], names: Sequence[str], methods: Sequence[str],
+                 path: Union[str, os.PathLike]) -> pathlib.Path:
+    """Fig. 4.5 as bars: per behaviour, each baseline's epochs ÷ STRIDE's (:func:`speedup_table` ``rows``)."""
+    fig = figure(max(4, 1.2 * len(names)), 3.5, layout=None)
+    ax = fig.add_subplot(1, 1, 1)
+    others = [m for m in methods if m != "stride"]
+    width = 0.8 / max(1, len(others))
+    for k, m in enumerate(others):
+        vals = [r.get(f"speedup_vs_{m}") or np.nan for r in rows]
+        ax.bar(np.arange(len(names)) + k * width, vals, width, label=f"{m} ÷ stride")
+    ax.axhline(1.0, ls="--", c="k", lw=1)
+    ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2)
+    ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("speed-up (epochs ratio)")
+    ax.set_title("Fig. 4.5: baseline epochs ÷ STRIDE epochs", fontsize=9)
+    if others:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = _path(path)
+    fig.savefig(p, dpi=120)
+    return p
+
+
+def plot_forgetting(forgetting: Mapping[str, Sequence[Mapping[str, Any]]], names: Sequence[str],
+                    path: Union[str, os.PathLike]) -> pathlib.Path:
+    """One panel per method: the mean style reward of every earlier behaviour after each later one was trained
+    (``forgetting[method]``: the forgetting-table rows of :func:`jaxprior.stride.curriculum.run_curriculum`)."""
+    fig = figure(4.0 * len(forgetting), 3.2, layout=None)
+    for k, m in enumerate(forgetting):
+        ax = fig.add_subplot(1, len(forgetting), k + 1)
+        for j, n in enumerate(names):
+            pts = [(r["after_index"], r["style"]) for r in forgetting[m] if r["behaviour_index"] == j + 1]
+            if pts:
+                x, y = zip(*pts)
+                ax.plot(x, y, marker="o", label=n)
+        ax.set_title(f"{m}: style of earlier behaviours", fontsize=9)
+        ax.set_xlabel("after training behaviour #")
+        ax.set_ylabel("mean style reward")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    p = _path(path)
+    fig.savefig(p, dpi=120)
+    return p
+
+
+def reuse_summary(weights: Sequence[Any], names: Sequence[str], num_slices: int,
+                  out_dir: Union[str, os.PathLike]) -> dict:
+    """The reuse analysis of a STRIDE curriculum (§4.6.2, Fig. 4.6) from ``weights[i]``, the composer weights
+    ``(1, slices)`` of behaviour ``i``'s final evaluation: writes ``reuse_matrix.csv/png`` (all slices) and
+    ``reuse_matrix_earlier.csv/png`` (earlier slices only, Fig. 4.6's columns) under ``out_dir`` and returns
+    ``{"matrix", "matrix_earlier", "gini", "gini_earlier", "cluster_order", "mean_gini"}``."""
+    out = pathlib.Path(out_dir)
+    count = len(names)
+    every = reuse_matrix(weights, num_slices=num_slices)[:, :count]
+    earlier = reuse_matrix(weights, num_slices=num_slices, include_current=False)[:, :count]
+    write_matrix_csv(out / "reuse_matrix.csv", every, names, names)
+    write_matrix_csv(out / "reuse_matrix_earlier.csv", earlier, names, names)
+    plot_reuse_matrix(every, out / "reuse_matrix.png", names, names, cluster=count > 1)
+    plot_reuse_matrix(earlier, out / "reuse_matrix_earlier.png", names, names, cluster=count > 1,
+                      title="Skill reuse from earlier slices (Fig. 4.6)")
+    order, _ = cluster_rows(every)
+    reuse = {"matrix": every.tolist(), "matrix_earlier": earlier.tolist(), "gini": gini(every).tolist(),
+             "gini_earlier": gini(earlier[1:]).tolist() if count > 1 else [],
+             "cluster_order": [names[i] for i in order]}
+    reuse["mean_gini"] = float(np.mean(reuse["gini"]))
+    return reuse
+
+
+def plot_training_curves(series: Mapping[tuple[str, str], Sequence[Mapping[str, Any]]], names: Sequence[str],
+                         methods: Sequence[str], keys: Sequence[str], thresholds: Mapping[str, float],
+                         min_updates: int, path: Union[str, os.PathLike]) -> pathlib.Path:
+    """One column per metric of ``keys``, one panel row per behaviour: ``series[(method, behaviour)]`` (rows with
+    ``step`` and the keys) per method, a dashed line at each positive ``thresholds[key]`` and a dotted one at
+    ``min_updates``; the style reward on a symlog axis."""
+    fig = figure(3.6 * len(keys), 2.6 * len(names), layout=None)
+    for bi, n in enumerate(names):
+        for ki, k in enumerate(keys):
+            ax = fig.add_subplot(len(names), len(keys), bi * len(keys) + ki + 1)
+            for m in methods:
+                pts = series.get((m, n))
+                if pts:
+                    ax.plot([r["step"] for r in pts], [r[k] for r in pts], lw=1, label=m)
+            if thresholds[k] > 0:
+                ax.axhline(thresholds[k], ls="--", c="k", lw=0.8)
+            ax.axvline(min_updates, ls=":", c="gray", lw=0.8)
+            if k == "amp/style_reward":
+                ax.set_yscale("symlog", linthresh=0.01)
+                ax.set_ylim(bottom=0.0)
+            ax.set_title(f"{n}: {k}", fontsize=8)
+            ax.set_xlabel("PPO iteration", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if bi == 0 and ki == 0:
+                ax.legend(fontsize=6)
+    fig.tight_layout()
+    p = _path(path)
+    fig.savefig(p, dpi=110)
+    return p

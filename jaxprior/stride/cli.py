@@ -37,7 +37,7 @@ VERBS: dict[str, str] = {
 
 
 def _parser(presets: Mapping[str, Callable[[], Any]]):
-    from jaxprior.stride import adaptation as A
+    from jaxprior.stride import adaptation
 
     parser, sub = commands.verb_parser(PROG, "STRIDE (thesis ch. 4): growing skill codebook, curriculum, surgery", VERBS)
     p = sub.add_parser("train", help=VERBS["train"], description=VERBS["train"])
@@ -45,8 +45,8 @@ def _parser(presets: Mapping[str, Callable[[], Any]]):
     p.add_argument("--order", type=int, choices=(1, 2), default=None, help="curriculum order (1: root Run, 2: root Walk)")
     p = sub.add_parser("adapt", help=VERBS["adapt"], description=VERBS["adapt"])
     commands.add_run_args(p, presets, default_run_dir="runs/stride_adapt")
-    p.add_argument("--base", default=A.BASE, help=f"base behaviour (default {A.BASE})")
-    p.add_argument("--targets", nargs="+", default=list(A.TARGETS), help=f"target behaviours (default {' '.join(A.TARGETS)})")
+    p.add_argument("--base", default=adaptation.BASE, help=f"base behaviour (default {adaptation.BASE})")
+    p.add_argument("--targets", nargs="+", default=list(adaptation.TARGETS), help=f"target behaviours (default {' '.join(adaptation.TARGETS)})")
     p = sub.add_parser("surgery", help=VERBS["surgery"], description=VERBS["surgery"])
     p.add_argument("checkpoint", help="a policy/ checkpoint directory")
     p.add_argument("--out", required=True, help="the new checkpoint directory (must not exist or be empty)")
@@ -83,12 +83,12 @@ def _require_started(run_dir: pathlib.Path, a, started: bool) -> None:
 
 
 def _train(a, presets) -> int:
-    from jaxprior.stride import experiment as E
+    from jaxprior.stride import experiment
 
     extra = []
     if a.order is not None and a.preset in presets:
         # As many behaviours of that order as the preset has; key=value overrides still apply on top.
-        extra = [f"behaviours={','.join(E.ordered(presets[a.preset](), a.order).behaviours)}"]
+        extra = [f"behaviours={','.join(experiment.ordered(presets[a.preset](), a.order).behaviours)}"]
     cfg = commands.load_config(a, presets, extra)
     if commands.help_config(a, cfg):
         return 0
@@ -96,10 +96,10 @@ def _train(a, presets) -> int:
     root = pathlib.Path(run_dir)
     _require_started(root, a, any((root / m).is_dir() and any((root / m).iterdir()) for m in cfg.methods))
     t0 = time.perf_counter()
-    s = E.train(cfg, run_dir, **commands.resume_of(a), show_progress=not a.no_progress, preset=a.preset)
+    s = experiment.train(cfg, run_dir, **commands.resume_of(a), show_progress=not a.no_progress, preset=a.preset)
     wall = time.perf_counter() - t0
     print(f"stride: {len(s['behaviours'])} behaviours × {len(s['methods'])} methods in {wall:.0f} s; outputs in {run_dir}")
-    bad = E.frozen_failures(s)
+    bad = experiment.frozen_failures(s)
     if "active_slices" in s:
         print(f"  active codebook slices per behaviour: {s['active_slices']}; earlier slices frozen: {not bad}")
     for r in s["speedup"]:
@@ -113,19 +113,19 @@ def _train(a, presets) -> int:
 
 
 def _adapt(a, presets) -> int:
-    from jaxprior.stride import adaptation as A
-    from jaxprior.stride import experiment as E
+    from jaxprior.stride import adaptation
+    from jaxprior.stride import experiment
 
-    cfg = A.adaptation_config(commands.load_config(a, presets), a.base, a.targets)
+    cfg = adaptation.adaptation_config(commands.load_config(a, presets), a.base, a.targets)
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
     root = pathlib.Path(run_dir)
     _require_started(root, a, (root / "adaptation_config.json").exists() or (root / "base").exists())
-    s = E.adapt(cfg, run_dir, base=a.base, targets=a.targets, **commands.resume_of(a), show_progress=not a.no_progress,
+    s = experiment.adapt(cfg, run_dir, base=a.base, targets=a.targets, **commands.resume_of(a), show_progress=not a.no_progress,
                 preset=a.preset)
     print(f"stride adapt: task {s['task']}, {len(s['methods'])} methods in {s['wall_s']:.0f} s; outputs in {run_dir}")
-    print(A.format_table(s["rows"]))
+    print(adaptation.format_table(s["rows"]))
     if a.json:
         _json(s)
     bad = [t for t, f in s["frozen_check"].items() if not (f and f["ok"])]
@@ -136,24 +136,24 @@ def _adapt(a, presets) -> int:
 
 
 def _surgery(a) -> int:
-    from jaxprior.stride import experiment as E
+    from jaxprior.stride import experiment
 
     try:
         renames = [(int(c), n) for c, n in a.rename]
     except ValueError:
         raise commands.UsageError(f"--rename expects CODE NAME with an integer CODE, got {a.rename}") from None
     commands.check_out_dir("--out", a.out)
-    out = E.surgery(a.checkpoint, a.out, disable=a.disable, rename=renames, swap=a.swap)
+    out = experiment.surgery(a.checkpoint, a.out, disable=a.disable, rename=renames, swap=a.swap)
     print(f"surgery: wrote {out}")
     return 0
 
 
 def _trace(a) -> int:
-    from jaxprior.stride import experiment as E
+    from jaxprior.stride import experiment
 
-    out = pathlib.Path(a.out) if a.out is not None else E.default_trace_path(a.checkpoint, a.behaviour)
+    out = pathlib.Path(a.out) if a.out is not None else experiment.default_trace_path(a.checkpoint, a.behaviour)
     commands.refuse_overwrite([out.with_suffix(".csv"), out.with_suffix(".png")], a.force)
-    t = E.trace(a.checkpoint, a.behaviour, a.out, a.steps)
+    t = experiment.trace(a.checkpoint, a.behaviour, a.out, a.steps)
     segs = t["segments"]
     print(f"trace: {len(t['records'])} steps, {len(segs)} segments: " + " → ".join(s["code_name"] for s in segs[:12]))
     print(f"trace: wrote {t['csv']} and {t['png']}")

@@ -86,7 +86,7 @@ from jaxprior.core import rl
 from jaxprior.core.config import field
 from jaxprior.core.networks import ACTIVATIONS, MLP, PolicyOutput
 from jaxprior.core.ppo import Hook, StepData
-from jaxprior.envs import humanoid as H
+from jaxprior.envs import humanoid
 from jaxprior.stride.amp import AMPConfig, AMPHook
 from jaxprior.stride.motion.amp_obs import AMP_FEATURE_SIZE, AMP_FEATURE_SLICES, ReferenceSampler
 
@@ -96,9 +96,9 @@ __all__ = ["HUMANOID_PARTS", "TOY_PARTS", "PART_LAYOUTS", "CompositeConfig", "Co
 
 def _humanoid_parts() -> dict[str, tuple[int, ...]]:
     s = AMP_FEATURE_SLICES
-    joints_lower = [i for i, n in enumerate(H.JOINT_NAMES) if "hip" in n or "knee" in n]
-    joints_upper = [i for i in range(H.NUM_JOINTS) if i not in joints_lower]
-    ee = {n: s["key_pos"].start + 3 * i for i, n in enumerate(H.END_EFFECTORS)}
+    joints_lower = [i for i, n in enumerate(humanoid.JOINT_NAMES) if "hip" in n or "knee" in n]
+    joints_upper = [i for i in range(humanoid.NUM_JOINTS) if i not in joints_lower]
+    ee = {n: s["key_pos"].start + 3 * i for i, n in enumerate(humanoid.END_EFFECTORS)}
 
     def cols(names: Sequence[str]) -> list[int]:
         return [c for n in names for c in range(s[n].start, s[n].stop)]
@@ -117,7 +117,7 @@ def _humanoid_parts() -> dict[str, tuple[int, ...]]:
 
 #: Per-frame AMP feature columns of each body part of the humanoid (module docstring); a partition of 0..61.
 HUMANOID_PARTS: dict[str, tuple[int, ...]] = _humanoid_parts()
-#: The toy env's per-frame style features ``[|v|, z]`` (:class:`jaxprior.stride.curriculum.StyleToyEnv`).
+#: The toy env's per-frame style features ``[|v|, z]`` (:class:`jaxprior.stride.toy_env.StyleToyEnv`).
 TOY_PARTS: dict[str, tuple[int, ...]] = {"lower": (0,), "upper": (1,)}
 #: ``layout name -> (features per frame, parts)``.
 PART_LAYOUTS: dict[str, tuple[int, dict[str, tuple[int, ...]]]] = {

@@ -63,7 +63,7 @@ Deviations and choices (none is fixed by the thesis)
   initial state; STRIDE needs one program per behaviour because ``k`` is static in ``StridePolicy``.
 * ``ppo.total_env_steps`` is replaced by ``max_updates × batch`` and the StrideConfig's frame/goal/action
   sizes by the env's (:meth:`stride_sizes`).
-* ``env='toy'`` is :class:`StyleToyEnv`, a pure-JAX stand-in with the humanoid's observation layout and an
+* ``env='toy'`` is :class:`~jaxprior.stride.toy_env.StyleToyEnv`, a pure-JAX stand-in with the humanoid's observation layout and an
   ``amp_obs`` info, for tests and quick checks (not a thesis experiment).
 """
 
@@ -72,7 +72,6 @@ from __future__ import annotations
 import dataclasses
 import gc
 import json
-import math
 import pathlib
 import re
 import time
@@ -90,15 +89,15 @@ from jaxprior.core.reporting import progress, read_metrics
 from jaxprior.core import parallel
 from jaxprior.core.ppo import PPOConfig, make_train
 from jaxprior.core.driver import run_ppo
-from jaxprior.core.env import EnvState
 from jaxprior.core.rollout import policy_rollout
-from jaxprior.stride import analysis
-from jaxprior.stride.motion import motions as M
+from jaxprior.stride.motion.gaits import BEHAVIOURS, canonical_behaviour
+from jaxprior.stride.motion import motions
 from jaxprior.stride.amp import AMPConfig, AMPHook
 from jaxprior.stride.composite import CompositeConfig, CompositeHook, CompositePolicy
 from jaxprior.stride.motion.amp_obs import ReferenceSampler
 from jaxprior.stride.policy import StrideConfig, StridePolicy, codebook_from_params
 from jaxprior.stride.task_env import TaskEnvConfig
+from jaxprior.stride.toy_env import StyleToyEnv, toy_reference
 
 __all__ = [
     "ORDER_1",
@@ -106,24 +105,20 @@ __all__ = [
     "METHODS",
     "DEFAULT_METHODS",
     "CurriculumConfig",
-    "StyleToyEnv",
-    "toy_reference",
     "run_curriculum",
-    "run_experiment",
+    "unfinished_runs",
     "frozen_check",
     "success_step",
-    "training_curves",
-    "CURVE_KEYS",
     "POLICY_KIND",
     "CurriculumSetup",
     "behaviour_slug",
     "behaviour_dir",
     "json_default",
-    "speedup_table",
+    "write_json",
 ]
 
-#: §4.5.1, root Run (= :data:`jaxprior.stride.motion.motions.BEHAVIOURS`).
-ORDER_1: tuple[str, ...] = tuple(M.BEHAVIOURS)
+#: §4.5.1, root Run (= :data:`jaxprior.stride.motion.gaits.BEHAVIOURS`).
+ORDER_1: tuple[str, ...] = tuple(BEHAVIOURS)
 #: Our reading of §4.6.1.1's Order 2 (root Walk); see the module docstring.
 ORDER_2: tuple[str, ...] = (
     "Walk", "Run", "Crouch-Walk", "Stoop-Walk", "Jaunty-Walk", "Stomp-Walk", "Limp-Walk", "Joyful-Walk",
@@ -193,7 +188,7 @@ class CurriculumConfig:
         cfglib.validate(self)
         if not self.behaviours:
             raise cfglib.ConfigError("CurriculumConfig.behaviours: expected at least one behaviour, got ()")
-        names = [M.canonical_behaviour(b) for b in self.behaviours]
+        names = [canonical_behaviour(b) for b in self.behaviours]
         if len(set(names)) != len(names):
             raise cfglib.ConfigError(f"CurriculumConfig.behaviours: behaviours must be distinct, got {self.behaviours}")
         for m in self.methods:
@@ -204,7 +199,7 @@ class CurriculumConfig:
         for r in self.composite.references:
             if r:
                 try:
-                    M.canonical_behaviour(r)
+                    canonical_behaviour(r)
                 except ValueError as e:
                     raise cfglib.ConfigError(f"CurriculumConfig.composite.references: {e}") from None
         if len(self.behaviours) > self.stride.max_behaviours:
@@ -221,83 +216,6 @@ class CurriculumConfig:
     @property
     def batch_size(self) -> int:
         return self.ppo.num_envs * self.ppo.rollout_length
-
-
-# ----------------------------------------------------------------------------------------------------
-# A toy env with the humanoid's observation layout and an AMP window (tests, smoke runs)
-# ----------------------------------------------------------------------------------------------------
-
-_TOY_SPEED = {b: s for b, s in zip(ORDER_1, (1.0, 0.6, 0.5, 0.4, 0.3, 0.45, 0.7, 0.5))}
-_TOY_POSTURE = {b: z for b, z in zip(ORDER_1, (0.0, 0.3, -0.2, -0.6, 0.2, -0.4, 0.5, 0.0))}
-
-
-class StyleToyEnv:
-    """A point mass with a posture coordinate: the smallest env with STRIDE's inputs and an AMP window.
-
-    State: planar velocity ``v`` and posture ``z``. Action ``a ∈ [-1, 1]^3``: ``v ← 0.5 v + 0.5 a_xy``,
-    ``z ← 0.5 z + 0.5 a_z``. Frame ``X_t = [v_x, v_y, z]``; goal ``g = [cos θ*, sin θ*, v*]`` (a heading task,
-    drawn at reset); ``obs = [X_{t-n..t}, g]`` like :class:`~jaxprior.stride.task_env.HumanoidTaskEnv`.
-    Task reward ``exp(-4 (v* - d*·v)²)``; no termination. Style features per frame ``[|v|, z]``, and
-    ``info["amp_obs"]`` is the window of the last ``amp_frames`` of them (oldest first). A behaviour's
-    reference (:func:`toy_reference`) holds windows at that behaviour's speed and posture.
-    """
-
-    discrete = False
-    frame_size = 3
-    goal_size = 3
-    action_size = 3
-
-    def __init__(self, window_frames: int = 4, amp_frames: int = 2):
-        self.window_frames = int(window_frames)
-        self.amp_frames = int(amp_frames)
-        self.observation_size = self.window_frames * self.frame_size + self.goal_size
-        self.amp_observation_size = 2 * self.amp_frames
-
-    def stride_sizes(self) -> dict:
-        return dict(frame_size=3, goal_size=3, action_size=3, window_frames=self.window_frames)
-
-    def _obs(self, window, goal):
-        return jnp.concatenate([window.reshape(-1), goal])
-
-    def reset(self, key: jax.Array) -> EnvState:
-        k_dir, k_speed = jax.random.split(key)
-        ang = jax.random.uniform(k_dir, (), minval=-math.pi, maxval=math.pi)
-        speed = jax.random.uniform(k_speed, (), minval=0.3, maxval=1.0)
-        goal = jnp.stack([jnp.cos(ang), jnp.sin(ang), speed])
-        window = jnp.zeros((self.window_frames, 3))
-        amp = jnp.zeros((self.amp_frames, 2))
-        inner = {"v": jnp.zeros((2,)), "z": jnp.zeros(()), "goal": goal, "window": window, "amp": amp}
-        return EnvState(inner=inner, obs=self._obs(window, goal), reward=jnp.zeros(()), terminated=jnp.zeros(()),
-                        info={"amp_obs": amp.reshape(-1)})
-
-    def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        s = state.inner
-        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
-        v = 0.5 * s["v"] + 0.5 * a[:2]
-        z = 0.5 * s["z"] + 0.5 * a[2]
-        window = jnp.concatenate([s["window"][1:], jnp.concatenate([v, z[None]])[None]], axis=0)
-        amp = jnp.concatenate([s["amp"][1:], jnp.stack([jnp.linalg.norm(v), z])[None]], axis=0)
-        goal = s["goal"]
-        r = jnp.exp(-4.0 * (goal[2] - jnp.dot(goal[:2], v)) ** 2)
-        inner = {"v": v, "z": z, "goal": goal, "window": window, "amp": amp}
-        return EnvState(inner=inner, obs=self._obs(window, goal), reward=r.astype(jnp.float32),
-                        terminated=jnp.zeros(()), info={"amp_obs": amp.reshape(-1)})
-
-
-def toy_reference(behaviour: str, amp_frames: int = 2, num_windows: int = 256, seed: int = 0) -> ReferenceSampler:
-    """Reference windows of :class:`StyleToyEnv` for a behaviour: speed and posture near its own values."""
-    name = M.canonical_behaviour(behaviour)
-    rng = np.random.default_rng(seed + ORDER_1.index(name))
-    speed = _TOY_SPEED[name] + 0.02 * rng.standard_normal((num_windows, amp_frames))
-    posture = _TOY_POSTURE[name] + 0.02 * rng.standard_normal((num_windows, amp_frames))
-    windows = np.stack([speed, posture], axis=-1).reshape(num_windows, 2 * amp_frames)
-    return ReferenceSampler(
-        windows=jnp.asarray(windows, jnp.float32),
-        clip_start=jnp.zeros((1,), jnp.int32),
-        clip_count=jnp.full((1,), num_windows, jnp.int32),
-        n=amp_frames,
-        names=(name,),
-    )
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -381,7 +299,9 @@ def json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
-def _write_json(path: pathlib.Path, obj) -> None:
+def write_json(path: pathlib.Path, obj) -> None:
+    """Write ``obj`` as indented JSON (:func:`json_default` for numpy values) through a temporary file, so an
+    interrupted write leaves the old file or none."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(obj, indent=2, default=json_default) + "\n")
     tmp.replace(path)
@@ -396,7 +316,7 @@ class CurriculumSetup:
     """Envs, reference samplers, AMP hooks, compiled PPOs and evaluators shared by the methods of one experiment.
 
     Building a PPO compiles it; one setup handed to several :func:`run_curriculum` calls (``setup=``) makes them
-    share every compiled program: :func:`run_experiment` uses one for all methods, and
+    share every compiled program: :func:`jaxprior.stride.experiment.train` uses one for all methods, and
     :func:`jaxprior.stride.adaptation.run_adaptation` one for the base and every branch.
 
     Attributes:
@@ -447,10 +367,10 @@ class CurriculumSetup:
             if c.env == "toy":
                 self._refs[behaviour] = toy_reference(behaviour, c.task_env.amp_frames, seed=c.seed)
             else:
-                from jaxprior.envs import humanoid as H
+                from jaxprior.envs import humanoid
                 from jaxprior.stride.motion import amp_obs
 
-                clip = M.generate(behaviour, c.clip_seconds, H.CONTROL_FPS)
+                clip = motions.generate(behaviour, c.clip_seconds, humanoid.CONTROL_FPS)
                 self._refs[behaviour] = amp_obs.reference_sampler([clip], n=c.task_env.amp_frames)
             # One static name for every behaviour: the sampler's names are pytree aux data, so distinct
             # names would make jit retrace the shared baseline PPO and evaluators per behaviour (same shapes).
@@ -465,7 +385,7 @@ class CurriculumSetup:
             return AMPHook(self.reference(behaviour), self.cfg.amp)
         cc = self.cfg.composite
         names = cc.references or ("",) * len(cc.parts)
-        refs = {p: self.reference(M.canonical_behaviour(r) if r else behaviour) for p, r in zip(cc.parts, names)}
+        refs = {p: self.reference(canonical_behaviour(r) if r else behaviour) for p, r in zip(cc.parts, names)}
         return CompositeHook(refs, self.cfg.env, self.cfg.amp, cc)
 
     def composite_policy(self, index: int) -> CompositePolicy:
@@ -694,7 +614,7 @@ def _train_behaviour(setup: CurriculumSetup, rec: _Record, index: int, name: str
         if rec.method == "stride":
             usage["steps"].append(rec.updates + done)
             usage["usage"].append(np.asarray(state.params["codebook"]["usage"]).tolist())
-            _write_json(bdir / "usage_partial.json", usage)
+            write_json(bdir / "usage_partial.json", usage)
         return success_step(rows, cfg) is not None
 
     finished = resuming and (start >= cfg.max_updates or success_step(rows, cfg) is not None)
@@ -838,7 +758,7 @@ def run_curriculum(
     """
     setup = setup or CurriculumSetup(cfg)
     root = _method_root(out_dir, method, resume)
-    names = [M.canonical_behaviour(b) for b in cfg.behaviours]
+    names = [canonical_behaviour(b) for b in cfg.behaviours]
     config_dict = {"curriculum": cfglib.to_dict(cfg), "method": method}
     rec = _Record(method)
     # The bar counts the PPO iterations actually run; its total is the cap of every behaviour, so a curriculum
@@ -864,8 +784,8 @@ def run_curriculum(
             res = _result(setup, rec, i, name, state, done, reached, time.perf_counter() - t0, rows_f, final_eval,
                           trace_info)
             if method == "stride":
-                _write_json(bdir / "usage.json", usage)
-            _write_json(bdir / "result.json", res)
+                write_json(bdir / "usage.json", usage)
+            write_json(bdir / "result.json", res)
             rec.finish(res, pol, disc, usage if method == "stride" else None)
             bar.set_postfix_str(outcome(res))
             if method == "stride" and i == len(names) - 1:
@@ -873,7 +793,7 @@ def run_curriculum(
             setup.release(method, i, name)
     finally:
         bar.close()
-    _write_json(root / "results.json", {"method": method, "behaviours": rec.results})
+    write_json(root / "results.json", {"method": method, "behaviours": rec.results})
     out = {"method": method, "behaviours": rec.results, "forgetting": rec.forgetting}
     if method == "stride":
         out.update(weights=rec.weights, traces=rec.traces, usage={"steps": rec.usage_steps, "usage": rec.usage_rows},
@@ -881,191 +801,8 @@ def run_curriculum(
     return out
 
 
-# ----------------------------------------------------------------------------------------------------
-# The whole experiment: methods, speed-up (Fig. 4.5), forgetting table, analyses (Fig. 4.6, §4.6.3)
-# ----------------------------------------------------------------------------------------------------
-
-
-def speedup_table(results: dict, names: Sequence[str]) -> list[dict]:
-    """Per behaviour: epochs of every method and baseline ÷ STRIDE epochs (Fig. 4.5); ``censored`` marks a
-    ratio whose numerator or denominator hit the cap."""
-    rows = []
-    by = {m: {r["behaviour"]: r for r in results[m]["behaviours"]} for m in results}
-    for i, n in enumerate(names):
-        row = {"index": i + 1, "behaviour": n}
-        for m in results:
-            r = by[m].get(n)
-            row[f"{m}_epochs"] = r["epochs_to_threshold"] if r else None
-            row[f"{m}_reached"] = r["reached"] if r else None
-        s = by.get("stride", {}).get(n)
-        for m in results:
-            if m == "stride":
-                continue
-            b = by[m].get(n)
-            row[f"speedup_vs_{m}"] = (b["epochs_to_threshold"] / s["epochs_to_threshold"]) if (s and b) else None
-            row[f"censored_vs_{m}"] = (not (s["reached"] and b["reached"])) if (s and b) else None
-        rows.append(row)
-    return rows
-
-
-CURVE_KEYS: tuple[str, ...] = ("amp/style_reward", "amp/task_reward", "episode_length")
-
-
-def training_curves(cfg: CurriculumConfig, out_dir) -> list[dict]:
-    """The success-test inputs per PPO iteration of every method and behaviour found under ``out_dir``
-    (``<method>/<NN>_<behaviour>/metrics.jsonl``), written as ``curves.csv`` (long format: method,
-    behaviour, step and :data:`CURVE_KEYS`) and ``curves.png`` (one column per key, one panel row per
-    behaviour, with the thresholds of ``cfg`` drawn). Returns the rows."""
-    out = pathlib.Path(out_dir)
-    names = [M.canonical_behaviour(b) for b in cfg.behaviours]
-    rows, series = [], {}
-    for m in cfg.methods:
-        for i, n in enumerate(names):
-            path = out / m / behaviour_dir(i, n) / "metrics.jsonl"
-            if not path.exists():
-                continue
-            for r in read_metrics(path):
-                rows.append({"method": m, "behaviour": n, "step": int(r["step"]),
-                             **{k: r.get(k, float("nan")) for k in CURVE_KEYS}})
-                series.setdefault((m, n), []).append(rows[-1])
-    if not rows:
-        raise FileNotFoundError(f"training_curves: no <method>/<NN>_<behaviour>/metrics.jsonl under {out}")
-    analysis.write_records_csv(out / "curves.csv", rows)
-    lines = {"amp/style_reward": cfg.style_threshold, "amp/task_reward": cfg.task_threshold,
-             "episode_length": cfg.survival_threshold * cfg.ppo.episode_length}
-    fig = analysis.figure(3.6 * len(CURVE_KEYS), 2.6 * len(names), layout=None)
-    for bi, n in enumerate(names):
-        for ki, k in enumerate(CURVE_KEYS):
-            ax = fig.add_subplot(len(names), len(CURVE_KEYS), bi * len(CURVE_KEYS) + ki + 1)
-            for m in cfg.methods:
-                pts = series.get((m, n))
-                if pts:
-                    ax.plot([r["step"] for r in pts], [r[k] for r in pts], lw=1, label=m)
-            if lines[k] > 0:
-                ax.axhline(lines[k], ls="--", c="k", lw=0.8)
-            ax.axvline(cfg.min_updates, ls=":", c="gray", lw=0.8)
-            if k == "amp/style_reward":
-                ax.set_yscale("symlog", linthresh=0.01)
-                ax.set_ylim(bottom=0.0)
-            ax.set_title(f"{n}: {k}", fontsize=8)
-            ax.set_xlabel("PPO iteration", fontsize=7)
-            ax.tick_params(labelsize=6)
-            if bi == 0 and ki == 0:
-                ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=110)
-    return rows
-
-
 def unfinished_runs(root) -> list[pathlib.Path]:
     """The behaviour directories under ``root`` (``<method>/<NN>_<behaviour>/``, any depth) that hold checkpoints
     but no ``result.json``: the runs a resume continues mid-way (where ``--resume-step`` applies)."""
     return sorted(p.parent for p in pathlib.Path(root).glob("**/checkpoints")
                   if re.fullmatch(r"\d\d_\w+", p.parent.name) and not (p.parent / "result.json").exists())
-
-
-def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show_progress: bool = True,
-                   resume_step: Optional[int] = None, preset: Optional[str] = None) -> dict:
-    """Every method of ``cfg.methods`` on the curriculum, then the comparison and the analyses in ``out_dir``:
-
-    ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
-    slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
-    coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
-    ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``; ``report.md``
-    (:func:`jaxprior.stride.report.write_train_report`; ``preset``: the preset's name it records).
-    ``resume_step`` (implies ``resume``): the unfinished behaviour holding that checkpoint resumes from it.
-    """
-    out = pathlib.Path(out_dir)
-    if resume_step is not None:
-        from jaxprior.core.driver import runs_holding_step
-
-        resume = True
-        runs_holding_step(unfinished_runs(out), resume_step)
-    setup = CurriculumSetup(cfg)  # before the directory: a device count it refuses leaves nothing behind
-    out.mkdir(parents=True, exist_ok=True)
-    names = [M.canonical_behaviour(b) for b in cfg.behaviours]
-    t0 = time.perf_counter()
-    results = {}
-    for m in cfg.methods:
-        results[m] = run_curriculum(cfg, out, m, resume=resume, show_progress=show_progress, setup=setup,
-                                    resume_step=resume_step)
-    summary: dict = {"behaviours": names, "methods": list(cfg.methods)}
-    sp = speedup_table(results, names)
-    analysis.write_records_csv(out / "speedup.csv", sp)
-    summary["speedup"] = sp
-    fig = analysis.figure(max(4, 1.2 * len(names)), 3.5, layout=None)
-    ax = fig.add_subplot(1, 1, 1)
-    others = [m for m in results if m != "stride"]
-    width = 0.8 / max(1, len(others))
-    for k, m in enumerate(others):
-        vals = [r.get(f"speedup_vs_{m}") or np.nan for r in sp]
-        ax.bar(np.arange(len(names)) + k * width, vals, width, label=f"{m} ÷ stride")
-    ax.axhline(1.0, ls="--", c="k", lw=1)
-    ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2)
-    ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel("speed-up (epochs ratio)")
-    ax.set_title("Fig. 4.5: baseline epochs ÷ STRIDE epochs", fontsize=9)
-    if others:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "speedup.png", dpi=120)
-
-    forg = [r for m in results for r in results[m]["forgetting"]]
-    analysis.write_records_csv(out / "forgetting.csv", forg)
-    fig = analysis.figure(4.0 * len(results), 3.2, layout=None)
-    for k, m in enumerate(results):
-        ax = fig.add_subplot(1, len(results), k + 1)
-        for j, n in enumerate(names):
-            pts = [(r["after_index"], r["style"]) for r in results[m]["forgetting"] if r["behaviour_index"] == j + 1]
-            if pts:
-                x, y = zip(*pts)
-                ax.plot(x, y, marker="o", label=n)
-        ax.set_title(f"{m}: style of earlier behaviours", fontsize=9)
-        ax.set_xlabel("after training behaviour #")
-        ax.set_ylabel("mean style reward")
-        ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(out / "forgetting.png", dpi=120)
-
-    if "stride" in results:
-        st = results["stride"]
-        summary["frozen_check"] = [r.get("frozen_check") for r in st["behaviours"]]
-        summary["active_slices"] = [r.get("active_slices") for r in st["behaviours"]]
-        w_list = [np.asarray(r["mean_weights"])[None] for r in st["behaviours"]]
-        n_s = len(names)
-        mat = analysis.reuse_matrix(w_list, num_slices=setup.stride_config.max_behaviours)[:, :n_s]
-        mat_e = analysis.reuse_matrix(w_list, num_slices=setup.stride_config.max_behaviours, include_current=False)[:, :n_s]
-        analysis.write_matrix_csv(out / "reuse_matrix.csv", mat, names, names)
-        analysis.write_matrix_csv(out / "reuse_matrix_earlier.csv", mat_e, names, names)
-        analysis.plot_reuse_matrix(mat, out / "reuse_matrix.png", names, names, cluster=len(names) > 1)
-        analysis.plot_reuse_matrix(mat_e, out / "reuse_matrix_earlier.png", names, names, cluster=len(names) > 1,
-                                   title="Skill reuse from earlier slices (Fig. 4.6)")
-        order, _ = analysis.cluster_rows(mat)
-        reuse = {"matrix": mat.tolist(), "matrix_earlier": mat_e.tolist(), "gini": analysis.gini(mat).tolist(),
-                 "gini_earlier": analysis.gini(mat_e[1:]).tolist() if n_s > 1 else [],
-                 "cluster_order": [names[i] for i in order]}
-        reuse["mean_gini"] = float(np.mean(reuse["gini"]))
-        _write_json(out / "reuse.json", reuse)
-        summary["reuse"] = reuse
-        if st["traces"]:
-            tr = st["traces"][-1]["trace"]
-            recs = analysis.skill_trace({k: np.asarray(v) for k, v in tr.items()}, names, world=0)
-            recs = recs[: cfg.trace_steps]
-            analysis.write_records_csv(out / "skill_trace.csv", recs)
-            w0 = np.asarray(tr["weights"])[: cfg.trace_steps, 0, :n_s]
-            analysis.plot_skill_trace(recs, out / "skill_trace.png", weights=w0, slice_names=names)
-            summary["trace_segments"] = len(analysis.trace_segments(recs))
-        u = st["usage"]
-        if u["steps"]:
-            cb = codebook_from_params(st["final_params"]["codebook"], setup.stride_config)
-            usage = analysis.usage_over_training(u["steps"], np.asarray(u["usage"]), slice_ids=np.asarray(cb.slice_id))
-            analysis.write_usage_csv(out / "usage_slices.csv", usage, by="slice", names=names[: usage["slice_fraction"].shape[1]])
-            analysis.plot_usage(usage, out / "usage_slices.png", by="slice", names=names[: usage["slice_fraction"].shape[1]])
-    training_curves(cfg, out)
-    summary["results"] = {m: results[m]["behaviours"] for m in results}
-    summary["wall_s"] = time.perf_counter() - t0
-    _write_json(out / "summary.json", summary)
-    from jaxprior.stride.report import write_train_report
-
-    write_train_report(out, cfglib.to_dict(cfg), summary, preset)
-    return summary

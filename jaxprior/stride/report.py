@@ -1,6 +1,6 @@
 """``report.md`` of ``stride train`` and ``stride adapt`` (thesis ch. 4), written from the files the run wrote.
 
-:func:`write_train_report` (called by :func:`jaxprior.stride.curriculum.run_experiment`) and
+:func:`write_train_report` (called by :func:`jaxprior.stride.experiment.train`) and
 :func:`write_adapt_report` (:func:`jaxprior.stride.adaptation.run_adaptation`) put into the run directory: the
 preset and the config keys that decide what ran, what ran (methods × behaviours with their PPO iterations and
 whether the success threshold was met), the tables as Markdown — read back from the CSV files next to the
@@ -185,7 +185,7 @@ def _figure_lines(out: pathlib.Path, figures) -> list[str]:
 
 def write_train_report(out: pathlib.Path, cfg: dict, summary: dict, preset: Optional[str] = None) -> pathlib.Path:
     """``out/report.md`` of a finished ``stride train`` run (``cfg``: the curriculum config as a dict; ``summary``:
-    what :func:`~jaxprior.stride.curriculum.run_experiment` returns)."""
+    what :func:`~jaxprior.stride.experiment.train` returns)."""
     out = pathlib.Path(out)
     names, methods = summary["behaviours"], summary["methods"]
     lines = ["# STRIDE continual curriculum (thesis ch. 4): our run", ""]

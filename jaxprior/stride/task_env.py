@@ -82,10 +82,12 @@ from flax import struct
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.config import field
-from jaxprior.envs import humanoid as H
+from jaxprior.envs import humanoid
 from jaxprior.core.env import EnvState
 from jaxprior.stride.motion import amp_obs
-from jaxprior.stride.motion import motions as M
+from jaxprior.stride.motion.clip import MotionClip, resample_clip
+from jaxprior.stride.motion.gaits import BEHAVIOURS
+from jaxprior.stride.motion import motions
 from jaxprior.envs import rotations as rot
 from jaxprior.envs.quiet_imports import quiet_import
 
@@ -170,7 +172,7 @@ class ReferenceFrames:
 
 
 def reference_frames(
-    clips: Mapping[str, M.MotionClip] | Sequence[M.MotionClip], amp_frames: int, *, fps: float = H.CONTROL_FPS
+    clips: Mapping[str, MotionClip] | Sequence[MotionClip], amp_frames: int, *, fps: float = humanoid.CONTROL_FPS
 ) -> ReferenceFrames:
     """Preprocess clips (resampled to ``fps``, default the env's control rate) for reference-state init."""
     items = list(clips.values()) if isinstance(clips, Mapping) else list(clips)
@@ -179,9 +181,9 @@ def reference_frames(
     qpos, qvel, feats, starts = [], [], [], []
     total = 0
     for clip in items:
-        if not isinstance(clip, M.MotionClip):
+        if not isinstance(clip, MotionClip):
             raise TypeError(f"reference_frames: expected MotionClip items, got {type(clip).__name__}")
-        clip = M.resample_clip(clip, fps)
+        clip = resample_clip(clip, fps)
         if clip.num_frames < amp_frames:
             raise ValueError(
                 f"reference_frames: clip {clip.name!r} has {clip.num_frames} frames, fewer than amp_frames={amp_frames}"
@@ -233,9 +235,9 @@ class HumanoidTaskEnv:
             self.brax_env = brax_envs.get_environment("humanoid", backend="mjx")
         # Brax's ``observation_size`` property runs an eager (op-by-op) reset, minutes on a busy CPU; the
         # 244-d frame is instead checked when tracing (the window is built with shape (n + 1, 244)).
-        if int(self.brax_env.action_size) != H.NUM_JOINTS:
+        if int(self.brax_env.action_size) != humanoid.NUM_JOINTS:
             raise ValueError(
-                f"HumanoidTaskEnv: expected the Brax humanoid's {H.NUM_JOINTS} actuators, got {self.brax_env.action_size}"
+                f"HumanoidTaskEnv: expected the Brax humanoid's {humanoid.NUM_JOINTS} actuators, got {self.brax_env.action_size}"
             )
         self.config = config
         self.reference = reference_frames(clips, config.amp_frames) if clips else None
@@ -315,8 +317,8 @@ class HumanoidTaskEnv:
         c = self.config
         k_noise_q, k_noise_v, k_ref, k_pick, k_yaw = jax.random.split(key, 5)
         n = c.reset_noise
-        qpos = jnp.asarray(self._init_q) + jax.random.uniform(k_noise_q, (H.QPOS_SIZE,), minval=-n, maxval=n)
-        qvel = jax.random.uniform(k_noise_v, (H.QVEL_SIZE,), minval=-n, maxval=n)
+        qpos = jnp.asarray(self._init_q) + jax.random.uniform(k_noise_q, (humanoid.QPOS_SIZE,), minval=-n, maxval=n)
+        qvel = jax.random.uniform(k_noise_v, (humanoid.QVEL_SIZE,), minval=-n, maxval=n)
         history = None
         if self.reference is not None and c.reference_init_prob > 0:
             ref = self.reference
@@ -432,10 +434,10 @@ class HumanoidTaskEnv:
 
 def make_task_env(config: Optional[TaskEnvConfig] = None, *, clip_seconds: float = 2.0, behaviours=None) -> HumanoidTaskEnv:
     """A :class:`HumanoidTaskEnv` whose reference-state init (if enabled) uses procedural clips of
-    ``behaviours`` (default: all of :data:`jaxprior.stride.motion.motions.BEHAVIOURS`) at the control rate."""
+    ``behaviours`` (default: all of :data:`jaxprior.stride.motion.gaits.BEHAVIOURS`) at the control rate."""
     config = config or TaskEnvConfig()
     clips = None
     if config.reference_init_prob > 0:
-        names = behaviours or M.BEHAVIOURS
-        clips = [M.generate(b, clip_seconds, H.CONTROL_FPS) for b in names]
+        names = behaviours or BEHAVIOURS
+        clips = [motions.generate(b, clip_seconds, humanoid.CONTROL_FPS) for b in names]
     return HumanoidTaskEnv(config, clips)

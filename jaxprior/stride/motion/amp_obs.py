@@ -45,8 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxprior.envs import humanoid as H
-from jaxprior.stride.motion import motions as M
+from jaxprior.envs import humanoid
+from jaxprior.stride.motion.clip import MotionClip, resample_clip
 from jaxprior.envs import rotations as rot
 
 _SIZES = (
@@ -54,9 +54,9 @@ _SIZES = (
     ("root_rotation", 6),
     ("root_lin_vel", 3),
     ("root_ang_vel", 3),
-    ("joint_pos", H.NUM_JOINTS),
-    ("joint_vel", H.NUM_JOINTS),
-    ("key_pos", 3 * len(H.END_EFFECTORS)),
+    ("joint_pos", humanoid.NUM_JOINTS),
+    ("joint_vel", humanoid.NUM_JOINTS),
+    ("key_pos", 3 * len(humanoid.END_EFFECTORS)),
 )
 AMP_FEATURE_SLICES: dict[str, slice] = {}
 _start = 0
@@ -72,10 +72,10 @@ def amp_features_from_kinematics(qpos, qvel, ee_pos):
     ``ee_pos (..., 5, 3)`` in the world frame (rows as :data:`~jaxprior.envs.humanoid.END_EFFECTORS`)."""
     xp = rot.array_module(qpos, qvel, ee_pos)
     qpos, qvel, ee_pos = xp.asarray(qpos), xp.asarray(qvel), xp.asarray(ee_pos)
-    if qpos.shape[-1] != H.QPOS_SIZE or qvel.shape[-1] != H.QVEL_SIZE or ee_pos.shape[-2:] != (len(H.END_EFFECTORS), 3):
+    if qpos.shape[-1] != humanoid.QPOS_SIZE or qvel.shape[-1] != humanoid.QVEL_SIZE or ee_pos.shape[-2:] != (len(humanoid.END_EFFECTORS), 3):
         raise ValueError(
-            f"amp_features: expected qpos (..., {H.QPOS_SIZE}), qvel (..., {H.QVEL_SIZE}) and ee_pos "
-            f"(..., {len(H.END_EFFECTORS)}, 3), got {tuple(qpos.shape)}, {tuple(qvel.shape)}, {tuple(ee_pos.shape)}"
+            f"amp_features: expected qpos (..., {humanoid.QPOS_SIZE}), qvel (..., {humanoid.QVEL_SIZE}) and ee_pos "
+            f"(..., {len(humanoid.END_EFFECTORS)}, 3), got {tuple(qpos.shape)}, {tuple(qvel.shape)}, {tuple(ee_pos.shape)}"
         )
     root_pos, root_quat = qpos[..., :3], rot.normalize(qpos[..., 3:7])
     heading_inv = rot.heading_quat_inv(root_quat)
@@ -100,7 +100,7 @@ def amp_features_from_kinematics(qpos, qvel, ee_pos):
 def amp_features(qpos, qvel):
     """AMP features ``(..., 62)`` of humanoid states (forward kinematics by
     :func:`~jaxprior.envs.humanoid.tree_kinematics`); pure JAX, jit/vmap-able."""
-    kin = H.tree_kinematics(qpos)
+    kin = humanoid.tree_kinematics(qpos)
     return amp_features_from_kinematics(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), kin.ee_pos)
 
 
@@ -108,14 +108,14 @@ def amp_features_from_data(data):
     """AMP features from a MuJoCo ``MjData`` (after ``mj_forward``), an ``mjx.Data`` or a Brax MJX
     pipeline state, reading the simulator's own end-effector positions (``geom_xpos``)."""
     xp = jnp if isinstance(data.qpos, jax.Array) else np
-    ee = xp.asarray(data.geom_xpos)[..., H.END_EFFECTOR_GEOM_IDS, :]
+    ee = xp.asarray(data.geom_xpos)[..., humanoid.END_EFFECTOR_GEOM_IDS, :]
     return amp_features_from_kinematics(xp.asarray(data.qpos), xp.asarray(data.qvel), ee)
 
 
-def clip_features(clip: M.MotionClip) -> np.ndarray:
+def clip_features(clip: MotionClip) -> np.ndarray:
     """``(T, 62)`` AMP features of every frame of a reference clip (NumPy; offline)."""
     qpos = np.asarray(clip.qpos(), np.float32)
-    kin = H.tree_kinematics_host(qpos)
+    kin = humanoid.tree_kinematics_host(qpos)
     return np.asarray(amp_features_from_kinematics(qpos, np.asarray(clip.qvel(), np.float32), kin.ee_pos), np.float32)
 
 
@@ -168,7 +168,7 @@ class ReferenceSampler:
 
 
 def reference_sampler(
-    clips: Mapping[str, M.MotionClip] | Sequence[M.MotionClip], n: int = 2, *, fps: float | None = None
+    clips: Mapping[str, MotionClip] | Sequence[MotionClip], n: int = 2, *, fps: float | None = None
 ) -> ReferenceSampler:
     """Preprocess reference clips into a :class:`ReferenceSampler` of ``n``-frame AMP windows.
 
@@ -181,10 +181,10 @@ def reference_sampler(
     windows, starts, counts, names = [], [], [], []
     total = 0
     for clip in items:
-        if not isinstance(clip, M.MotionClip):
+        if not isinstance(clip, MotionClip):
             raise TypeError(f"reference_sampler: expected MotionClip items, got {type(clip).__name__}")
         if fps is not None:
-            clip = M.resample_clip(clip, fps)
+            clip = resample_clip(clip, fps)
         if clip.num_frames < n:
             raise ValueError(f"reference_sampler: clip {clip.name!r} has {clip.num_frames} frames, fewer than n={n}")
         w = amp_observation(clip_features(clip), n)

@@ -4,9 +4,9 @@ The thesis trains eight locomotion styles — {Run, Jaunty-Walk, Stomp-Walk, Cro
 Stoop-Walk, Joyful-Walk, Walk} — against style discriminators fed with 1–3 s clips retargeted from the
 LAFAN1 mocap set (Harvey et al. 2020).  LAFAN1 cannot be downloaded here, so this module *synthesises*
 kinematic reference clips for the Brax humanoid (:mod:`jaxprior.envs.humanoid`) from a small set of
-interpretable gait parameters (:class:`GaitParams`, one preset per behaviour in :data:`PRESETS`).
-Real mocap can replace them through :func:`jaxprior.stride.motion.bvh.retarget`, which yields the same
-:class:`MotionClip`.  This is a deviation from the thesis' data, named here and in the report.
+interpretable gait parameters (:class:`~jaxprior.stride.motion.gaits.GaitParams`, one preset per behaviour in :data:`~jaxprior.stride.motion.gaits.GAITS`).
+Real mocap can replace them through :func:`jaxprior.stride.motion.retarget.retarget`, which yields the same
+:class:`~jaxprior.stride.motion.clip.MotionClip`.  This is a deviation from the thesis' data, named here and in the report.
 
 How a clip is built (all in the world frame, walking along ``+x``, Z up):
 
@@ -41,7 +41,7 @@ How a clip is built (all in the world frame, walking along ``+x``, Z up):
    raised by ``arm_abduction``); the two shoulder hinges that point the upper arm along that direction
    are solved in closed form, and the elbow bends by ``elbow_flexion``.
 7. **Limits and velocities.**  All angles are clipped to the MJCF ranges; velocities are finite
-   differences (:func:`make_clip`).
+   differences (:func:`~jaxprior.stride.motion.clip.make_clip`).
 
 ``asymmetry = a`` (Limp-Walk) impairs the right leg: a shorter stance on it (duty factor × ``1 − 0.35a``),
 a lower swing (clearance × ``1 − a/2``), a footfall ``0.12a`` stride short, and a lean of the torso over
@@ -56,395 +56,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from collections.abc import Mapping
 from pathlib import Path
 
-import jax
 import numpy as np
-from flax import struct
 
-from jaxprior.core.config import field, validate
-from jaxprior.envs import humanoid as H
+from jaxprior.envs import humanoid
 from jaxprior.envs import rotations as rot
-
-#: The eight behaviours of thesis §4.5.1, in the thesis' Order-1 curriculum order (root = Run).
-BEHAVIOURS: tuple[str, ...] = (
-    "Run",
-    "Jaunty-Walk",
-    "Stomp-Walk",
-    "Crouch-Walk",
-    "Limp-Walk",
-    "Stoop-Walk",
-    "Joyful-Walk",
-    "Walk",
-)
-
-
-# --------------------------------------------------------------------------------------------------
-# Clips
-# --------------------------------------------------------------------------------------------------
-
-
-@struct.dataclass
-class MotionClip:
-    """A kinematic reference clip on the Brax humanoid (a pytree; ``fps`` and ``name`` are static).
-
-    Attributes (``T`` frames):
-      root_pos: ``(T, 3)`` torso position, world frame, metres.
-      root_quat: ``(T, 4)`` torso orientation, wxyz (MuJoCo's order).
-      joint_pos: ``(T, 17)`` hinge angles in :data:`jaxprior.envs.humanoid.JOINT_NAMES` order, radians.
-      root_lin_vel: ``(T, 3)`` finite-difference root velocity, world frame.
-      root_ang_vel: ``(T, 3)`` finite-difference root angular velocity, *world* frame
-        (:meth:`qvel` converts it to MuJoCo's body-frame convention).
-      joint_vel: ``(T, 17)`` finite-difference joint velocities.
-      fps: frames per second.
-      name: behaviour or source name.
-
-    :func:`make_clip` stores float32 NumPy arrays (clips are built offline); as pytree leaves they
-    become JAX arrays wherever they enter ``jit``.
-    """
-
-    root_pos: jax.Array
-    root_quat: jax.Array
-    joint_pos: jax.Array
-    root_lin_vel: jax.Array
-    root_ang_vel: jax.Array
-    joint_vel: jax.Array
-    fps: float = struct.field(pytree_node=False)
-    name: str = struct.field(pytree_node=False, default="clip")
-
-    @property
-    def num_frames(self) -> int:
-        return int(self.root_pos.shape[0])
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.fps
-
-    @property
-    def duration(self) -> float:
-        """Seconds from the first to the last frame."""
-        return (self.num_frames - 1) / self.fps
-
-    def qpos(self) -> jax.Array:
-        """``(T, 24)`` MuJoCo positions."""
-        return H.pose_to_qpos(self.root_pos, self.root_quat, self.joint_pos)
-
-    def qvel(self) -> jax.Array:
-        """``(T, 23)`` MuJoCo velocities (root angular velocity in the root body frame)."""
-        return H.velocities_to_qvel(self.root_quat, self.root_lin_vel, self.root_ang_vel, self.joint_vel)
-
-
-def make_clip(root_pos, root_quat, joint_pos, fps: float, name: str = "clip") -> MotionClip:
-    """Build a :class:`MotionClip` from poses, with finite-difference velocities.
-
-    Raises ``ValueError`` naming the offending field if a shape is wrong or a value is not finite.
-    """
-    if not (isinstance(fps, numbers.Real) and fps > 0 and math.isfinite(fps)):
-        raise ValueError(f"make_clip({name}): fps must be a positive number, got {fps!r}")
-    root_pos = np.asarray(root_pos, np.float32)
-    root_quat = np.asarray(root_quat, np.float32)
-    joint_pos = np.asarray(joint_pos, np.float32)
-    t = root_pos.shape[0] if root_pos.ndim else 0
-    for label, arr, width in (
-        ("root_pos", root_pos, 3),
-        ("root_quat", root_quat, 4),
-        ("joint_pos", joint_pos, H.NUM_JOINTS),
-    ):
-        if arr.ndim != 2 or arr.shape != (t, width):
-            raise ValueError(f"make_clip({name}): {label} must have shape (T={t}, {width}), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"make_clip({name}): {label} has non-finite values")
-    if t < 2:
-        raise ValueError(f"make_clip({name}): a clip needs at least 2 frames, got {t}")
-    root_quat = np.array(rot.quat_normalize(root_quat), np.float32)
-    # Keep the quaternion track on one hemisphere so that interpolation and differences are continuous.
-    flips = np.cumprod(np.where(np.sum(root_quat[1:] * root_quat[:-1], axis=-1) < 0, -1.0, 1.0))
-    root_quat[1:] *= flips[:, None].astype(np.float32)
-    dt = 1.0 / float(fps)
-    return MotionClip(
-        root_pos=root_pos,
-        root_quat=root_quat,
-        joint_pos=joint_pos,
-        root_lin_vel=rot.finite_difference(root_pos, dt),
-        root_ang_vel=rot.angular_velocity(root_quat, dt),
-        joint_vel=rot.finite_difference(joint_pos, dt),
-        fps=float(fps),
-        name=name,
-    )
-
-
-def resample_clip(clip: MotionClip, fps: float) -> MotionClip:
-    """Resample ``clip`` to ``fps`` over the same time span (linear for positions and angles, slerp for
-    the root orientation), then recompute the velocities.  Use it to match the env's control rate
-    (:data:`jaxprior.envs.humanoid.CONTROL_FPS`) before building AMP transitions."""
-    if fps <= 0:
-        raise ValueError(f"resample_clip({clip.name}): fps must be positive, got {fps}")
-    n = max(2, int(math.floor(clip.duration * fps + 1e-6)) + 1)
-    src = np.arange(n) / fps * clip.fps  # fractional source frame of each new frame
-    i0 = np.clip(np.floor(src).astype(int), 0, clip.num_frames - 2)
-    w = np.clip(src - i0, 0.0, 1.0).astype(np.float32)
-
-    def lerp(a):
-        a = np.asarray(a)
-        return a[i0] * (1 - w[:, None]) + a[i0 + 1] * w[:, None]
-
-    quat = rot.quat_slerp(np.asarray(clip.root_quat)[i0], np.asarray(clip.root_quat)[i0 + 1], w)
-    return make_clip(lerp(clip.root_pos), quat, lerp(clip.joint_pos), fps, clip.name)
-
-
-def transform_clip(clip: MotionClip, yaw: float = 0.0, offset=(0.0, 0.0)) -> MotionClip:
-    """Rotate a clip about the world ``z`` axis by ``yaw`` (through the origin) and shift it on the ground."""
-    q = rot.quat_from_yaw(np.asarray(yaw, np.float64))
-    pos = rot.quat_rotate(q, np.asarray(clip.root_pos, np.float64)) + np.asarray([offset[0], offset[1], 0.0])
-    quat = rot.quat_mul(q, np.asarray(clip.root_quat, np.float64))
-    return make_clip(pos, quat, clip.joint_pos, clip.fps, clip.name)
-
-
-# --------------------------------------------------------------------------------------------------
-# Gait parameters
-# --------------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class GaitParams:
-    """Interpretable parameters of a procedural gait (see the module docstring for how each is used)."""
-
-    cadence: float = field(1.8, doc="Steps per second; two steps make one gait cycle.", low=0.5, high=4.0)
-    stride_length: float = field(
-        0.9,
-        doc="Distance travelled per gait cycle (two steps), m; speed = stride_length * cadence / 2.",
-        low=0.0,
-        high=3.0,
-    )
-    duty_factor: float = field(
-        0.62,
-        doc="Fraction of its cycle a foot is on the ground: > 0.5 double support (walk), < 0.5 flight (run).",
-        low=0.2,
-        high=0.85,
-    )
-    knee_flexion: float = field(
-        0.2,
-        doc="Least knee bend of a stance leg (rad); sets the root height, so larger values crouch.",
-        low=0.04,
-        high=1.6,
-    )
-    foot_clearance: float = field(
-        0.08, doc="Apex height of the swing foot above its ground contact (m).", low=0.0, high=0.5
-    )
-    swing_apex: float = field(
-        0.5,
-        doc="Where in the swing the foot is highest (fraction of the swing); < 0.5 lifts the heel early.",
-        low=0.3,
-        high=0.7,
-    )
-    step_width: float = field(
-        0.2, doc="Lateral distance between the left and right foot tracks (m).", low=0.0, high=0.5
-    )
-    foot_forward: float = field(
-        0.02, doc="Forward offset of the planted foot from below the hip at mid-stance (m).", low=-0.3, high=0.3
-    )
-    torso_pitch: float = field(0.05, doc="Forward lean of the torso, the root body (rad).", low=-0.5, high=1.2)
-    pelvis_pitch: float = field(
-        0.1, doc="Forward tilt of the pelvis (rad); abdomen_y takes the difference to torso_pitch.", low=-0.5, high=0.8
-    )
-    vertical_bounce: float = field(
-        0.0,
-        doc="Extra vertical oscillation of the root at step frequency on top of the stance-leg arc (m).",
-        low=0.0,
-        high=0.15,
-    )
-    lateral_sway: float = field(
-        0.02, doc="Amplitude of the root's sideways shift over the stance foot (m).", low=0.0, high=0.15
-    )
-    pelvis_twist: float = field(
-        0.08, doc="Amplitude of pelvis yaw (abdomen_z) bringing the leading leg's hip forward (rad).", low=0.0, high=0.6
-    )
-    torso_roll: float = field(
-        0.0, doc="Amplitude of the torso rocking towards the stance leg (rad).", low=0.0, high=0.4
-    )
-    arm_swing: float = field(
-        0.3, doc="Amplitude of the upper arms' fore-aft swing, opposite to the same-side leg (rad).", low=0.0, high=1.2
-    )
-    arm_forward: float = field(
-        0.15, doc="Mean forward angle of the upper arms from hanging down (rad).", low=-0.5, high=1.5
-    )
-    arm_abduction: float = field(0.2, doc="Sideways raise of the upper arms (rad).", low=0.0, high=1.2)
-    elbow_flexion: float = field(
-        0.6,
-        doc="Mean elbow bend from a straight arm (rad); the model's elbow allows about 0.34..2.78.",
-        low=0.34,
-        high=2.78,
-    )
-    asymmetry: float = field(
-        0.0,
-        doc="Impairment of the right leg, 0 = none .. 1 = strong limp (short stance, low swing, short step, lean).",
-        low=0.0,
-        high=1.0,
-    )
-
-    def __post_init__(self):
-        validate(self)
-
-    @property
-    def speed(self) -> float:
-        """Forward speed of the root, m/s."""
-        return self.stride_length * self.cadence / 2.0
-
-    @property
-    def period(self) -> float:
-        """Seconds per gait cycle (two steps)."""
-        return 2.0 / self.cadence
-
-
-#: One preset per behaviour.  The numbers are ours (no values are given in the thesis); they are set so
-#: that the styles differ in the ways their names say and no preset hits a joint limit of the legs.
-PRESETS: dict[str, GaitParams] = {
-    "Walk": GaitParams(),
-    "Run": GaitParams(
-        cadence=2.8,
-        stride_length=1.5,
-        duty_factor=0.36,
-        knee_flexion=0.3,
-        foot_clearance=0.22,
-        swing_apex=0.38,
-        step_width=0.14,
-        foot_forward=0.04,
-        torso_pitch=0.15,
-        pelvis_pitch=0.02,
-        vertical_bounce=0.025,
-        lateral_sway=0.01,
-        pelvis_twist=0.12,
-        arm_swing=0.55,
-        arm_forward=0.35,
-        arm_abduction=0.2,
-        elbow_flexion=1.5,
-    ),
-    "Jaunty-Walk": GaitParams(
-        cadence=2.1,
-        stride_length=0.95,
-        duty_factor=0.58,
-        knee_flexion=0.25,
-        foot_clearance=0.13,
-        swing_apex=0.45,
-        step_width=0.18,
-        torso_pitch=-0.04,
-        pelvis_pitch=-0.08,
-        vertical_bounce=0.04,
-        lateral_sway=0.035,
-        pelvis_twist=0.18,
-        torso_roll=0.08,
-        arm_swing=0.45,
-        arm_forward=0.2,
-        arm_abduction=0.25,
-        elbow_flexion=0.9,
-    ),
-    "Stomp-Walk": GaitParams(
-        cadence=1.4,
-        stride_length=0.85,
-        duty_factor=0.62,
-        knee_flexion=0.3,
-        foot_clearance=0.24,
-        swing_apex=0.42,
-        step_width=0.26,
-        torso_pitch=0.12,
-        pelvis_pitch=0.0,
-        vertical_bounce=0.015,
-        lateral_sway=0.05,
-        pelvis_twist=0.05,
-        torso_roll=0.12,
-        arm_swing=0.15,
-        arm_forward=0.1,
-        arm_abduction=0.35,
-        elbow_flexion=1.2,
-    ),
-    "Crouch-Walk": GaitParams(
-        cadence=1.7,
-        stride_length=0.75,
-        duty_factor=0.65,
-        knee_flexion=1.0,
-        foot_clearance=0.07,
-        swing_apex=0.5,
-        step_width=0.24,
-        foot_forward=0.06,
-        torso_pitch=0.35,
-        pelvis_pitch=0.2,
-        vertical_bounce=0.01,
-        lateral_sway=0.02,
-        pelvis_twist=0.06,
-        arm_swing=0.2,
-        arm_forward=0.45,
-        arm_abduction=0.25,
-        elbow_flexion=1.3,
-    ),
-    "Limp-Walk": GaitParams(
-        cadence=1.5,
-        stride_length=0.7,
-        duty_factor=0.66,
-        knee_flexion=0.25,
-        foot_clearance=0.07,
-        swing_apex=0.5,
-        step_width=0.24,
-        torso_pitch=0.08,
-        pelvis_pitch=-0.02,
-        vertical_bounce=0.02,
-        lateral_sway=0.04,
-        pelvis_twist=0.06,
-        arm_swing=0.2,
-        arm_forward=0.15,
-        arm_abduction=0.3,
-        elbow_flexion=0.7,
-        asymmetry=0.7,
-    ),
-    "Stoop-Walk": GaitParams(
-        cadence=1.7,
-        stride_length=0.7,
-        duty_factor=0.64,
-        knee_flexion=0.45,
-        foot_clearance=0.07,
-        swing_apex=0.5,
-        step_width=0.22,
-        foot_forward=0.08,
-        torso_pitch=0.75,
-        pelvis_pitch=0.3,
-        vertical_bounce=0.01,
-        lateral_sway=0.02,
-        pelvis_twist=0.05,
-        arm_swing=0.15,
-        arm_forward=0.7,
-        arm_abduction=0.15,
-        elbow_flexion=0.8,
-    ),
-    "Joyful-Walk": GaitParams(
-        cadence=2.3,
-        stride_length=1.0,
-        duty_factor=0.55,
-        knee_flexion=0.3,
-        foot_clearance=0.15,
-        swing_apex=0.45,
-        step_width=0.18,
-        torso_pitch=-0.06,
-        pelvis_pitch=-0.1,
-        vertical_bounce=0.05,
-        lateral_sway=0.03,
-        pelvis_twist=0.15,
-        torso_roll=0.06,
-        arm_swing=0.7,
-        arm_forward=0.55,
-        arm_abduction=0.45,
-        elbow_flexion=1.0,
-    ),
-}
-
-
-def canonical_behaviour(behaviour: str) -> str:
-    """Map ``"jaunty_walk"``, ``"Jaunty-Walk"``, ``"jaunty walk"`` ... to the name in :data:`BEHAVIOURS`."""
-    key = behaviour.lower().replace("_", "-").replace(" ", "-")
-    for b in BEHAVIOURS:
-        if b.lower() == key:
-            return b
-    raise ValueError(f"unknown behaviour {behaviour!r}; expected one of {BEHAVIOURS}")
+from jaxprior.stride.motion.clip import MotionClip, make_clip
+from jaxprior.stride.motion.gaits import BEHAVIOURS, GAITS, GaitParams, canonical_behaviour
 
 
 # --------------------------------------------------------------------------------------------------
@@ -453,17 +73,17 @@ def canonical_behaviour(behaviour: str) -> str:
 
 
 def _body_offset(name: str) -> np.ndarray:
-    return np.asarray(H.MJ_MODEL.body_pos[H.BODY_INDEX[name] + 1], np.float64)
+    return np.asarray(humanoid.MJ_MODEL.body_pos[humanoid.BODY_INDEX[name] + 1], np.float64)
 
 
 def _body_quat(name: str) -> np.ndarray:
-    return np.asarray(H.MJ_MODEL.body_quat[H.BODY_INDEX[name] + 1], np.float64)
+    return np.asarray(humanoid.MJ_MODEL.body_quat[humanoid.BODY_INDEX[name] + 1], np.float64)
 
 
 def _geom_pos(name: str) -> np.ndarray:
     import mujoco
 
-    return np.asarray(H.MJ_MODEL.geom_pos[mujoco.mj_name2id(H.MJ_MODEL, mujoco.mjtObj.mjOBJ_GEOM, name)], np.float64)
+    return np.asarray(humanoid.MJ_MODEL.geom_pos[mujoco.mj_name2id(humanoid.MJ_MODEL, mujoco.mjtObj.mjOBJ_GEOM, name)], np.float64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -487,24 +107,24 @@ class _Leg:
 
 
 def _leg(side: str) -> _Leg:
-    hx, hz, hy, kn = (H.joint(f"{side}_{n}") for n in ("hip_x", "hip_z", "hip_y", "knee"))
+    hx, hz, hy, kn = (humanoid.joint(f"{side}_{n}") for n in ("hip_x", "hip_z", "hip_y", "knee"))
     mirror = 1.0 if side == "right" else -1.0
     expected = {hx.name: (mirror, 0, 0), hz.name: (0, 0, mirror), hy.name: (0, 1, 0), kn.name: (0, -1, 0)}
     for j in (hx, hz, hy, kn):
         if not np.allclose(j.axis, expected[j.name], atol=1e-6):
-            raise ValueError(f"{H.HUMANOID_XML}: the leg IK expects {j.name} axis {expected[j.name]}, found {j.axis}")
+            raise ValueError(f"{humanoid.HUMANOID_XML}: the leg IK expects {j.name} axis {expected[j.name]}, found {j.axis}")
     if not (np.allclose(hx.anchor, hz.anchor) and np.allclose(hx.anchor, hy.anchor) and np.allclose(hx.anchor, 0)):
         raise ValueError(
-            f"{H.HUMANOID_XML}: the leg IK expects the three {side} hip hinges anchored at the thigh origin"
+            f"{humanoid.HUMANOID_XML}: the leg IK expects the three {side} hip hinges anchored at the thigh origin"
         )
     for b in (f"{side}_thigh", f"{side}_shin", f"{side}_foot"):
         if not np.allclose(_body_quat(b), (1, 0, 0, 0)):
-            raise ValueError(f"{H.HUMANOID_XML}: the leg IK expects body {b} not rotated from its parent")
+            raise ValueError(f"{humanoid.HUMANOID_XML}: the leg IK expects body {b} not rotated from its parent")
     knee = _body_offset(f"{side}_shin") + np.asarray(kn.anchor)
     foot = _body_offset(f"{side}_foot") + _geom_pos(f"{side}_foot") - np.asarray(kn.anchor)
     if abs(knee[0]) > 1e-6 or np.abs(foot[:2]).max() > 1e-6:
         raise ValueError(
-            f"{H.HUMANOID_XML}: the leg IK expects the {side} knee below the hip and the foot below the knee"
+            f"{humanoid.HUMANOID_XML}: the leg IK expects the {side} knee below the hip and the foot below the knee"
         )
     return _Leg(
         side,
@@ -575,17 +195,17 @@ class ArmSolver:
 
 
 def _arm(side: str) -> ArmSolver:
-    s1, s2, el = (H.joint(f"{side}_{n}") for n in ("shoulder1", "shoulder2", "elbow"))
+    s1, s2, el = (humanoid.joint(f"{side}_{n}") for n in ("shoulder1", "shoulder2", "elbow"))
     for b in (f"{side}_upper_arm", f"{side}_lower_arm"):
         if not np.allclose(_body_quat(b), (1, 0, 0, 0)):
-            raise ValueError(f"{H.HUMANOID_XML}: the arm solver expects body {b} not rotated from its parent")
+            raise ValueError(f"{humanoid.HUMANOID_XML}: the arm solver expects body {b} not rotated from its parent")
     u1, u2, e = (np.asarray(j.axis) for j in (s1, s2, el))
     a = _body_offset(f"{side}_lower_arm") + np.asarray(el.anchor) - np.asarray(s1.anchor)
     a = a / np.linalg.norm(a)
     f = _geom_pos(f"{side}_hand") - np.asarray(el.anchor)
     f = f / np.linalg.norm(f)
     if max(abs(u1 @ u2), abs(u1 @ a), abs(u2 @ a), abs(e @ a), abs(e @ f)) > 1e-6:
-        raise ValueError(f"{H.HUMANOID_XML}: the arm solver expects orthogonal {side} shoulder axes and arm")
+        raise ValueError(f"{humanoid.HUMANOID_XML}: the arm solver expects orthogonal {side} shoulder axes and arm")
     signed = math.atan2(float(e @ np.cross(a, f)), float(a @ f))
     return ArmSolver(
         side,
@@ -600,7 +220,7 @@ def _arm(side: str) -> ArmSolver:
 
 
 #: Per side (``"right"``, ``"left"``), the :class:`ArmSolver` of that arm; used by the
-#: procedural gaits here and by :func:`jaxprior.stride.motion.bvh.retarget` to solve the elbow.
+#: procedural gaits here and by :func:`jaxprior.stride.motion.retarget.retarget` to solve the elbow.
 ARMS = {"right": _arm("right"), "left": _arm("left")}
 
 
@@ -686,11 +306,11 @@ def _upper_body(p: GaitParams, ph: np.ndarray):
     sign = 1.0 if p.duty_factor >= 0.5 else -1.0  # walk: high at mid-stance; run: low
     bounce = sign * p.vertical_bounce * np.cos(2 * cyc)
     sway = -p.lateral_sway * np.cos(cyc)  # towards the right foot (-y) at right mid-stance
-    joints = np.zeros(ph.shape + (H.NUM_JOINTS,))
+    joints = np.zeros(ph.shape + (humanoid.NUM_JOINTS,))
     # The pelvis yaws the right hip forward at the right touch-down.
-    joints[:, H.JOINT_INDEX["abdomen_z"]] = p.pelvis_twist * np.cos(2 * np.pi * ph)
-    joints[:, H.JOINT_INDEX["abdomen_y"]] = -(p.torso_pitch - p.pelvis_pitch)
-    joints[:, H.JOINT_INDEX["abdomen_x"]] = -roll  # keep the pelvis level
+    joints[:, humanoid.JOINT_INDEX["abdomen_z"]] = p.pelvis_twist * np.cos(2 * np.pi * ph)
+    joints[:, humanoid.JOINT_INDEX["abdomen_y"]] = -(p.torso_pitch - p.pelvis_pitch)
+    joints[:, humanoid.JOINT_INDEX["abdomen_x"]] = -roll  # keep the pelvis level
     for side, arm in ARMS.items():
         # Each arm swings forward while the opposite leg leads: right arm peaks at the left touch-down.
         lead = 0.5 if side == "right" else 0.0
@@ -706,23 +326,23 @@ def _upper_body(p: GaitParams, ph: np.ndarray):
         )
         target = np.einsum("nab,nb->na", _axis_rot("y", -swing), down)
         q1, q2 = arm.shoulder(target)
-        joints[:, H.JOINT_INDEX[arm.names[0]]] = q1
-        joints[:, H.JOINT_INDEX[arm.names[1]]] = q2
+        joints[:, humanoid.JOINT_INDEX[arm.names[0]]] = q1
+        joints[:, humanoid.JOINT_INDEX[arm.names[1]]] = q2
         flex = p.elbow_flexion + 0.3 * p.arm_swing * np.cos(2 * np.pi * (ph - lead))  # bend more when forward
-        joints[:, H.JOINT_INDEX[arm.names[2]]] = arm.elbow(flex)
+        joints[:, humanoid.JOINT_INDEX[arm.names[2]]] = arm.elbow(flex)
     return r_root, sway, bounce, joints
 
 
 def _hip_frames(r_root: np.ndarray, joints: np.ndarray):
     """Hip anchor offsets from the root and hip frames (thigh frames at zero hip angles), per leg."""
     n = r_root.shape[0]
-    qpos = np.zeros((n, H.QPOS_SIZE), np.float32)
+    qpos = np.zeros((n, humanoid.QPOS_SIZE), np.float32)
     qpos[:, 3:7] = rot.mat_to_quat(r_root)
     qpos[:, 7:] = joints
-    kin = H.tree_kinematics_host(qpos)
+    kin = humanoid.tree_kinematics_host(qpos)
     out = {}
     for side in ("right", "left"):
-        b = H.BODY_INDEX[f"{side}_thigh"]
+        b = humanoid.BODY_INDEX[f"{side}_thigh"]
         out[side] = (kin.body_pos[:, b].astype(np.float64), rot.quat_to_mat(kin.body_quat[:, b].astype(np.float64)))
     return out
 
@@ -741,7 +361,7 @@ def _feet(p: GaitParams, ph: np.ndarray, phase0: float, hip_mid: dict[str, np.nd
         fall = p.stride_length * (k + touch + 0.5 * beta - phase0) + hip_mid[side][0] + p.foot_forward - shorten
         x = fall + p.stride_length * _min_jerk(u)
         clearance = p.foot_clearance * (1.0 - 0.5 * p.asymmetry if side == "right" else 1.0)
-        z = H.FOOT_RADIUS + clearance * _bump(u, p.swing_apex)
+        z = humanoid.FOOT_RADIUS + clearance * _bump(u, p.swing_apex)
         y = np.full_like(ph, (-0.5 if side == "right" else 0.5) * p.step_width)
         out[side] = (np.stack([x, y, z], -1), stance)
     return out
@@ -801,10 +421,10 @@ def generate_from_params(
         hip_pos, hip_rot = hips[side][0][:n] + root, hips[side][1][:n]
         d = np.einsum("nba,nb->na", hip_rot, foot - hip_pos)  # world -> hip frame
         hx, hy, kn, _ = _leg_ik(leg, d)
-        joints[:, H.JOINT_INDEX[leg.names[0]]] = hx
-        joints[:, H.JOINT_INDEX[leg.names[2]]] = hy
-        joints[:, H.JOINT_INDEX[leg.names[3]]] = kn
-    joints = np.clip(joints, H.JOINT_LOWER, H.JOINT_UPPER)
+        joints[:, humanoid.JOINT_INDEX[leg.names[0]]] = hx
+        joints[:, humanoid.JOINT_INDEX[leg.names[2]]] = hy
+        joints[:, humanoid.JOINT_INDEX[leg.names[3]]] = kn
+    joints = np.clip(joints, humanoid.JOINT_LOWER, humanoid.JOINT_UPPER)
     quat = rot.mat_to_quat(r_root[:n])
     return make_clip(root, quat, joints, fps, name)
 
@@ -826,7 +446,7 @@ def generate(
         which raises the ``ValueError`` of :func:`generate_from_params`.
     """
     name = canonical_behaviour(behaviour)
-    params = PRESETS[name]
+    params = GAITS[name]
     if variation < 0:
         raise ValueError(f"generate({name}): variation must be >= 0, got {variation}")
     phase = 0.0
@@ -878,8 +498,8 @@ _SEGMENTS = (
 
 def _point(kin, name: str) -> np.ndarray:
     if name.startswith("ee:"):
-        return kin.ee_pos[:, H.END_EFFECTORS.index(name[3:])]
-    return kin.body_pos[:, H.BODY_INDEX[name]]
+        return kin.ee_pos[:, humanoid.END_EFFECTORS.index(name[3:])]
+    return kin.body_pos[:, humanoid.BODY_INDEX[name]]
 
 
 def plot_clip(clip: MotionClip, path: str | Path, *, frames: int = 8) -> Path:
@@ -891,21 +511,21 @@ def plot_clip(clip: MotionClip, path: str | Path, *, frames: int = 8) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    kin = H.tree_kinematics_host(np.asarray(clip.qpos()))
+    kin = humanoid.tree_kinematics_host(np.asarray(clip.qpos()))
     t = np.arange(clip.num_frames) / clip.fps
     deg = np.degrees(np.asarray(clip.joint_pos))
     groups = {
-        "trunk": [n for n in H.JOINT_NAMES if n.startswith("abdomen")],
-        "right leg": [n for n in H.JOINT_NAMES if n.startswith("right_") and ("hip" in n or "knee" in n)],
-        "left leg": [n for n in H.JOINT_NAMES if n.startswith("left_") and ("hip" in n or "knee" in n)],
-        "arms": [n for n in H.JOINT_NAMES if "shoulder" in n or "elbow" in n],
+        "trunk": [n for n in humanoid.JOINT_NAMES if n.startswith("abdomen")],
+        "right leg": [n for n in humanoid.JOINT_NAMES if n.startswith("right_") and ("hip" in n or "knee" in n)],
+        "left leg": [n for n in humanoid.JOINT_NAMES if n.startswith("left_") and ("hip" in n or "knee" in n)],
+        "arms": [n for n in humanoid.JOINT_NAMES if "shoulder" in n or "elbow" in n],
     }
     fig = plt.figure(figsize=(14, 8))
     grid = fig.add_gridspec(2, 4, height_ratios=[1.0, 1.1])
     for i, (title, names) in enumerate(groups.items()):
         ax = fig.add_subplot(grid[0, i])
         for nm in names:
-            ax.plot(t, deg[:, H.JOINT_INDEX[nm]], label=nm, lw=1.2)
+            ax.plot(t, deg[:, humanoid.JOINT_INDEX[nm]], label=nm, lw=1.2)
         ax.set_title(title)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("angle (deg)")
@@ -919,7 +539,7 @@ def plot_clip(clip: MotionClip, path: str | Path, *, frames: int = 8) -> Path:
             pa, pb = _point(kin, a)[i], _point(kin, b)[i]
             colour = "tab:red" if "right" in a + b else "tab:blue" if "left" in a + b else "0.25"
             ax.plot([pa[0] + shift, pb[0] + shift], [pa[2], pb[2]], color=colour, lw=2)
-        head = kin.ee_pos[i, H.END_EFFECTORS.index("head")]
+        head = kin.ee_pos[i, humanoid.END_EFFECTORS.index("head")]
         ax.add_patch(plt.Circle((head[0] + shift, head[2]), 0.09, fill=False, color="0.25"))
         ax.text(k * spacing, -0.12, f"{picks[k] / clip.fps:.2f} s", ha="center", fontsize=8)
     ax.axhline(0.0, color="k", lw=0.8)
@@ -940,7 +560,7 @@ def plot_behaviours(out_dir: str | Path, *, seconds: float | None = None, fps: f
     out_dir = Path(out_dir)
     paths = {}
     for b in BEHAVIOURS:
-        clip = generate(b, seconds if seconds is not None else PRESETS[b].period, fps)
+        clip = generate(b, seconds if seconds is not None else GAITS[b].period, fps)
         paths[b] = plot_clip(clip, out_dir / f"{b}.png")
     return paths
 
