@@ -5,7 +5,7 @@ IRIS: K + 1 dependent GPT calls per imagined step) and ``parallel`` (parallel ob
 et al. 2024: 2 calls per step). Both are timed in one process on the same device, the same random weights,
 context and key, at the sizes of a preset of ``experiments/dart.py`` (``--set`` overrides its keys):
 
-* ``with_policy``: :func:`jaxprior.dart.world_model.imagine` driven by the preset's DART policy (burn-in not
+* ``with_policy``: :func:`jaxprior.dart.imagination.imagine` driven by the preset's DART policy (burn-in not
   included), as in the actor-critic step (``DartAgent.imagine``: one context frame, ``policy.horizon`` steps,
   ``policy.batch_size`` rollouts unless ``--batch``);
 * ``world_model_only``: the same rollout with a policy that costs nothing (the action is read off the
@@ -76,6 +76,7 @@ def run(argv=None) -> dict:
     from benchmarks.common import write_result
     from jaxprior.core.config import override
     from jaxprior.dart import world_model as wm
+    from jaxprior.dart import imagination
     from jaxprior.dart.policy import DartPolicy
 
     if not args.preset:
@@ -106,13 +107,13 @@ def run(argv=None) -> dict:
         @jax.jit
         def with_policy(wm_params, pol_params, context, key, wcfg=wcfg):
             fn = policy.policy_fn(pol_params, pc.temperature_train)
-            roll = wm.imagine(wm_params, fn, mem, context, no_actions, horizon, key, cfg.imagine_temperature,
+            roll = imagination.imagine(wm_params, fn, mem, context, no_actions, horizon, key, cfg.imagine_temperature,
                               cfg=wcfg)
             return roll.tokens, roll.rewards
 
         @jax.jit
         def world_model_only(wm_params, context, key, wcfg=wcfg):
-            roll = wm.imagine(wm_params, _free_policy, jnp.zeros((), jnp.int32), context, no_actions, horizon,
+            roll = imagination.imagine(wm_params, _free_policy, jnp.zeros((), jnp.int32), context, no_actions, horizon,
                               key, cfg.imagine_temperature, cfg=wcfg)
             return roll.tokens, roll.rewards
 

@@ -125,7 +125,7 @@ def _dispatch(argv: list[str]) -> int:
         return _chapter(args.command).main(args.rest, experiments.presets(CHAPTERS[args.command][1]))
     if args.command == "metrics":
         from jaxprior.core import commands
-        from jaxprior.eval.metrics import main as metrics_main
+        from jaxprior.metrics_cli import main as metrics_main
 
         return commands.run_verb("jaxprior metrics", lambda: metrics_main(args.rest))
     return _demo(args.rest)

@@ -207,7 +207,7 @@ def policy_metadata() -> dict:
 
 def session_and_prior(root: pathlib.Path) -> pathlib.Path:
     """``ds/``: a small synthetic session dataset (:func:`write_synthetic_dataset`); returns one session."""
-    from jaxprior.reward.dataset import write_synthetic_dataset
+    from synthetic_operators import write_synthetic_dataset
 
     ds = write_synthetic_dataset(root / "ds", n_expert=1, n_novice=1, steps=(60, 60), seed=0)
     return ds[ds.expert_ids[0]].path

@@ -20,6 +20,7 @@ import experiments
 from experiments import dart as D
 from jaxprior.core.config import ConfigError, override
 from jaxprior.dart import world_model as wm
+from jaxprior.dart import imagination
 
 P, A = 6, 3
 SEQ = D.world_model_tiny(A, num_layers=1)  # one layer: the pinned rollout compiles faster
@@ -75,7 +76,7 @@ def test_sequential_imagination_is_pinned():
     assert D.paper().world_model.decode == D.cpu().world_model.decode == "sequential"
     params = wm.init(jax.random.key(7), SEQ)
     ctx = (jnp.arange(16, dtype=jnp.int32).reshape(2, 2, 4) * 5) % 16
-    roll = wm.imagine(params, _policy, jnp.zeros((), jnp.int32), ctx, jnp.asarray([[1], [2]], jnp.int32), 3,
+    roll = imagination.imagine(params, _policy, jnp.zeros((), jnp.int32), ctx, jnp.asarray([[1], [2]], jnp.int32), 3,
                       jax.random.key(3), 1.0, cfg=SEQ, reward_mode="sample", return_logits=True)
     assert np.asarray(roll.tokens).tolist() == [
         [[4, 9, 14, 3], [7, 6, 10, 9], [6, 9, 15, 9], [12, 4, 11, 0]],
@@ -149,7 +150,7 @@ def test_parallel_imagination_equals_masked_forward_and_restarts_like_sequential
     params, _, _ = trained
     tokens, actions = batch
     ctx_t, ctx_a = tokens[:, :2], actions[:, :1]
-    roll = wm.imagine(params, _policy, jnp.zeros((), jnp.int32), ctx_t, ctx_a, 8, jax.random.key(4), 1.0, cfg=PAR,
+    roll = imagination.imagine(params, _policy, jnp.zeros((), jnp.int32), ctx_t, ctx_a, 8, jax.random.key(4), 1.0, cfg=PAR,
                       reward_mode="mean", return_logits=True)
     assert roll.tokens.shape == (4, 9, K) and roll.token_logits.shape == (4, 8, K, PAR.vocab_size)
     np.testing.assert_array_equal(np.asarray(roll.tokens[:, 0]), np.asarray(ctx_t[:, -1]))

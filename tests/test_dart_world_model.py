@@ -14,6 +14,7 @@ import pytest
 from experiments import dart as D
 from jaxprior.core.config import ConfigError, fields_without_doc
 from jaxprior.dart import world_model as wm
+from jaxprior.dart import imagination
 
 P, A = 6, 3
 CFG = D.world_model_tiny(A)  # K = 4, N = 16, 6 context steps, 32-d, 2 layers
@@ -178,9 +179,9 @@ def _context(n, c, seed):
 def rollouts(trained):
     state, _, _ = trained
     ctx_tokens, ctx_actions = _context(8, 2, seed=11)
-    sampled = wm.imagine(state.params, _uniform_policy, jnp.zeros((), jnp.int32), ctx_tokens, ctx_actions, 4,
+    sampled = imagination.imagine(state.params, _uniform_policy, jnp.zeros((), jnp.int32), ctx_tokens, ctx_actions, 4,
                          jax.random.key(4), 1.0, cfg=CFG, reward_mode="mean", return_logits=True)
-    greedy = wm.imagine(state.params, _uniform_policy, jnp.zeros((), jnp.int32), ctx_tokens, ctx_actions, 4,
+    greedy = imagination.imagine(state.params, _uniform_policy, jnp.zeros((), jnp.int32), ctx_tokens, ctx_actions, 4,
                         jax.random.key(5), 0.0, cfg=CFG, reward_mode="mean", return_logits=True)
     return state.params, ctx_tokens, ctx_actions, sampled, greedy
 
@@ -246,7 +247,7 @@ def test_cache_refresh_when_context_overflows(trained):
     """C + H > context_steps: before step 4 the cache is restarted from the current frame (IRIS)."""
     state, _, _ = trained
     ctx_tokens, ctx_actions = _context(8, 2, seed=12)
-    roll = wm.imagine(state.params, _uniform_policy, jnp.zeros((), jnp.int32), ctx_tokens, ctx_actions, 8,
+    roll = imagination.imagine(state.params, _uniform_policy, jnp.zeros((), jnp.int32), ctx_tokens, ctx_actions, 8,
                       jax.random.key(6), 1.0, cfg=CFG, reward_mode="mean", return_logits=True)
     assert roll.tokens.shape == (8, 9, K) and np.isfinite(np.asarray(roll.token_logits)).all()
     # prefill 2*5 - 2 = 8 positions, 5 per step: steps 0..3 fit into 30 positions, step 4 would not.
@@ -293,17 +294,17 @@ def test_bad_inputs_raise_clear_errors():
     ctx = d["tokens"][:, :2]
     zero = jnp.zeros((), jnp.int32)
     with pytest.raises(ValueError, match=r"context_actions must have shape \(2, 1\)"):
-        wm.imagine(params, _uniform_policy, zero, ctx, d["actions"][:, :2], 3, jax.random.key(0), cfg=CFG)
+        imagination.imagine(params, _uniform_policy, zero, ctx, d["actions"][:, :2], 3, jax.random.key(0), cfg=CFG)
     with pytest.raises(ValueError, match="at most 5 context frames"):
-        wm.imagine(params, _uniform_policy, zero, d["tokens"], d["actions"][:, :5], 3, jax.random.key(0), cfg=CFG)
+        imagination.imagine(params, _uniform_policy, zero, d["tokens"], d["actions"][:, :5], 3, jax.random.key(0), cfg=CFG)
     with pytest.raises(ValueError, match="horizon must be a positive int"):
-        wm.imagine(params, _uniform_policy, zero, ctx, d["actions"][:, :1], 0, jax.random.key(0), cfg=CFG)
+        imagination.imagine(params, _uniform_policy, zero, ctx, d["actions"][:, :1], 0, jax.random.key(0), cfg=CFG)
     with pytest.raises(ValueError, match="reward_mode"):
-        wm.imagine(params, _uniform_policy, zero, ctx, d["actions"][:, :1], 3, jax.random.key(0), cfg=CFG,
+        imagination.imagine(params, _uniform_policy, zero, ctx, d["actions"][:, :1], 3, jax.random.key(0), cfg=CFG,
                    reward_mode="median")
 
     def bad_policy(carry, tokens, key):
         return jnp.zeros((tokens.shape[0], 1), jnp.int32), carry, {}
 
     with pytest.raises(ValueError, match=r"policy_fn must return actions of shape \(2,\)"):
-        wm.imagine(params, bad_policy, zero, ctx, d["actions"][:, :1], 3, jax.random.key(0), cfg=CFG)
+        imagination.imagine(params, bad_policy, zero, ctx, d["actions"][:, :1], 3, jax.random.key(0), cfg=CFG)

@@ -8,11 +8,12 @@ import json
 import numpy as np
 import pytest
 
-from jaxprior.eval import atari_scores as tab
-from jaxprior.eval import metrics as M
+from jaxprior.eval import atari_scores
+from jaxprior import metrics_cli
+from jaxprior.eval import metrics
 from jaxprior.eval import plots
 
-GAMES = tab.GAMES
+GAMES = atari_scores.GAMES
 
 # Per-run test scores of IRIS (5 seeds per game), public in the IRIS repository
 # (eloialonso/iris, results/data/IRIS.json, Micheli et al. 2023); used to check that our run-level
@@ -50,21 +51,21 @@ def _write_csv(path, lines):
 
 def test_table_3_1_known_values():
     assert len(GAMES) == 26 and len(set(GAMES)) == 26
-    assert tab.RANDOM["Pong"] == -20.7 and tab.HUMAN["Pong"] == 14.6
-    assert tab.RANDOM["Freeway"] == 0.0 and tab.HUMAN["Freeway"] == 29.6
-    assert tab.HUMAN["PrivateEye"] == 69571.3 and tab.RANDOM["CrazyClimber"] == 10780.5
-    assert tab.HUMAN["Seaquest"] == 42054.7 and tab.RANDOM["BattleZone"] == 2360.0
-    assert tab.PUBLISHED["DART"]["Boxing"] == 83.0 and tab.PUBLISHED["DART"]["KungFuMaster"] == 23744.3
-    assert tab.PUBLISHED["DreamerV3"]["CrazyClimber"] == 97190 and tab.PUBLISHED["SPR"]["Pong"] == -5.4
-    assert tab.PUBLISHED["TWM"]["UpNDown"] == 15981.7 and tab.PUBLISHED["IRIS"]["Breakout"] == 83.7
-    assert all(tab.HUMAN[g] > tab.RANDOM[g] for g in GAMES)
-    assert all(set(tab.PUBLISHED[m]) == set(GAMES) for m in tab.METHODS)
+    assert atari_scores.RANDOM["Pong"] == -20.7 and atari_scores.HUMAN["Pong"] == 14.6
+    assert atari_scores.RANDOM["Freeway"] == 0.0 and atari_scores.HUMAN["Freeway"] == 29.6
+    assert atari_scores.HUMAN["PrivateEye"] == 69571.3 and atari_scores.RANDOM["CrazyClimber"] == 10780.5
+    assert atari_scores.HUMAN["Seaquest"] == 42054.7 and atari_scores.RANDOM["BattleZone"] == 2360.0
+    assert atari_scores.PUBLISHED["DART"]["Boxing"] == 83.0 and atari_scores.PUBLISHED["DART"]["KungFuMaster"] == 23744.3
+    assert atari_scores.PUBLISHED["DreamerV3"]["CrazyClimber"] == 97190 and atari_scores.PUBLISHED["SPR"]["Pong"] == -5.4
+    assert atari_scores.PUBLISHED["TWM"]["UpNDown"] == 15981.7 and atari_scores.PUBLISHED["IRIS"]["Breakout"] == 83.7
+    assert all(atari_scores.HUMAN[g] > atari_scores.RANDOM[g] for g in GAMES)
+    assert all(set(atari_scores.PUBLISHED[m]) == set(GAMES) for m in atari_scores.METHODS)
     # the documented misprint: printed 4046.2, the IRIS paper's run mean 9614.6
-    assert tab.published_scores("IRIS")["RoadRunner"] == 4046.2
-    assert tab.published_scores("IRIS", errata=True)["RoadRunner"] == pytest.approx(np.mean(IRIS_RUNS["RoadRunner"]))
-    assert tab.canonical_game("mspacman") == "MsPacman"
+    assert atari_scores.published_scores("IRIS")["RoadRunner"] == 4046.2
+    assert atari_scores.published_scores("IRIS", errata=True)["RoadRunner"] == pytest.approx(np.mean(IRIS_RUNS["RoadRunner"]))
+    assert atari_scores.canonical_game("mspacman") == "MsPacman"
     with pytest.raises(KeyError, match="Alien"):
-        tab.canonical_game("Ms Pacman")
+        atari_scores.canonical_game("Ms Pacman")
 
 
 def test_dart_column_against_its_summary_row():
@@ -75,8 +76,8 @@ def test_dart_column_against_its_summary_row():
     the mean is linear — the column and the row come from different data. Pinned here so a
     transcription error in the column shows up.
     """
-    agg = M.aggregates(M.published_matrix("DART", GAMES))
-    printed = tab.PUBLISHED_SUMMARY["DART"]
+    agg = metrics.aggregates(metrics.published_matrix("DART", GAMES))
+    printed = atari_scores.PUBLISHED_SUMMARY["DART"]
     assert round(agg["median"], 3) == printed["median"] == 0.790
     assert agg["superhuman"] == printed["superhuman"] == 9
     assert (round(agg["mean"], 3), round(agg["iqm"], 3), round(agg["optimality_gap"], 3)) == (1.057, 0.619, 0.433)
@@ -84,79 +85,79 @@ def test_dart_column_against_its_summary_row():
 
 
 def test_other_columns_reproduce_their_per_game_statistics():
-    spr = M.aggregates(M.published_matrix("SPR", GAMES))
+    spr = metrics.aggregates(metrics.published_matrix("SPR", GAMES))
     assert (round(spr["mean"], 3), round(spr["median"], 3), spr["superhuman"]) == (0.616, 0.396, 6)
-    twm = M.aggregates(M.published_matrix("TWM", GAMES))
+    twm = metrics.aggregates(metrics.published_matrix("TWM", GAMES))
     assert (round(twm["mean"], 3), round(twm["median"], 3)) == (0.956, 0.505)
-    iris = M.aggregates(M.published_matrix("IRIS", GAMES))
+    iris = metrics.aggregates(metrics.published_matrix("IRIS", GAMES))
     assert round(iris["median"], 3) == 0.289 and iris["superhuman"] == 9
-    fixed = M.human_normalized(np.asarray([[tab.published_scores("IRIS", errata=True)[g] for g in GAMES]]), GAMES)
-    assert round(float(M.aggregate_mean(fixed)), 3) == tab.PUBLISHED_SUMMARY["IRIS"]["mean"] == 1.046
+    fixed = metrics.human_normalized(np.asarray([[atari_scores.published_scores("IRIS", errata=True)[g] for g in GAMES]]), GAMES)
+    assert round(float(metrics.aggregate_mean(fixed)), 3) == atari_scores.PUBLISHED_SUMMARY["IRIS"]["mean"] == 1.046
 
 
 def test_iris_runs_reproduce_the_printed_iris_row():
-    x = M.human_normalized(np.stack([IRIS_RUNS[g] for g in GAMES], axis=1), GAMES)
+    x = metrics.human_normalized(np.stack([IRIS_RUNS[g] for g in GAMES], axis=1), GAMES)
     assert x.shape == (5, 26)
-    agg = M.aggregates(x)
-    p = tab.PUBLISHED_SUMMARY["IRIS"]
+    agg = metrics.aggregates(x)
+    p = atari_scores.PUBLISHED_SUMMARY["IRIS"]
     for k in ("mean", "median", "iqm", "optimality_gap"):
         assert round(agg[k], 3) == p[k], k
     # exact fractional trimming would not match the published convention
-    assert round(float(M.aggregate_iqm(x, fractional=True)), 3) != p["iqm"]
+    assert round(float(metrics.aggregate_iqm(x, fractional=True)), 3) != p["iqm"]
 
 
 # ---------------------------------------------------------------------------------------------- estimators
 
 
 def test_human_normalized_known_values():
-    out = M.human_normalized({"Pong": [-20.7, 14.6, -3.05], "freeway": 29.6})
+    out = metrics.human_normalized({"Pong": [-20.7, 14.6, -3.05], "freeway": 29.6})
     np.testing.assert_allclose(out["Pong"], [0.0, 1.0, 0.5], atol=1e-12)
     assert out["Freeway"] == pytest.approx(1.0)
-    arr = M.human_normalized(np.array([[227.8, 1719.5]]), ["Alien", "Amidar"])
+    arr = metrics.human_normalized(np.array([[227.8, 1719.5]]), ["Alien", "Amidar"])
     np.testing.assert_allclose(arr, [[0.0, 1.0]], atol=1e-12)
-    x = M.human_normalized(np.array([[962.0]]), ["Alien"])
+    x = metrics.human_normalized(np.array([[962.0]]), ["Alien"])
     assert x[0, 0] == pytest.approx((962.0 - 227.8) / (7127.7 - 227.8))
     with pytest.raises(ValueError, match="2 games"):
-        M.human_normalized(np.zeros((3, 4)), ["Alien", "Pong"])
+        metrics.human_normalized(np.zeros((3, 4)), ["Alien", "Pong"])
 
 
 def test_aggregates_on_hand_made_matrices():
     x = np.array([[0.0, 1.0, 2.0, 3.0], [2.0, 1.0, 0.0, 5.0]])  # per-game means 1, 1, 1, 4
-    assert M.aggregate_mean(x) == pytest.approx(1.75)
-    assert M.aggregate_median(x) == pytest.approx(1.0)
-    assert M.aggregate_iqm(x) == pytest.approx(1.5)  # sorted 0 0 | 1 1 2 2 | 3 5
-    assert M.aggregate_iqm(x, fractional=True) == pytest.approx(1.5)  # n = 8: both conventions agree
-    assert M.optimality_gap(x) == pytest.approx(2.0 / 8)
-    assert M.optimality_gap(x, gamma=2.0) == pytest.approx((2 + 1 + 0 + 0 + 0 + 1 + 2 + 0) / 8)
-    assert M.superhuman_count(x) == 4  # a game mean of exactly 1 counts
-    assert M.superhuman_count(x - 1e-9) == 1
+    assert metrics.aggregate_mean(x) == pytest.approx(1.75)
+    assert metrics.aggregate_median(x) == pytest.approx(1.0)
+    assert metrics.aggregate_iqm(x) == pytest.approx(1.5)  # sorted 0 0 | 1 1 2 2 | 3 5
+    assert metrics.aggregate_iqm(x, fractional=True) == pytest.approx(1.5)  # n = 8: both conventions agree
+    assert metrics.optimality_gap(x) == pytest.approx(2.0 / 8)
+    assert metrics.optimality_gap(x, gamma=2.0) == pytest.approx((2 + 1 + 0 + 0 + 0 + 1 + 2 + 0) / 8)
+    assert metrics.superhuman_count(x) == 4  # a game mean of exactly 1 counts
+    assert metrics.superhuman_count(x - 1e-9) == 1
     # n = 5: floor(5/4) = 1 trimmed per end vs quartile weights 0.75 on the boundary scores
     y = np.array([[0.0], [1.0], [2.0], [10.0], [20.0]])
-    assert M.aggregate_iqm(y) == pytest.approx(13.0 / 3)
-    assert M.aggregate_iqm(y, fractional=True) == pytest.approx((0.75 * 1 + 2 + 0.75 * 10) / 2.5)
+    assert metrics.aggregate_iqm(y) == pytest.approx(13.0 / 3)
+    assert metrics.aggregate_iqm(y, fractional=True) == pytest.approx((0.75 * 1 + 2 + 0.75 * 10) / 2.5)
     # batched evaluation over a leading axis equals the loop
     b = np.stack([x, 2 * x, x - 1])
-    np.testing.assert_allclose(M.aggregate_iqm(b), [M.aggregate_iqm(v) for v in b])
-    np.testing.assert_allclose(M.aggregate_median(b), [M.aggregate_median(v) for v in b])
+    np.testing.assert_allclose(metrics.aggregate_iqm(b), [metrics.aggregate_iqm(v) for v in b])
+    np.testing.assert_allclose(metrics.aggregate_median(b), [metrics.aggregate_median(v) for v in b])
     with pytest.raises(ValueError, match="finite"):
-        M.aggregate_mean(np.array([[np.nan, 1.0]]))
+        metrics.aggregate_mean(np.array([[np.nan, 1.0]]))
 
 
 def test_bootstrap_contains_point_and_is_reproducible():
     x = _random_hns(3)
-    point = M.aggregates(x)
-    a = M.aggregate_intervals(x, reps=500, seed=7)
-    b = M.aggregate_intervals(x, reps=500, seed=7)
-    c = M.aggregate_intervals(x, reps=500, seed=8)
+    point = metrics.aggregates(x)
+    a = metrics.aggregate_intervals(x, reps=500, seed=7)
+    b = metrics.aggregate_intervals(x, reps=500, seed=7)
+    c = metrics.aggregate_intervals(x, reps=500, seed=8)
     assert a == b and a != c
-    for k in M.AGGREGATES:
+    for k in metrics.AGGREGATES:
         lo, hi = a[k]
         assert lo <= point[k] <= hi, k
     assert a["iqm"][1] - a["iqm"][0] > 0
     # strata are games: with one run per game there is nothing to resample, the CI collapses
     one = x[:1]
-    for k, (lo, hi) in M.aggregate_intervals(one, reps=200, seed=0).items():
-        assert lo == pytest.approx(hi) == pytest.approx(M.aggregates(one)[k]), k
+    for k, (lo, hi) in metrics.aggregate_intervals(one, reps=200, seed=0).items():
+        assert lo == pytest.approx(hi) == pytest.approx(metrics.aggregates(one)[k]), k
 
 
 def test_point_estimates_and_cis_match_rliable():
@@ -164,12 +165,12 @@ def test_point_estimates_and_cis_match_rliable():
     from rliable import metrics as rm
 
     x = _random_hns(11)
-    assert M.aggregate_iqm(x) == pytest.approx(rm.aggregate_iqm(x), abs=1e-12)
-    assert M.optimality_gap(x) == pytest.approx(rm.aggregate_optimality_gap(x), abs=1e-12)
-    assert M.aggregate_mean(x) == pytest.approx(rm.aggregate_mean(x), abs=1e-12)
-    assert M.aggregate_median(x) == pytest.approx(rm.aggregate_median(x), abs=1e-12)
+    assert metrics.aggregate_iqm(x) == pytest.approx(rm.aggregate_iqm(x), abs=1e-12)
+    assert metrics.optimality_gap(x) == pytest.approx(rm.aggregate_optimality_gap(x), abs=1e-12)
+    assert metrics.aggregate_mean(x) == pytest.approx(rm.aggregate_mean(x), abs=1e-12)
+    assert metrics.aggregate_median(x) == pytest.approx(rm.aggregate_median(x), abs=1e-12)
 
-    ours = M.aggregate_intervals(x, reps=2000, seed=0)
+    ours = metrics.aggregate_intervals(x, reps=2000, seed=0)
     fn = lambda s: np.array([rm.aggregate_iqm(s), rm.aggregate_optimality_gap(s), rm.aggregate_median(s)])
     np.random.seed(0)  # rliable's stratified resampling draws from the global legacy generator
     _, ci = rly.get_interval_estimates({"x": x}, fn, reps=2000)
@@ -188,14 +189,14 @@ def test_probability_of_improvement_matches_rliable():
     x = rng.integers(0, 6, size=(5, 26)).astype(float)  # small integers: many ties
     y = rng.integers(0, 5, size=(7, 26)).astype(float)
     y[:, 0] = x[:5, 0].mean()
-    p = float(M.probability_of_improvement(x, y))
+    p = float(metrics.probability_of_improvement(x, y))
     assert p == pytest.approx(rm.probability_of_improvement(x, y), abs=1e-12)
-    assert p + float(M.probability_of_improvement(y, x)) == pytest.approx(1.0)
-    assert float(M.probability_of_improvement(x, x)) == pytest.approx(0.5)
+    assert p + float(metrics.probability_of_improvement(y, x)) == pytest.approx(1.0)
+    assert float(metrics.probability_of_improvement(x, x)) == pytest.approx(0.5)
     # an increasing affine map per game (raw -> HNS) leaves it unchanged
-    assert float(M.probability_of_improvement(3 * x + 1, 3 * y + 1)) == pytest.approx(p)
+    assert float(metrics.probability_of_improvement(3 * x + 1, 3 * y + 1)) == pytest.approx(p)
 
-    point, lo, hi = M.probability_of_improvement_ci(x, y, reps=1000, seed=0)
+    point, lo, hi = metrics.probability_of_improvement_ci(x, y, reps=1000, seed=0)
     assert point == p and lo <= p <= hi
     np.random.seed(0)
     _, ci = rly.get_interval_estimates(
@@ -210,14 +211,14 @@ def test_performance_profile_matches_rliable():
 
     x = _random_hns(2)
     taus = np.linspace(0.0, 3.0, 31)
-    taus_out, prof, lo, hi = M.performance_profile_ci(x, taus, reps=1000, seed=0)
+    taus_out, prof, lo, hi = metrics.performance_profile_ci(x, taus, reps=1000, seed=0)
     np.random.seed(0)
     profiles, cis = rly.create_performance_profile({"x": x}, taus, reps=1000)
     np.testing.assert_allclose(prof, profiles["x"], atol=1e-12)
     assert np.all(lo <= prof + 1e-12) and np.all(prof <= hi + 1e-12)
     assert np.max(np.abs(lo - cis["x"][0])) <= 0.05 and np.max(np.abs(hi - cis["x"][1])) <= 0.05
     assert prof[0] == pytest.approx(np.mean(x > 0.0)) and np.all(np.diff(prof) <= 0)
-    per_game = M.performance_profile(x, taus, per_game=True)
+    per_game = metrics.performance_profile(x, taus, per_game=True)
     np.testing.assert_allclose(per_game, [np.mean(x.mean(0) > t) for t in taus])
 
 
@@ -227,10 +228,10 @@ def test_performance_profile_matches_rliable():
 def test_csv_loads_case_insensitive_names_and_extra_columns(tmp_path):
     path = _write_csv(tmp_path / "s.csv", ["Seed,GAME,score,notes", "0,pong,10,a", "1,PONG,-20.7,b",
                                            "0,MsPacman,307.3,", "1,mspacman,6951.6,"])
-    t = M.load_scores_csv(path)
+    t = metrics.load_scores_csv(path)
     assert t.games == ("MsPacman", "Pong") and t.seeds["Pong"] == ("0", "1")
     np.testing.assert_allclose(t.matrix(), [[307.3, 10.0], [6951.6, -20.7]])
-    s = M.summarize(path, reps=100)
+    s = metrics.summarize(path, reps=100)
     assert s["per_game"]["MsPacman"] == pytest.approx(0.5) and s["n_runs"] == 2 and s["n_games"] == 2
 
 
@@ -248,8 +249,8 @@ def test_csv_loads_case_insensitive_names_and_extra_columns(tmp_path):
 )
 def test_csv_errors_name_file_line_and_column(tmp_path, lines, where, needles):
     path = _write_csv(tmp_path / "bad.csv", lines)
-    with pytest.raises(M.ScoresFileError) as e:
-        M.load_scores_csv(path)
+    with pytest.raises(metrics.ScoresFileError) as e:
+        metrics.load_scores_csv(path)
     msg = str(e.value)
     assert f"{path}{where}" in msg, msg
     for n in needles:
@@ -258,8 +259,8 @@ def test_csv_errors_name_file_line_and_column(tmp_path, lines, where, needles):
 
 def test_unequal_seeds_are_rejected_with_counts(tmp_path):
     path = _write_csv(tmp_path / "ragged.csv", ["game,seed,score", "Pong,0,1", "Pong,1,2", "Boxing,0,3"])
-    with pytest.raises(M.ScoresFileError) as e:
-        M.summarize(path)
+    with pytest.raises(metrics.ScoresFileError) as e:
+        metrics.summarize(path)
     assert str(path) in str(e.value) and "Boxing: 1" in str(e.value) and "Pong: 2" in str(e.value)
 
 
@@ -269,16 +270,16 @@ def test_summarize_accepts_path_mapping_and_dataframe(tmp_path):
     x = _random_hns(4, runs=3, games=26) * 1000
     rows = [(g, s, float(x[s, j])) for j, g in enumerate(GAMES) for s in range(3)]
     path = _write_csv(tmp_path / "s.csv", ["game,seed,score"] + [f"{g},{s},{v!r}" for g, s, v in rows])
-    a = M.summarize(path, reps=300, seed=1)
-    b = M.summarize({g: x[:, j] for j, g in enumerate(GAMES)}, reps=300, seed=1)
-    c = M.summarize(pd.DataFrame(rows, columns=["game", "seed", "score"]), reps=300, seed=1)
-    for k in M.AGGREGATES:
+    a = metrics.summarize(path, reps=300, seed=1)
+    b = metrics.summarize({g: x[:, j] for j, g in enumerate(GAMES)}, reps=300, seed=1)
+    c = metrics.summarize(pd.DataFrame(rows, columns=["game", "seed", "score"]), reps=300, seed=1)
+    for k in metrics.AGGREGATES:
         assert a[k] == pytest.approx(b[k]) and c[k] == pytest.approx(b[k])
         assert a["ci"][k] == pytest.approx(b["ci"][k]) and c["ci"][k] == pytest.approx(b["ci"][k])
     assert set(a["per_game"]) == set(GAMES) and a["n_runs"] == 3
     bad = pd.DataFrame([("Pong", 0, "x")], columns=["game", "seed", "score"])
-    with pytest.raises(M.ScoresFileError, match=r"row 0: column 'score'"):
-        M.summarize(bad)
+    with pytest.raises(metrics.ScoresFileError, match=r"row 0: column 'score'"):
+        metrics.summarize(bad)
 
 
 # ---------------------------------------------------------------------------------------------- CLI, plots
@@ -286,19 +287,19 @@ def test_summarize_accepts_path_mapping_and_dataframe(tmp_path):
 
 def test_main_json_last_line_and_pngs(tmp_path, capsys):
     x = _random_hns(6, runs=3) + 0.2
-    raw = {g: tab.RANDOM[g] + x[:, j] * (tab.HUMAN[g] - tab.RANDOM[g]) for j, g in enumerate(GAMES)}
+    raw = {g: atari_scores.RANDOM[g] + x[:, j] * (atari_scores.HUMAN[g] - atari_scores.RANDOM[g]) for j, g in enumerate(GAMES)}
     lines = ["game,seed,score"] + [f"{g},{s},{float(raw[g][s])!r}" for g in GAMES for s in range(3)]
     path = _write_csv(tmp_path / "s.csv", lines)
     out = tmp_path / "figs"
-    rc = M.main(["atari", str(path), "--json", "--compare", "--out", str(out), "--reps", "300", "--seed", "3"])
+    rc = metrics_cli.main(["atari", str(path), "--json", "--compare", "--out", str(out), "--reps", "300", "--seed", "3"])
     assert rc == 0
     text = capsys.readouterr().out
     last = json.loads(text.strip().splitlines()[-1])
-    for k in M.AGGREGATES:
+    for k in metrics.AGGREGATES:
         assert k in last and len(last["ci"][k]) == 2
-    assert last["iqm"] == pytest.approx(float(M.aggregate_iqm(x)))
-    assert last["superhuman"] == int(M.superhuman_count(x))
-    assert set(last["probability_of_improvement"]) == set(tab.METHODS)
+    assert last["iqm"] == pytest.approx(float(metrics.aggregate_iqm(x)))
+    assert last["superhuman"] == int(metrics.superhuman_count(x))
+    assert set(last["probability_of_improvement"]) == set(atari_scores.METHODS)
     assert "DreamerV3" in text and "Krull" in text and "single-run" in text
     for name in ("performance_profile.png", "probability_of_improvement.png", "aggregates.png"):
         data = (out / name).read_bytes()
@@ -307,7 +308,7 @@ def test_main_json_last_line_and_pngs(tmp_path, capsys):
 
 def test_main_bad_file_exits_2_with_message(tmp_path, capsys):
     path = _write_csv(tmp_path / "bad.csv", ["game,seed,score", "Pong,0,oops"])
-    assert M.main(["atari", str(path), "--json"]) == 2
+    assert metrics_cli.main(["atari", str(path), "--json"]) == 2
     err = capsys.readouterr().err
     assert f"{path}:2" in err and "oops" in err
 
@@ -327,7 +328,7 @@ def test_plots_validate_and_write(tmp_path):
 
 def test_capped_scores_are_refused_unless_allowed_and_then_flagged(tmp_path, capsys):
     from jaxprior.eval.atari_scores import GAMES, HUMAN
-    from jaxprior.eval.metrics import main
+    from jaxprior.metrics_cli import main
 
     csv = tmp_path / "scores.csv"
     rows = "".join(f"{g},0,{HUMAN[g]},{'capped_2000_frames' if g == 'Pong' else 'atari100k'}\n" for g in GAMES)

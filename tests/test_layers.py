@@ -1,6 +1,7 @@
 """The layer rules of docs/ARCHITECTURE.md, read from every module's imports with ``ast``.
 
-core <- envs <- chapters (reward, dart, stride, brax_ppo) <- experiments <- cli (jaxprior/cli.py, jaxprior/demo.py).
+core <- envs <- chapters (reward, dart, stride, brax_ppo) <- experiments <- cli (jaxprior/cli.py, jaxprior/demo.py,
+jaxprior/metrics_cli.py).
 ``eval`` is a leaf that imports nothing of jaxprior outside itself; chapters may use it. Function-local imports
 count as much as module-level ones. A failure names the file, the line and the import.
 """
@@ -36,7 +37,7 @@ def layer_of(module: str) -> str | None:
         return None
     if len(parts) == 1:
         return "root"
-    if parts[1] in ("cli", "demo"):
+    if parts[1] in ("cli", "demo", "metrics_cli"):
         return "cli"
     return parts[1]
 

@@ -155,7 +155,7 @@ def test_make_dataset_never_writes_over_existing_files(tmp_path, capsys):
 def test_train_refuses_a_dataset_of_another_population(tmp_path, capsys):
     """A simulated dataset in the run dir (e.g. from the README's make-dataset line) must be the population the
     config draws; otherwise `reward train` says so instead of silently training on it."""
-    from jaxprior.reward.dataset import write_synthetic_dataset
+    from synthetic_operators import write_synthetic_dataset
 
     data = tmp_path / "run" / "dataset"
     write_synthetic_dataset(data, n_expert=3, n_novice=2, steps=(60, 80), seed=0)
@@ -171,7 +171,7 @@ def test_train_refuses_a_dataset_of_another_population(tmp_path, capsys):
 def test_train_refuses_a_dataset_simulated_before_the_calibration(tmp_path, capsys):
     """Same operator count and seed, but an operators.json without a calibration name (written before the operators
     were calibrated to Table 2.6) or with another one: `reward train` refuses it in one line naming both."""
-    from jaxprior.reward.dataset import write_synthetic_dataset
+    from synthetic_operators import write_synthetic_dataset
 
     data = tmp_path / "run" / "dataset"
     write_synthetic_dataset(data, n_expert=3, n_novice=2, steps=(60, 80), seed=0)

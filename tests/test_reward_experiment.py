@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 import experiments
-from jaxprior.reward.dataset import write_synthetic_dataset
+from synthetic_operators import write_synthetic_dataset
 from jaxprior.reward.experiment import (RewardExperimentConfig, _roc_curve, direction_checks, expert_ranges, plot_fig_2_12,
-                                        plot_separation, t_interval, welch_interval,
-                                        write_table)
+                                        plot_separation, write_table)
+from jaxprior.reward.stats import t_interval, welch_interval
 
 
 def test_table_2_6_and_expert_ranges(tmp_path):

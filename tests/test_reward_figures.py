@@ -4,7 +4,8 @@ import json
 
 import numpy as np
 
-from jaxprior.reward.dataset import load_dataset, write_synthetic_dataset
+from jaxprior.reward.dataset import load_dataset
+from synthetic_operators import write_synthetic_dataset
 from jaxprior.reward.figures import pearson, session_table, write_dataset_figures
 
 

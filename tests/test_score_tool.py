@@ -9,7 +9,8 @@ import pytest
 
 import experiments
 from jaxprior.reward import cli, kl_reward
-from jaxprior.reward.dataset import split_experts, write_synthetic_dataset
+from jaxprior.reward.dataset import split_experts
+from synthetic_operators import write_synthetic_dataset
 from jaxprior.reward.score_tool import low_segments
 
 

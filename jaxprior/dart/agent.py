@@ -74,6 +74,7 @@ from jaxprior.core import parallel
 from jaxprior.core.config import field
 from jaxprior.dart import replay as rb
 from jaxprior.dart import world_model as wm
+from jaxprior.dart import imagination
 from jaxprior.dart.policy import DartPolicy, ImaginedRollout, PolicyConfig
 from jaxprior.dart.tokenizer import Tokenizer, TokenizerConfig
 from jaxprior.envs.atari import AtariConfig, AtariEnv, AtariState
@@ -447,7 +448,7 @@ class DartAgent:
         mem, tokens = parallel.constrain_batch((mem, tokens), self.mesh)
         fn = self.policy.policy_fn(pol_params, pc.temperature_train)
         with jax.named_scope("imagine"):
-            roll = wm.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32),
+            roll = imagination.imagine(wm_params, fn, mem, tokens[:, -1:], jnp.zeros((pc.batch_size, 0), jnp.int32),
                               pc.horizon, k_i, cfg.imagine_temperature, cfg=cfg.world_model)
         return parallel.constrain_batch(
             ImaginedRollout(tokens=roll.tokens, actions=roll.actions, rewards=roll.rewards, dones=roll.dones, mem=mem),

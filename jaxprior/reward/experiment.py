@@ -43,6 +43,7 @@ from jaxprior.envs.excavator.events import COUNTERS
 from jaxprior.reward.hook import SETTINGS, RewardPriorHook
 from jaxprior.reward.kl_reward import RewardConfig
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
+from jaxprior.reward.stats import distance_to_range, t_interval, welch_interval
 
 #: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode). The thesis labels its fuel
 #: row "in %", but its values (experts 3-5) are the L/h of Table 2.1's fuel-rate average: the engine module's
@@ -197,18 +198,6 @@ def _fmt_range(lo_hi) -> str:
     return f"{lo:.1f}-{hi:.1f}"
 
 
-def t_interval(values) -> tuple[float, float, float]:
-    """Mean and the 95 % Student-t interval ``(mean, lo, hi)`` over seeds (``lo = hi = mean`` for one seed)."""
-    from scipy import stats
-
-    v = np.asarray(values, np.float64)
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, m, m
-    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
-    return m, m - half, m + half
-
-
 def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ranges: dict, settings,
                 iqr: dict | None = None) -> None:
     """Table 2.6: ``path_csv`` (mean and s.d. over seeds, the columns of docs/results/ch2_cpu_table_2_6.csv),
@@ -250,30 +239,6 @@ def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ran
         seeds_ok = " | ".join(f"{sum(f['success_rate'] >= 0.5 for f in finals[s])}/{len(finals[s])}" for s in settings)
         body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | {no_range}{seeds_ok} | — |\n"
     path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
-
-
-def welch_interval(a, b) -> tuple[float, float, float]:
-    """``mean(a) − mean(b)`` and its 95 % Welch interval ``(diff, lo, hi)`` (Welch 1947: unequal variances,
-    Welch–Satterthwaite degrees of freedom). ``lo = hi = diff`` when either side has one value or both have
-    no spread."""
-    from scipy import stats
-
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    diff = float(a.mean() - b.mean())
-    if len(a) < 2 or len(b) < 2:
-        return diff, diff, diff
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    if va + vb == 0:
-        return diff, diff, diff
-    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
-    half = float(stats.t.ppf(0.975, dof) * np.sqrt(va + vb))
-    return diff, diff - half, diff + half
-
-
-def distance_to_range(values, lo: float, hi: float) -> np.ndarray:
-    """Each value's distance to ``[lo, hi]``: 0 inside it, else to the nearer end."""
-    v = np.asarray(values, np.float64)
-    return np.maximum(0.0, np.maximum(lo - v, v - hi))
 
 
 def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range", infractions: bool = True) -> list[dict]:

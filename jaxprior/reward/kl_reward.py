@@ -61,6 +61,7 @@ from jaxprior.core.config import field
 from jaxprior.reward import models
 from jaxprior.reward.dataset import Dataset, ExpertSplit, Session
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig, PriorFileError
+from jaxprior.reward.stats import bootstrap_ci, roc_auc, spearman
 
 __all__ = [
     "RewardConfig",
@@ -82,9 +83,6 @@ __all__ = [
     "session_rewards",
     "session_score",
     "predict_score",
-    "bootstrap_ci",
-    "roc_auc",
-    "spearman",
     "evaluate_separation",
     "save_prior",
     "prior_calibration",
@@ -456,64 +454,6 @@ def predict_score(prior: ExpertPrior, session: Session, kind: str = "combined", 
     if kind not in SCORE_KINDS:
         raise ValueError(f"predict_score: kind {kind!r} not in {SCORE_KINDS}")
     return session_score(session_rewards(prior, session), aggregate)[kind]
-
-
-def _average_ranks(x: np.ndarray) -> np.ndarray:
-    """Ranks 1..n, tied values sharing their mean rank."""
-    x = np.asarray(x, np.float64)
-    order = np.argsort(x, kind="mergesort")
-    ranks = np.empty(len(x), np.float64)
-    sorted_x = x[order]
-    i = 0
-    while i < len(x):
-        j = i
-        while j + 1 < len(x) and sorted_x[j + 1] == sorted_x[i]:
-            j += 1
-        ranks[order[i : j + 1]] = 0.5 * (i + j) + 1.0
-        i = j + 1
-    return ranks
-
-
-def roc_auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
-    """Area under the ROC curve = P(score of a random positive > score of a random negative), ties ½.
-
-    Computed as the Mann-Whitney U statistic from average ranks. Needs at least one positive and one
-    negative label.
-    """
-    s = np.asarray(scores, np.float64)
-    y = np.asarray(labels, bool)
-    if s.shape != y.shape or s.ndim != 1:
-        raise ValueError(f"roc_auc: scores and labels must be 1-D of equal length, got {s.shape} and {y.shape}")
-    if not np.all(np.isfinite(s)):
-        raise ValueError("roc_auc: scores contain NaN/inf")
-    n_pos, n_neg = int(y.sum()), int((~y).sum())
-    if n_pos == 0 or n_neg == 0:
-        raise ValueError(f"roc_auc: need positives and negatives, got {n_pos} positive and {n_neg} negative labels")
-    ranks = _average_ranks(s)
-    u = ranks[y].sum() - n_pos * (n_pos + 1) / 2.0
-    return float(u / (n_pos * n_neg))
-
-
-def spearman(x: Sequence[float], y: Sequence[float]) -> float:
-    """Spearman rank correlation (Pearson correlation of average ranks); 0 when a side is constant."""
-    rx, ry = _average_ranks(np.asarray(x)), _average_ranks(np.asarray(y))
-    rx, ry = rx - rx.mean(), ry - ry.mean()
-    denom = np.sqrt((rx**2).sum() * (ry**2).sum())
-    return float((rx * ry).sum() / denom) if denom > 0 else 0.0
-
-
-def bootstrap_ci(stat, *samples: np.ndarray, n: int = 1000, seed: int = 0, level: float = 0.95) -> list[float]:
-    """Percentile bootstrap interval ``[lo, hi]`` of ``stat(*samples)``.
-
-    Each sample array is resampled with replacement on its own (a stratified bootstrap when the samples
-    are the two classes; pass one array of row indices to resample pairs together). ``n`` resamples.
-    """
-    rng = np.random.default_rng(seed)
-    values = []
-    for _ in range(n):
-        values.append(stat(*(np.asarray(x)[rng.integers(0, len(x), len(x))] for x in samples)))
-    lo, hi = np.quantile(values, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
-    return [float(lo), float(hi)]
 
 
 def _separation_stats(values: Mapping[str, np.ndarray], labels: np.ndarray, true_scores: np.ndarray,
