@@ -57,8 +57,12 @@ def _demo(argv: Sequence[str]) -> int:
     sections = ("core", "reward", "dart", "stride")
     p = commands.ArgumentParser(prog="jaxprior demo", description="every part end to end at its smallest honest size "
                                 "(the core, then chapters 2, 3 and 4)")
-    p.add_argument("--out", default="runs/demo", help="report directory (default runs/demo); its section "
-                   "sub-directories are started over")
+    p.add_argument("--out", default="runs/demo", help="the demo's directory (default runs/demo): new or empty, "
+                   "or one holding a demo with --resume / --force")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted demo in --out (finished sections "
+                   "are kept, the interrupted one continues from its last checkpoint)")
+    p.add_argument("--force", action="store_true", help="replace the earlier demo in --out (only a directory the "
+                   "demo wrote: one holding its demo.json)")
     p.add_argument("--only", nargs="+", choices=sections, default=list(sections), metavar="SECTION",
                    help=f"run only these sections ({', '.join(sections)}; default: all)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
@@ -67,8 +71,8 @@ def _demo(argv: Sequence[str]) -> int:
     def run() -> int:
         from jaxprior.demo import run_demo
 
-        commands.check_out_dir("--out", args.out)
-        return run_demo(pathlib.Path(args.out), show_progress=not args.no_progress, only=tuple(args.only))
+        return run_demo(pathlib.Path(args.out), show_progress=not args.no_progress, only=tuple(args.only),
+                        resume=args.resume, force=args.force)
 
     return commands.run_verb("jaxprior demo", run)
 

@@ -16,6 +16,10 @@ Sections (each computed for real, nothing canned; each says what it shows and wh
 
 The chapter sections run each chapter's own pipeline into ``runs/demo/<chapter>/`` (with its own
 ``report.md``) at sizes far below those at which the thesis' claims are measured (docs/results/).
+
+The demo's directory follows the rule of every train verb (:func:`prepare_out`): a demo starts only in a new or
+empty directory; ``--resume`` continues an interrupted demo there (finished sections are kept, the interrupted
+one continues from its checkpoints), and ``--force`` replaces an earlier demo, only one the demo wrote itself.
 """
 
 from __future__ import annotations
@@ -30,8 +34,6 @@ import numpy as np
 
 
 def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
-    import shutil
-
     import experiments
     from jaxprior.core.config import to_dict
     from jaxprior.core.reporting import plot_metrics
@@ -40,8 +42,9 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
 
     cfg = experiments.get("ppo", "cpu")
     run_dir = out / "ppo"
-    shutil.rmtree(run_dir, ignore_errors=True)
-    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), show_progress=show_progress)
+    resume = _continue(run_dir)
+    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), show_progress=show_progress,
+                      resume=resume, budget={"ppo.total_env_steps": "env_steps"})
     summary.pop("state")
     png = plot_metrics(run_dir / "metrics.jsonl", ["episode_return", "value_loss", "entropy"], out / "ppo_learning_curve.png",
                        title=f"PPO on Brax {cfg.env} (preset cpu)", x="env_steps")
@@ -163,22 +166,32 @@ def _transformer_section() -> tuple[str, dict]:
     return text, {"transformer": {"kv_cache_max_abs_error": err}}
 
 
-def _fresh(run_dir: pathlib.Path) -> pathlib.Path:
-    """The chapter's run directory of this demo, emptied (the demo always starts its runs over)."""
+def _continue(run_dir: pathlib.Path, started: bool | None = None) -> bool:
+    """Whether the demo's section continues its run in ``run_dir`` (``resume=True``): when the directory holds a
+    checkpoint (or, for ``started``, what the section's pipeline counts as a started run). Otherwise whatever a
+    section interrupted before its first checkpoint left there is removed, so that the section starts its run
+    over. ``run_dir`` is one of the demo's own sub-directories: :func:`prepare_out` let the demo start only in a
+    new or empty directory, or resume one holding the demo's manifest."""
     import shutil
 
-    shutil.rmtree(run_dir, ignore_errors=True)
-    return run_dir
+    from jaxprior.core.driver import checkpoint_roots
+
+    if started is None:
+        started = bool(checkpoint_roots(run_dir))
+    if not started:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    return started
 
 
 def _reward_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     import experiments
-    from jaxprior.reward.experiment import run
+    from jaxprior.reward.experiment import STARTED_MARKS, run
 
     cfg = experiments.get("reward", "demo")
-    run_dir = _fresh(out / "reward")
+    run_dir = out / "reward"
+    resume = _continue(run_dir, any((run_dir / mark).exists() for mark in STARTED_MARKS))
     t0 = time.perf_counter()
-    s = run(cfg, run_dir, show_progress=show_progress)
+    s = run(cfg, run_dir, show_progress=show_progress, resume=resume)
     wall = time.perf_counter() - t0
     sep = s["prior"]["separation"]
     rows = []
@@ -210,9 +223,10 @@ def _dart_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     from jaxprior.dart.experiment import evaluation_protocol, train
 
     cfg = experiments.get("dart", "demo")
-    run_dir = _fresh(out / "dart")
+    run_dir = out / "dart"
+    resume = _continue(run_dir)
     t0 = time.perf_counter()
-    s = train(cfg, run_dir, show_progress=show_progress)
+    s = train(cfg, run_dir, show_progress=show_progress, resume=resume)
     s.pop("state")
     wall = time.perf_counter() - t0
     text = (
@@ -235,9 +249,10 @@ def _stride_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     from jaxprior.stride.experiment import train
 
     cfg = experiments.get("stride", "demo")
-    run_dir = _fresh(out / "stride")
+    run_dir = out / "stride"
+    resume = _continue(run_dir)
     t0 = time.perf_counter()
-    s = train(cfg, run_dir, show_progress=show_progress, preset="demo")
+    s = train(cfg, run_dir, show_progress=show_progress, preset="demo", resume=resume)
     wall = time.perf_counter() - t0
     frozen = [f["ok"] for f in s.get("frozen_check") or [] if f]
     speed = "; ".join(f"{r['behaviour']}: {r.get('stride_epochs')}" for r in s["speedup"])
@@ -277,35 +292,135 @@ SECTIONS = {
 }
 
 
-def run_demo(out: pathlib.Path, *, show_progress: bool = True, only: tuple[str, ...] = tuple(SECTIONS)) -> int:
-    """Run the sections named in ``only`` (default: all of :data:`SECTIONS`) and write ``out/report.md``."""
-    unknown = [name for name in only if name not in SECTIONS]
-    if unknown:
-        raise ValueError(f"demo: unknown section(s) {unknown}; expected some of {list(SECTIONS)}")
+#: The demo's manifest in its directory: the sections finished so far (their markdown and figures), so that
+#: ``--resume`` keeps them, and the mark that the directory is a demo's (``--force`` replaces only such a one).
+MANIFEST = "demo.json"
+#: Every entry the demo writes at the top of its directory.
+OWN_ENTRIES = (MANIFEST, "report.md", "figures.json", "ppo_learning_curve.png", "vq_growing_codebook.png",
+               "ppo", "reward", "dart", "stride")
+
+
+def _command(out: pathlib.Path, only: tuple[str, ...], option: str = "--resume") -> str:
+    sections = f" --only {' '.join(only)}" if tuple(only) != tuple(SECTIONS) else ""
+    return f"jaxprior demo --out {out}{sections} {option}"
+
+
+def prepare_out(out: pathlib.Path, *, resume: bool = False, force: bool = False,
+                only: tuple[str, ...] = tuple(SECTIONS)) -> dict:
+    """Check the demo's directory ``out`` and return its manifest (the sections finished so far).
+
+    A demo starts only in a new or empty directory, as every train verb's run does. A directory holding
+    anything needs ``resume`` (continue the demo whose manifest is there) or ``force`` (replace that earlier
+    demo: its own entries, :data:`OWN_ENTRIES`, are deleted). Every refusal is a
+    :class:`~jaxprior.core.commands.UsageError` naming what was expected, raised before anything is written or
+    deleted: a directory that is not a demo's (no manifest) is refused even with ``force``, so ``--out runs`` can
+    never delete the runs of ``make train-*``.
+    """
+    import shutil
+
+    from jaxprior.core.commands import UsageError
+
+    if resume and force:
+        raise UsageError("--resume and --force exclude each other: --resume continues the demo in --out, "
+                         "--force replaces it")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; expected a directory (or a path that does not exist yet)")
+    there = sorted(entry.name for entry in out.iterdir()) if out.is_dir() else []
+    manifest_path = out / MANIFEST
+    manifest = None
+    if manifest_path.is_file():
+        try:
+            manifest = json.loads(manifest_path.read_text())
+        except (ValueError, UnicodeDecodeError):
+            manifest = None
+        if not isinstance(manifest, dict) or not isinstance(manifest.get("sections"), dict):
+            raise UsageError(f"{manifest_path} is not a demo manifest (expected JSON with its finished "
+                             "\"sections\"); choose another --out, new or empty")
+    shown = ", ".join(there[:4]) + (f" and {len(there) - 4} more" if len(there) > 4 else "")
+    if there and manifest is None:
+        raise UsageError(f"--out {out} already holds {shown} and no demo ({MANIFEST}); the demo starts only in a "
+                         "new or empty directory (it never replaces files it did not write): choose another --out")
+    if there and not (resume or force):
+        raise UsageError(f"--out {out} already holds a demo ({shown}); continue it with `{_command(out, only)}`, "
+                         f"replace it with --force, or choose another --out, new or empty")
+    if resume and not there:
+        raise UsageError(f"nothing to resume: --out {out} holds no demo; start the demo without --resume")
+    if force and there:
+        foreign = [name for name in there if name not in OWN_ENTRIES]
+        if foreign:
+            raise UsageError(f"--force replaces only the demo's own files, but --out {out} also holds "
+                             f"{', '.join(foreign[:4])}; move them away or choose another --out")
+        for name in there:
+            path = out / name
+            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+        manifest = None
+    if manifest is None:
+        manifest = {"sections": {}}
     out.mkdir(parents=True, exist_ok=True)
+    _write_manifest(out, manifest)
+    return manifest
+
+
+def _write_manifest(out: pathlib.Path, manifest: dict) -> None:
+    tmp = out / (MANIFEST + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, default=float) + "\n")
+    tmp.replace(out / MANIFEST)  # atomic: a Ctrl-C never leaves half a manifest
+
+
+def run_demo(out: pathlib.Path, *, show_progress: bool = True, only: tuple[str, ...] = tuple(SECTIONS),
+             resume: bool = False, force: bool = False, sections: dict | None = None) -> int:
+    """Run the sections named in ``only`` (default: all of :data:`SECTIONS`) and write ``out/report.md``.
+
+    ``out`` is checked by :func:`prepare_out` (new or empty; ``resume`` continues, ``force`` replaces an earlier
+    demo). Each finished section is recorded in the manifest at once, so a Ctrl-C loses at most the section it
+    stopped (whose chapter run continues from its last checkpoint on ``--resume``); the interruption raises
+    :class:`~jaxprior.core.driver.Interrupted` naming the command that continues. ``sections`` replaces
+    :data:`SECTIONS` (tests).
+    """
+    from jaxprior.core.driver import Interrupted
+
+    sections = SECTIONS if sections is None else sections
+    unknown = [name for name in only if name not in sections]
+    if unknown:
+        raise ValueError(f"demo: unknown section(s) {unknown}; expected some of {list(sections)}")
+    manifest = prepare_out(out, resume=resume, force=force, only=only)
+    done = manifest["sections"]
     t0 = time.perf_counter()
-    sections, figures, walls = [], {}, {}
-    for name in only:
-        if show_progress:
-            print(f"demo: section {name} ({list(only).index(name) + 1}/{len(only)})", flush=True)
-        t = time.perf_counter()
-        text, fig = SECTIONS[name](out, show_progress)
-        walls[name] = time.perf_counter() - t
-        sections.append(text)
-        figures.update(fig)
+    texts, figures, walls = [], {}, {}
+    for i, name in enumerate(only):
+        if name in done:
+            print(f"demo: section {name} ({i + 1}/{len(only)}) finished earlier; kept", flush=True)
+        else:
+            print(f"demo: section {name} ({i + 1}/{len(only)})", flush=True)
+            t = time.perf_counter()
+            try:
+                text, fig = sections[name](out, show_progress)
+            except KeyboardInterrupt as e:
+                kept = [n for n in only if n in done]
+                inner = str(e).replace("; continue with --resume", "")  # the chapter's advice: ours follows
+                inner = f" ({inner})" if inner else ""
+                raise Interrupted(f"interrupted in section {name}{inner}; "
+                                  f"{'sections ' + ', '.join(kept) + ' are kept' if kept else 'no section had finished'}"
+                                  f"; continue the demo with `{_command(out, only)}`") from None
+            done[name] = {"text": text, "figures": fig, "wall_s": time.perf_counter() - t}
+            _write_manifest(out, manifest)
+        texts.append(done[name]["text"])
+        figures.update(done[name]["figures"])
+        walls[name] = done[name]["wall_s"]
     figures["section_wall_s"] = walls
-    skipped = [name for name in SECTIONS if name not in only]
+    skipped = [name for name in sections if name not in only]
     if skipped:
-        sections.append(f"## Not run this time\n\nSections {', '.join(skipped)} (`jaxprior demo --only ...`).\n")
+        texts.append(f"## Not run this time\n\nSections {', '.join(skipped)} (`jaxprior demo --only ...`).\n")
     head = (
         "# jaxprior demo report\n\n"
         f"Generated by `make demo` on {jax.devices()[0].device_kind} ({jax.device_count()} device(s)), "
-        f"jax {jax.__version__}, in {time.perf_counter() - t0:.0f} s "
-        f"({', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}).\n\n"
+        f"jax {jax.__version__}, in {sum(walls.values()):.0f} s "
+        f"({', '.join(f'{k} {v:.0f} s' for k, v in walls.items())}"
+        f"{'; resumed: a section that was interrupted counts only its last call' if resume else ''}).\n\n"
         "Each section runs the real code at its smallest honest size: it shows that the pieces run together and "
         "what they write, not the thesis' claims; those are measured, with seeds and intervals, in docs/results/.\n\n"
     )
-    (out / "report.md").write_text(head + "\n".join(sections))
+    (out / "report.md").write_text(head + "\n".join(texts))
     (out / "figures.json").write_text(json.dumps(figures, indent=2, default=float) + "\n")
-    print(f"demo report: {out / 'report.md'}")
+    print(f"demo report: {out / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
     return 0
