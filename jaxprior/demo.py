@@ -33,6 +33,13 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def _phase(show_progress: bool, text: str) -> None:
+    """One line naming the phase that starts (the demo's long waits are compilations; a bar, where there is one,
+    or :class:`~jaxprior.core.reporting.PhaseLines` then counts the training)."""
+    if show_progress:
+        print(f"demo: {text}", flush=True)
+
+
 def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     import experiments
     from jaxprior.core.config import to_dict
@@ -43,6 +50,7 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     cfg = experiments.get("ppo", "cpu")
     run_dir = out / "ppo"
     resume = _continue(run_dir)
+    _phase(show_progress, f"core: PPO on Brax {cfg.env}: compiling, training, then a compiled evaluation")
     summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), show_progress=show_progress,
                       resume=resume, budget={"ppo.total_env_steps": "env_steps"})
     summary.pop("state")
@@ -190,6 +198,8 @@ def _reward_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     cfg = experiments.get("reward", "demo")
     run_dir = out / "reward"
     resume = _continue(run_dir, any((run_dir / mark).exists() for mark in STARTED_MARKS))
+    _phase(show_progress, "reward: operator sessions, the two priors, PPO per setting (each compiles first), "
+           "then Table 2.6's evaluation")
     t0 = time.perf_counter()
     s = run(cfg, run_dir, show_progress=show_progress, resume=resume)
     wall = time.perf_counter() - t0
@@ -225,6 +235,8 @@ def _dart_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     cfg = experiments.get("dart", "demo")
     run_dir = out / "dart"
     resume = _continue(run_dir)
+    _phase(show_progress, f"dart: {cfg.epochs} epochs on {cfg.game} (the first compiles every network), then one "
+           "test game in the emulator")
     t0 = time.perf_counter()
     s = train(cfg, run_dir, show_progress=show_progress, resume=resume)
     s.pop("state")
@@ -251,6 +263,8 @@ def _stride_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     cfg = experiments.get("stride", "demo")
     run_dir = out / "stride"
     resume = _continue(run_dir)
+    _phase(show_progress, f"stride: {len(cfg.behaviours)} behaviours one after the other (each compiles its PPO + "
+           "AMP first), then the analyses")
     t0 = time.perf_counter()
     s = train(cfg, run_dir, show_progress=show_progress, preset="demo", resume=resume)
     wall = time.perf_counter() - t0
@@ -276,7 +290,11 @@ def _stride_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
 
 def _core_sections(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     texts, figures = [], {}
-    for build in (lambda: _ppo_section(out, show_progress), lambda: _vq_section(out), _transformer_section):
+    for what, build in (("", lambda: _ppo_section(out, show_progress)),
+                        ("core: growing VQ codebook (compiling its EMA fit)", lambda: _vq_section(out)),
+                        ("core: transformer KV cache (compiling the full and the cached pass)", _transformer_section)):
+        if what:
+            _phase(show_progress, what)
         text, fig = build()
         texts.append(text)
         figures.update(fig)

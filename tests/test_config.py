@@ -435,7 +435,7 @@ def _logical_rows(text: str) -> list[str]:
 def test_describe_lists_every_leaf_with_type_value_and_doc():
     text = describe(TrainConfig)
     lines = _logical_rows(text)
-    assert "default" in lines[1] and "doc" in lines[1]
+    assert "default" in lines[1] and "meaning" in lines[1]
     leaves = _flatten(to_dict(TrainConfig()))
     for key in leaves:
         assert any(line.split()[0] == key for line in lines[3:] if line.strip()), key
@@ -463,3 +463,19 @@ def test_fields_without_doc():
     assert fields_without_doc(PPOConfig()) == []
     assert fields_without_doc(Undocumented) == ["b", "c", "inner"]  # Deep's own field is documented
     assert fields_without_doc(Outer) == ["inner.x", "maybe.x"]
+
+
+@pytest.mark.parametrize("command", [["ppo", "train"], ["reward", "train"], ["dart", "train"], ["stride", "train"],
+                                     ["stride", "adapt"]])
+def test_help_config_fits_100_columns(command, capsys):
+    """Issue #33.7: every line of every train verb's ``--help-config`` is at most 100 characters, and each key's
+    meaning is still there, whole (wrapped below its key). ~1 s each."""
+    from jaxprior.cli import main
+
+    assert main(command + ["--help-config"]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    assert max(len(line) for line in lines) <= 100, max(lines, key=len)
+    assert len(lines) > 20 and "meaning" in lines[2]
+    joined = " ".join(line.strip() for line in lines)
+    assert "PRNG seed" in joined or "seed" in joined

@@ -299,3 +299,51 @@ def test_timer_measures_the_block():
     with t2:
         sum(range(1000))
     assert t2.elapsed <= time.perf_counter() - outer
+
+
+def test_progress_off_a_terminal_prints_one_line_per_phase(monkeypatch):
+    """Output that is not a terminal (a log file, ``make demo > log``) gets no bar but lines (issue #33.7):
+    the compiling phase when the loop starts, the count after the first chunk (compilation is over), later counts
+    with their chunk's metrics, and the end; a count is not repeated more often than PHASE_LINE_INTERVAL_S. Driven by the
+    real run driver (:func:`jaxprior.core.driver.drive`); ~0.1 s."""
+    from jaxprior.core import reporting
+    from jaxprior.core.driver import drive
+
+    monkeypatch.delenv(NO_PROGRESS_ENV, raising=False)
+    log = io.StringIO()  # isatty() is False, as for a file or a pipe
+    bar = progress(12, desc="ppo", unit="update", file=log)
+    assert isinstance(bar, reporting.PhaseLines) and bar.disable
+
+    def advance(state, n):
+        return state + n, {"loss": np.full((n,), 0.5 * state)}
+
+    drive(0, advance=advance, done=0, total=12, chunk=4, checkpointer=None, save=lambda c, i, s: None,
+          bar=bar, postfix=["loss"])
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert lines[0].startswith("ppo: compiling, then 12 updates"), lines
+    assert lines[1].startswith("ppo: 4/12 updates after ") and lines[1].endswith(" s"), lines  # compiled
+    assert lines[2].startswith("ppo: done, 12/12 updates in ") and lines[2].endswith("(loss=4)"), lines
+    assert len(lines) == 3  # the chunk at 8 came within PHASE_LINE_INTERVAL_S of the first: not printed
+
+    monkeypatch.setattr(reporting, "PHASE_LINE_INTERVAL_S", 0.0)
+    every = io.StringIO()
+    bar = progress(4, desc="DART Pong", unit="epoch", file=every, initial=1)
+    bar.update(1)
+    bar.set_postfix_str("tok=1")
+    bar.update(1)
+    bar.set_postfix_str("tok=2")
+    bar.close()
+    assert every.getvalue().splitlines()[1].startswith("DART Pong: 2/4 epochs after ")
+    assert every.getvalue().splitlines()[2].startswith("DART Pong: 3/4 epochs after ")
+    assert every.getvalue().splitlines()[2].endswith("(tok=2)") and len(every.getvalue().splitlines()) == 4
+    assert "from 1" in every.getvalue().splitlines()[0]
+    # a terminal still gets tqdm's bar; --no-progress (disable=True) and JAXPRIOR_NO_PROGRESS print nothing
+    tty = io.StringIO()
+    tty.isatty = lambda: True
+    assert not isinstance(progress(3, desc="x", file=tty), reporting.PhaseLines)
+    quiet = io.StringIO()
+    progress(3, desc="x", file=quiet, disable=True).close()
+    monkeypatch.setenv(NO_PROGRESS_ENV, "1")
+    progress(3, desc="x", file=quiet).close()
+    assert quiet.getvalue() == ""

@@ -723,12 +723,14 @@ def _wrap_units(units: Sequence[str], width: int) -> list[str]:
     return lines
 
 
-def describe(cls_or_cfg: Any, *, doc_width: int = 60) -> str:
-    """A readable table of every (nested) field: dotted key, type, default or current value, doc.
+def describe(cls_or_cfg: Any, *, width: int = 100) -> str:
+    """A readable table of every (nested) field, ``width`` columns wide: dotted key, type, default or current
+    value on one line, the key's meaning (doc and constraints) wrapped below it, indented.
 
     Given a class, the value column shows defaults (a factory default is built to show its
     fields); given an instance, it shows the instance's values. Used by
-    ``jaxprior <prior> <verb> --help-config``.
+    ``jaxprior <prior> <verb> --help-config``. A value too long for its line is wrapped in its column; no
+    line is wider than ``width`` unless a single word is (a doc never breaks inside a unit such as "[0, 1]").
     """
     if _is_config_instance(cls_or_cfg):
         cls, cfg, value_head = type(cls_or_cfg), cls_or_cfg, "value"
@@ -737,18 +739,23 @@ def describe(cls_or_cfg: Any, *, doc_width: int = 60) -> str:
     else:
         raise ConfigError(f"describe: expected a config dataclass or instance, got {cls_or_cfg!r}")
     rows = _rows(cls, cfg, "")
-    head = ("key", "type", value_head, ["doc"])
-    widths = [max(len(head[i]), *(len(r[i]) for r in rows)) if rows else len(head[i]) for i in range(3)]
-    indent = sum(widths) + 3 * 2
+    head = ("key", "type", value_head, ["meaning"])
+    key_w = max(len(head[0]), *(len(r[0]) for r in rows)) if rows else len(head[0])
+    type_w = min(max(len(head[1]), *(len(r[1]) for r in rows)) if rows else len(head[1]), 26)
+    value_w = max(width - key_w - type_w - 4, 12)
+    doc_indent = 4
 
-    def line(cols: Sequence[str]) -> str:
-        left = "  ".join(c.ljust(w) for c, w in zip(cols[:3], widths))
-        wrapped = _wrap_units(cols[3], doc_width)
-        out = [f"{left}  {wrapped[0]}".rstrip()]
-        out += [" " * indent + w for w in wrapped[1:]]
+    def line(cols: Sequence[Any]) -> str:
+        values = _wrap_units(str(cols[2]).replace(", ", ",\0").split("\0"), value_w)
+        values = [v.replace(",", ", ").replace(",  ", ", ").rstrip() for v in values]
+        first = f"{cols[0].ljust(key_w)}  {cols[1].ljust(type_w)}  {values[0]}".rstrip()
+        out = [first] + [" " * (key_w + type_w + 4) + v for v in values[1:]]
+        units = [part for u in cols[3] for part in (u.split() if len(u) > width - doc_indent else [u])]
+        out += [" " * doc_indent + w for w in _wrap_units(units, width - doc_indent)]
         return "\n".join(out)
 
-    lines = [f"{cls.__name__}", line(head), "  ".join("-" * w for w in widths) + "  " + "-" * min(doc_width, 40)]
+    rule = "  ".join("-" * w for w in (key_w, type_w, min(value_w, 20)))
+    lines = [f"{cls.__name__}", line(head), rule]
     lines += [line(r) for r in rows]
     return "\n".join(lines)
 

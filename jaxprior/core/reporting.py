@@ -36,6 +36,7 @@ __all__ = [
     "read_metrics",
     "plot_metrics",
     "progress",
+    "PhaseLines",
     "format_metrics",
     "Timer",
     "NO_PROGRESS_ENV",
@@ -445,6 +446,97 @@ def _progress_disabled_by_env() -> bool:
     return os.environ.get(NO_PROGRESS_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
+#: The most often a :class:`PhaseLines` prints a count between its first and its last (seconds).
+PHASE_LINE_INTERVAL_S = 30.0
+
+
+class PhaseLines:
+    """What :func:`progress` gives instead of a bar when its output is not a terminal (a log file, ``make demo
+    > log``, CI): one line per phase, so a long wait is never silent.
+
+    Prints ``DESC: compiling, then N UNITs`` when made (the first chunk of every loop here compiles its
+    program), ``DESC: n/N UNITs after T s (metrics)`` after the first update (when compilation is over) and
+    then at most every :data:`PHASE_LINE_INTERVAL_S` seconds, and ``DESC: done, n/N UNITs in T s (metrics)``
+    on :meth:`close`. Offers the part of tqdm's interface the loops use (``update``, ``set_postfix_str``,
+    ``close``, ``reset``, ``refresh``, ``n``, ``total``); ``disable`` is true, since no bar is shown.
+    """
+
+    disable = True
+
+    def __init__(self, total: int | None, *, desc: str, unit: str, file: Any, initial: int = 0,
+                 interval: float | None = None) -> None:
+        self.total, self.desc, self.unit, self.file = total, desc, unit, file
+        self.interval = PHASE_LINE_INTERVAL_S if interval is None else interval
+        self.n = self.initial = self.last_print_n = initial
+        self.postfix = ""
+        self._t0 = time.perf_counter()
+        self._last = None  # when the last count line was printed (None: not yet)
+        self._pending = False  # an update not printed yet, waiting for its metrics (set_postfix_str)
+        self._closed = False
+        of = f"{total:,} {unit}s" if total is not None else f"{unit}s"
+        start = f", from {initial:,}" if initial else ""
+        self._print(f"compiling, then {of}{start} (one line per phase: output is not a terminal)")
+
+    def _print(self, text: str) -> None:
+        print(f"{self.desc}: {text}", file=self.file, flush=True)
+
+    def _count(self) -> str:
+        of = f"/{self.total:,}" if self.total is not None else ""
+        return f"{self.n:,}{of} {self.unit}s"
+
+    def _print_count(self) -> None:
+        now = time.perf_counter()
+        metrics = f" ({self.postfix})" if self.postfix else ""
+        self._print(f"{self._count()} after {now - self._t0:.0f} s{metrics}")
+        self._last, self._pending, self.last_print_n = now, False, self.n
+
+    def update(self, n: int = 1) -> None:
+        if not n:
+            return
+        self.n += n
+        if self.total is not None and self.n >= self.total:
+            return  # the last count is :meth:`close`'s line
+        if self._last is not None and time.perf_counter() - self._last < self.interval:
+            return
+        if self.postfix:  # the loop sets this update's metrics next: print them with it
+            self._pending = True
+        else:
+            self._print_count()
+
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
+        self.postfix = str(s)
+        if self._pending:
+            self._print_count()
+
+    def reset(self, total: int | None = None) -> None:
+        self.n = 0
+        if total is not None:
+            self.total = total
+
+    def refresh(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        metrics = f" ({self.postfix})" if self.postfix else ""
+        self._print(f"done, {self._count()} in {time.perf_counter() - self._t0:.0f} s{metrics}")
+
+    def __enter__(self) -> "PhaseLines":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _is_terminal(file: Any) -> bool:
+    try:
+        return bool(file.isatty())
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
+
+
 def progress(total: int | None, *, desc: str, unit: str = "step", disable: bool | None = None, **tqdm_kwargs: Any):
     """A tqdm progress bar showing count, rate and ETA.
 
@@ -452,14 +544,21 @@ def progress(total: int | None, *, desc: str, unit: str = "step", disable: bool 
     integers otherwise (pass ``unit_scale`` to choose).
 
     ``disable=None``: off when the environment variable ``JAXPRIOR_NO_PROGRESS`` is ``1`` (or
-    true/yes/on), otherwise left to tqdm (shown on a terminal, hidden when stderr is not a TTY).
-    ``disable=True/False`` forces it. Extra keyword arguments go to ``tqdm.tqdm`` (e.g. ``file``).
+    true/yes/on); otherwise a bar on a terminal and, when the output (``file``, default stderr) is not one,
+    a :class:`PhaseLines` printing one line per phase instead of a bar. ``disable=True`` shows nothing,
+    ``disable=False`` forces the bar. Extra keyword arguments go to ``tqdm.tqdm`` (e.g. ``file``).
     Use :func:`format_metrics` with ``bar.set_postfix_str`` to show the latest metrics.
     """
+    import sys
+
     from tqdm import tqdm
 
     if disable is None and _progress_disabled_by_env():
         disable = True
+    if disable is None:
+        file = tqdm_kwargs.get("file") or sys.stderr
+        if not _is_terminal(file):
+            return PhaseLines(total, desc=desc, unit=unit, file=file, initial=int(tqdm_kwargs.get("initial", 0)))
     big = total is not None and total >= 100_000
     opts = dict(total=total, desc=desc, unit=unit, disable=disable, unit_scale=big, dynamic_ncols=True)
     opts.update(tqdm_kwargs)
