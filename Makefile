@@ -30,8 +30,8 @@ test: $(STAMP) ## run the CPU test suite (2 pytest workers, one per core; about 
 test-fast: $(STAMP) ## the test suite without the learning tests marked slow
 	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow"
 
-demo: $(STAMP) ## every part at its smallest honest size (core PPO/VQ/KV cache, then ch. 2, 3, 4); report in runs/demo/
-	$(JP) demo --out runs/demo
+demo: $(STAMP) ## every part at its smallest honest size (core PPO/VQ/KV cache, then ch. 2, 3, 4); report in runs/demo/ (again: ARGS=--force, or ARGS=--resume after Ctrl-C)
+	$(JP) demo --out runs/demo $(ARGS)
 
 train-ppo: $(STAMP) ## core PPO on Brax inverted_pendulum (PRESET=cpu|gpu, ARGS="key=value ...")
 	$(JP) ppo train --preset $(or $(PRESET),cpu) --run-dir runs/ppo $(ARGS)
