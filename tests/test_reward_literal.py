@@ -33,3 +33,17 @@ def test_paper_literal_task_reward_is_one_minus_distance_in_metres():
         assert float(state.reward) < env.config.reward_floor
     assert abs(seen[1] - seen[0]) > 1e-3  # the two steps moved the bucket: two distances checked, not one
     assert 5.0 < seen[0] < 15.0 and abs(env.start_goal_distance - 9.96) < 0.05
+
+
+def test_paper_literal_help_config_names_the_deviations_it_keeps(capsys):
+    from jaxprior.reward import cli
+
+    assert cli.main(["train", "--preset", "paper-literal", "--help-config"], experiments.presets("reward")) == 0
+    out = capsys.readouterr().out
+    head, table = out.split("RewardExperimentConfig", 1)
+    assert head.startswith("preset paper-literal:") and "Deviations it keeps" in head
+    for kept in ("n_train_experts", "prior_epochs", "frames_per_step=5", "eval_policy=sample", "ppo.num_envs"):
+        assert kept in head, kept
+    row = [line for line in table.splitlines() if line.startswith("task_reward ")]
+    assert len(row) == 1 and "'literal'" in row[0]  # the key's row in the table holds the preset's value
+    assert max(map(len, out.splitlines())) <= 100

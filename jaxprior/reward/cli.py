@@ -13,6 +13,7 @@ import argparse
 import inspect
 import json
 import pathlib
+import textwrap
 from typing import Any, Callable, Mapping, Sequence
 
 from jaxprior.core import commands
@@ -65,8 +66,16 @@ def _help_config(args: argparse.Namespace, presets: Mapping[str, Callable[[], An
     """``--help-config``: the preset's docstring (what it keeps from the thesis and where it deviates), then
     every key with its value and doc."""
     if getattr(args, "help_config", False):
-        doc = inspect.getdoc(presets[args.preset]) or ""
-        print(f"preset {args.preset}: {doc}\n")
+        items: list[str] = []  # the docstring's paragraphs and "- " bullets, each rewrapped to 100 columns
+        for line in (inspect.getdoc(presets[args.preset]) or "").splitlines():
+            if not line.strip() or line.startswith("- ") or not items or not items[-1]:
+                items.append(line.strip())
+            else:
+                items[-1] += " " + line.strip()
+        print(f"preset {args.preset}:")
+        for item in items:
+            print("\n".join(textwrap.wrap(item, 100, subsequent_indent="  " if item.startswith("- ") else "")))
+        print()
     return commands.help_config(args, cfg)
 
 
