@@ -357,6 +357,11 @@ def run_ppo(
     run_dir = pathlib.Path(run_dir)
     ckpt, metadata = open_run(run_dir, resume=resume, config_dict=config_dict, max_to_keep=keep_checkpoints,
                               resume_step=resume_step, budget=budget)
+    # the physics engine of the env (envs/cphysics.py): a resume continues only under the engine that wrote it
+    physics = getattr(getattr(ppo, "env", None), "physics", None)
+    if metadata is not None and physics is not None and metadata.get("physics", "mjx") != physics:
+        raise RunDirError(f"cannot resume {run_dir}: its checkpoints ran on physics={metadata.get('physics', 'mjx')}, "
+                          f"this run would use physics={physics}; pass physics={metadata.get('physics', 'mjx')}")
     key = jax.random.PRNGKey(seed)
     if ppo.mesh is not None:
         from jaxprior.core import parallel
@@ -398,7 +403,7 @@ def run_ppo(
         t_call = time.perf_counter()
 
         def save(checkpointer, done, state):
-            checkpointer.save(done, state, metadata={"config": dict(config_dict), "update": done,
+            checkpointer.save(done, state, metadata={"config": dict(config_dict), "update": done, "physics": physics,
                                                       "env_steps": done * c.batch_size,
                                                       "train_wall_s": wall_before + time.perf_counter() - t_call})
 

@@ -106,6 +106,10 @@ class RewardExperimentConfig:
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
                                  "PPO hook's windows cover.", low=1)
+    physics: str = field("auto", doc="Physics engine of the operator sessions and PPO (ExcavatorConfig.physics): "
+                         "mujoco = MuJoCo's C engine, mjx = MJX (every figure before 2026-12-25), auto = mujoco "
+                         "on a CPU backend; a run records the engine it resolved and resumes only under it.",
+                         choices=("auto", "mjx", "mujoco"))
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the evaluation of each final policy.", low=1)
     eval_policy: str = field("mode", doc="How the final policy acts in the Table 2.6 evaluation: mode = its "
@@ -400,8 +404,13 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
         raise RunDirError(f"nothing to resume: {out} holds no started run; start the run without --resume")
     config = to_dict(cfg)
     if resume and (out / RUN_CONFIG).exists():
+        saved = json.loads((out / RUN_CONFIG).read_text())
+        saved.setdefault("physics", "mjx")  # every run before the C engine (2026-12-25) ran on MJX
+        if saved["physics"] != config.get("physics", saved["physics"]):
+            raise RunDirError(f"cannot resume {out}: it ran on physics={saved['physics']}, this call would run on "
+                              f"physics={config['physics']}; pass physics={saved['physics']}")
         try:
-            check_config({"config": json.loads((out / RUN_CONFIG).read_text()), "checkpoint_path": str(out / RUN_CONFIG)},
+            check_config({"config": saved, "checkpoint_path": str(out / RUN_CONFIG)},
                          config)
         except ConfigMismatchError as err:
             raise RunDirError(f"cannot resume {out} under another config: {err}") from None
@@ -426,15 +435,24 @@ def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
     60 Hz without a bonus). Returns ``env_config`` itself when none is set."""
     from jaxprior.envs.excavator.env import ExcavatorConfig
 
-    if not cfg.goal_bonus and cfg.frames_per_step == 1 and cfg.task_reward == "normalised":
+    if not cfg.goal_bonus and cfg.frames_per_step == 1 and cfg.task_reward == "normalised" and cfg.physics == "auto":
         return env_config
     base = env_config if env_config is not None else ExcavatorConfig()
     changes = {"goal_bonus": cfg.goal_bonus} if cfg.goal_bonus else {}
+    if cfg.physics != "auto":
+        changes["physics"] = cfg.physics
     if cfg.task_reward != "normalised":
         changes["task_reward"] = cfg.task_reward
     if cfg.frames_per_step != 1:
         changes["frames_per_step"] = cfg.frames_per_step
     return dataclasses.replace(base, **changes)
+
+
+def _dataset_env_config(cfg: RewardExperimentConfig):
+    """The operator sessions' env settings: the thesis' task on ``cfg.physics`` (None: the default env)."""
+    from jaxprior.envs.excavator.env import ExcavatorConfig
+
+    return None if cfg.physics == "auto" else ExcavatorConfig(physics=cfg.physics)
 
 
 def prior_weight(cfg: RewardExperimentConfig, env) -> float:
@@ -463,6 +481,10 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     the steps there are.
     """
     resume = resume or resume_step is not None
+    from jaxprior.envs import cphysics
+
+    # the engine is recorded resolved (auto -> mjx | mujoco), so a resume under another engine is refused
+    cfg = dataclasses.replace(cfg, physics=cphysics.resolve(cfg.physics, "reward run"))
     check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
     parallel.check_batch(parallel.mesh_for(cfg.num_devices), "ppo.num_envs", cfg.ppo.num_envs)  # and this
     out = open_experiment(out_dir, cfg, resume=resume)
@@ -481,7 +503,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
         dataset = load_dataset(data_dir)
     else:
         dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress,
-                                         calibration=cfg.calibration)
+                                         calibration=cfg.calibration, env_config=_dataset_env_config(cfg))
     timings["dataset_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()

@@ -69,6 +69,7 @@ IsaacGym humanoid with tasks described only in its supplement):
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import warnings
@@ -82,6 +83,7 @@ from flax import struct
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.config import field
+from jaxprior.envs import cphysics
 from jaxprior.envs import humanoid as H
 from jaxprior.core.env import EnvState
 from jaxprior.stride.motion import amp_obs
@@ -126,6 +128,12 @@ class TaskEnvConfig:
     amp_feature_source: Literal["tree", "data"] = field(
         "tree", doc="AMP features from tree forward kinematics of the new qpos (exact) or from MJX geom_xpos (lagged)."
     )
+    physics: str = field(
+        "auto", doc="Physics engine: mujoco = MuJoCo's C engine on the host CPU (Brax's model and solver settings, all "
+        "worlds of a step in one call), mjx = Brax's MJX pipeline (what the figures before 2026-12-25 used), auto = "
+        "mujoco when JAX's default backend is the CPU, else mjx (jaxprior/envs/cphysics.py).",
+        choices=("auto", "mjx", "mujoco"),
+    )
 
     def __post_init__(self):
         cfglib.validate(self)
@@ -153,6 +161,55 @@ class TaskState:
     face_dir: jax.Array  # (2,) unit world-frame facing target f*
     steps: jax.Array  # () int32 steps since reset
     key: jax.Array  # the world's own key stream (goal resampling)
+
+
+@struct.dataclass
+class CPipeline:
+    """The humanoid's physics state under ``physics=mujoco``: what Brax's MJX pipeline state offers the env.
+
+    ``q``, ``qd``, ``x`` and ``xd`` are built from MuJoCo's fields as ``brax.mjx.pipeline`` builds them (so
+    Brax's own ``_get_obs`` reads them); like an ``mjx.Data`` after ``mjx.step``, the derived fields
+    (``xpos``, ``xquat``, ``cvel``, ``subtree_com``, ``geom_xpos``) belong to the state before the last substep.
+    """
+
+    data: cphysics.CData
+    xpos: jax.Array
+    xquat: jax.Array
+    cvel: jax.Array
+    geom_xpos: jax.Array
+    body_rootid: tuple = struct.field(pytree_node=False, default=())
+
+    @property
+    def qpos(self):
+        return self.data.qpos
+
+    @property
+    def qvel(self):
+        return self.data.qvel
+
+    @property
+    def q(self):
+        return self.data.qpos
+
+    @property
+    def qd(self):
+        return self.data.qvel
+
+    @property
+    def subtree_com(self):
+        return self.data.subtree_com
+
+    @property
+    def x(self):
+        base = quiet_import("brax.base")
+        return base.Transform(pos=self.xpos[1:], rot=self.xquat[1:])
+
+    @property
+    def xd(self):
+        base = quiet_import("brax.base")
+        cvel = base.Motion(vel=self.cvel[1:, 3:], ang=self.cvel[1:, :3])
+        offset = self.xpos[1:, :] - self.data.subtree_com[np.asarray(self.body_rootid[1:])]
+        return base.Transform.create(pos=offset).vmap().do(cvel)
 
 
 @struct.dataclass
@@ -249,6 +306,20 @@ class HumanoidTaskEnv:
         self._ctrl_lo = np.asarray(sys.actuator.ctrl_range[:, 0], np.float32)
         self._ctrl_hi = np.asarray(sys.actuator.ctrl_range[:, 1], np.float32)
         self._init_q = np.asarray(sys.init_q, np.float32)
+        self.physics = cphysics.resolve(config.physics, "HumanoidTaskEnv")
+        if self.physics == "mujoco":
+            import mujoco
+
+            m = copy.deepcopy(sys.mj_model)  # Brax's model, with the solver settings of its MJX humanoid (brax/envs/humanoid.py)
+            for name in ("timestep", "solver", "iterations", "ls_iterations", "disableflags"):
+                setattr(m.opt, name, np.asarray(getattr(sys.opt, name)).item())
+            self.worlds = cphysics.Worlds(m)
+            self._n_frames = int(self.brax_env._n_frames)
+            d = mujoco.MjData(m)
+            d.qpos[:] = self._init_q
+            mujoco.mj_forward(m, d)
+            self._data0 = self.worlds.data(d)
+            self._rootid = tuple(int(i) for i in m.body_rootid)
 
     def stride_sizes(self) -> dict:
         """Keyword arguments for :class:`jaxprior.stride.policy.StrideConfig` that match this env's obs."""
@@ -258,6 +329,27 @@ class HumanoidTaskEnv:
             action_size=self.action_size,
             window_frames=self.config.window_frames,
         )
+
+    # ------------------------------------------------------------------ physics
+    _C_FIELDS = ("xpos", "xquat", "cvel", "geom_xpos")
+
+    def _c_pipeline(self, data, fields):
+        return CPipeline(data=data, body_rootid=self._rootid, **{f: fields[f] for f in self._C_FIELDS})
+
+    def _pipeline_init(self, qpos, qvel):
+        if self.physics == "mjx":
+            return self.brax_env.pipeline_init(qpos, qvel)
+        d0 = jax.tree.map(jnp.asarray, self._data0)
+        d0 = d0.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
+        data, fields, _ = cphysics.frames_step(self.worlds, d0, jnp.zeros((self.worlds.nu,), jnp.float32), 0,
+                                               self._C_FIELDS)
+        return self._c_pipeline(data, fields)
+
+    def _pipeline_step(self, ps, ctrl):
+        if self.physics == "mjx":
+            return self.brax_env.pipeline_step(ps, ctrl)
+        data, fields, _ = cphysics.frames_step(self.worlds, ps.data, ctrl, self._n_frames, self._C_FIELDS)
+        return self._c_pipeline(data, fields)
 
     # ------------------------------------------------------------------ pieces
     def _features(self, ps) -> jax.Array:
@@ -341,7 +433,7 @@ class HumanoidTaskEnv:
         c = self.config
         k_pose, k_goal, k_stream = jax.random.split(key, 3)
         qpos, qvel, history = self._initial_pose(k_pose)
-        ps = self.brax_env.pipeline_init(qpos, qvel)
+        ps = self._pipeline_init(qpos, qvel)
         zeros_a = jnp.zeros((self.action_size,), jnp.float32)
         frame = self._frame(ps, zeros_a)
         feat = self._features(ps)
@@ -393,7 +485,7 @@ class HumanoidTaskEnv:
         a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         ctrl = (a + 1.0) * (self._ctrl_hi - self._ctrl_lo) * 0.5 + self._ctrl_lo
         ps0 = ts.pipeline
-        ps = self.brax_env.pipeline_step(ps0, ctrl)
+        ps = self._pipeline_step(ps0, ctrl)
         com_vel = (ps.subtree_com[1, :2] - ps0.subtree_com[1, :2]) / self.dt
         com_vel = jnp.nan_to_num(com_vel.astype(jnp.float32))
 

@@ -107,6 +107,7 @@ ground); ``track_pressure_{fl,fr,rl,rr}_kpa`` (see :func:`track_pressures`); ``b
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
 import warnings
@@ -123,6 +124,7 @@ from jaxprior.envs.excavator import engine as eng
 from jaxprior.envs.excavator import kinematics as kin
 from jaxprior.envs.excavator import mjcf, spec
 from jaxprior.envs.excavator import events
+from jaxprior.envs import cphysics
 from jaxprior.envs.quiet_imports import quiet_import
 
 #: The thesis' time limit: "Each RL policy was run for a maximum of 280 steps per episode" (§2.2.5).
@@ -136,6 +138,8 @@ TRACK_KEYS = ("track_pressure_fl_kpa", "track_pressure_fr_kpa", "track_pressure_
 OBSERVATION_SIZE = 19
 ACTION_SIZE = 4
 _BIG = 1e3
+ctypes_double4 = ctypes.c_double * 4
+ctypes_int4 = ctypes.c_int * 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,6 +167,10 @@ class ExcavatorConfig:
                              "as the printed reward; negative until 1 m from the goal, so ending at the goal pays); "
                              "literal = 1 - d in metres, Eq. 2.7 as printed (not floored).",
                              choices=("normalised", "thesis", "literal"))
+    physics: str = field("auto", doc="Physics engine: mujoco = MuJoCo's C engine on the host CPU (all worlds of a step in "
+                         "one call, on every core), mjx = MJX (JAX, for accelerators; what the figures before "
+                         "2026-12-25 used), auto = mujoco when JAX's default backend is the CPU, else mjx "
+                         "(jaxprior/envs/cphysics.py).", choices=("auto", "mjx", "mujoco"))
 
     def __post_init__(self):
         validate(self)
@@ -266,9 +274,14 @@ class ExcavatorEnv:
         self.physics_dt = float(m.opt.timestep)
         self.n_physics = self.config.frames_per_step * self.config.substeps
         self.dt = self.physics_dt * self.n_physics
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            self.model = mjx.put_model(m, impl="jax")
+        self.physics = cphysics.resolve(self.config.physics, "ExcavatorEnv")
+        if self.physics == "mjx":
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self.model = mjx.put_model(m, impl="jax")
+        else:
+            self.model = None
+            self.worlds = cphysics.Worlds(m)
         self._mjx = mjx
 
         name = lambda obj, i: mujoco.mj_id2name(m, obj, i)  # noqa: E731
@@ -331,12 +344,16 @@ class ExcavatorEnv:
         d.qpos[self._qadr] = self.start_q
         d.ctrl[:] = self.start_q
         mujoco.mj_forward(m, d)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            # Host (NumPy) leaves: a reset state built eagerly (e.g. by ``vec_reset``) is then made of
-            # uncommitted arrays, like the outputs of a jitted step fed with it; device-committed leaves
-            # here would make the second call of a jitted step miss jit's cache and compile again.
-            self._data0 = jax.tree.map(np.asarray, mjx.put_data(m, d, impl="jax"))
+        if self.physics == "mujoco":
+            self._data0 = self.worlds.data(d)
+            self._c_tables(m, gname)
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                # Host (NumPy) leaves: a reset state built eagerly (e.g. by ``vec_reset``) is then made of
+                # uncommitted arrays, like the outputs of a jitted step fed with it; device-committed leaves
+                # here would make the second call of a jitted step miss jit's cache and compile again.
+                self._data0 = jax.tree.map(np.asarray, mjx.put_data(m, d, impl="jax"))
         self._obj_rest = np.asarray(d.qpos, np.float32)[self._obj_qadr[:, None] + np.arange(7)]
 
     # ------------------------------------------------------------------ helpers
@@ -405,6 +422,135 @@ class ExcavatorEnv:
         r = 1.0 - dist / d0 if self.config.task_reward == "normalised" else (1.0 - dist) / d0
         return jnp.maximum(r, self.config.reward_floor)
 
+    def _mjx_physics(self, s: ExcavatorState, v_cmd):
+        """The physics of a control step on MJX: ``n_physics`` substeps of servo law + ``mjx.step``."""
+        dt = self.physics_dt
+        lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
+
+        def substep(carry, _):
+            data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, _last = carry
+            dv = jnp.clip(self._alpha * (v_cmd - v_ref), -self._amax * dt, self._amax * dt)
+            v_ref = v_ref + dv
+            q = data.qpos[self._qadr]
+            q_ref = jnp.clip(q_ref + v_ref * dt, q - self._emax, q + self._emax)
+            q_ref = jnp.clip(q_ref, lo, hi)
+            pushing_out = ((q_ref >= hi) & (v_ref > 0)) | ((q_ref <= lo) & (v_ref < 0))
+            v_ff = jnp.where(pushing_out, 0.0, v_ref)
+            data = data.replace(ctrl=q_ref + self._ff * v_ff)
+            data = self._mjx.step(self.model, data)
+            d_obj, d_ground, d_self = self._distances(data)
+            joint_power = data.qfrc_actuator[self._dadr] * data.qvel[self._dadr]
+            # [driving, overrunning] joint power: the engine charges the two differently (engine.engine_step)
+            power = power + jnp.stack([jnp.sum(jnp.maximum(joint_power, 0.0)), jnp.sum(jnp.maximum(-joint_power, 0.0))])
+            return (
+                data,
+                q_ref,
+                v_ref,
+                jnp.minimum(d_obj_min, d_obj),
+                jnp.minimum(d_ground_min, d_ground),
+                jnp.minimum(d_self_min, d_self),
+                power,
+                (d_obj, d_ground, d_self),
+            ), None
+
+        big = jnp.asarray(_BIG, jnp.float32)
+        far = jnp.full((self.n_objects,), _BIG, jnp.float32)
+        init = (s.data, s.q_ref, s.v_ref, far, big, big, jnp.zeros((2,), jnp.float32), (far, big, big))
+        (data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last), _ = jax.lax.scan(
+            substep, init, None, length=self.n_physics
+        )
+        return data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last
+
+
+    def _c_tables(self, m, gname):
+        """Constants of the C kernel (``cphysics.c``): the servo law's, geom classes, candidate pairs."""
+        a = cphysics.ExcavatorArgs()
+        a.n_physics, a.dt = self.n_physics, self.physics_dt
+        for name, v in (("alpha", self._alpha), ("amax", self._amax), ("emax", self._emax), ("ff", self._ff),
+                        ("lo", self._lo), ("hi", self._hi)):
+            setattr(a, name, (ctypes_double4)(*np.asarray(v, np.float64)))
+        a.qadr, a.dadr = (ctypes_int4)(*self._qadr.tolist()), (ctypes_int4)(*self._dadr.tolist())
+        a.n_objects = self.n_objects
+        self._c_keep = [np.ascontiguousarray(x, np.int32) for x in
+                        (self._g_arm, self._g_obj, self._g_ground, self._g_bucket, self._g_machine)]
+        a.g_arm, a.g_obj, a.g_ground, a.g_bucket, a.g_machine = (k.ctypes.data for k in self._c_keep)
+        # geom pairs MuJoCo collides (contype/conaffinity, <exclude>, not the same or a parent body) whose
+        # separation ends an ongoing event: arm-object (slot = object), arm-ground (n_objects), bucket-machine
+        excluded = {(int(s) >> 16, int(s) & 0xFFFF) for s in m.exclude_signature}
+        pairs = []
+        for g1 in np.flatnonzero(self._g_arm):
+            for g2 in range(m.ngeom):
+                if self._g_arm[g2]:
+                    continue
+                b1, b2 = int(m.geom_bodyid[g1]), int(m.geom_bodyid[g2])
+                if b1 == b2 or m.body_parentid[b1] == b2 or m.body_parentid[b2] == b1:
+                    continue
+                if (min(b1, b2), max(b1, b2)) in excluded:
+                    continue
+                if not ((m.geom_contype[g1] & m.geom_conaffinity[g2]) or (m.geom_contype[g2] & m.geom_conaffinity[g1])):
+                    continue
+                if self._g_obj[g2] >= 0:
+                    pairs.append((int(self._g_obj[g2]), g1, g2))
+                if self._g_ground[g2]:
+                    pairs.append((self.n_objects, g1, g2))
+                if self._g_bucket[g1] and self._g_machine[g2]:
+                    pairs.append((self.n_objects + 1, g1, g2))
+        self._c_pairs = np.ascontiguousarray(np.asarray(pairs, np.int32).reshape(-1, 3))
+        a.n_pairs, a.pairs = len(pairs), self._c_pairs.ctypes.data
+        a.distmax = max(1.0, 2.0 * self.config.touch_release)
+        self._c_args = a
+
+    def _c_physics(self, s: ExcavatorState, v_cmd):
+        """The physics of a control step on MuJoCo's C engine: the same servo law and substeps, in ``cphysics.c``.
+
+        Returns what :meth:`_mjx_physics` does; the penetration minima come from each substep's contacts and
+        the last separations are computed (``mj_geomDistance``) only for the pairs whose event is ongoing,
+        the only ones whose release they decide (elsewhere a far value, with the same events).
+        """
+        w, n_obj = self.worlds, self.n_objects
+        f32 = jnp.float32
+        shapes = {
+            "raw": jax.ShapeDtypeStruct((2 * w.nstate,), jnp.uint32),
+            "qpos": jax.ShapeDtypeStruct((w.nq,), f32),
+            "qvel": jax.ShapeDtypeStruct((w.nv,), f32),
+            "com": jax.ShapeDtypeStruct((w.nbody, 3), f32),
+            "q_ref": jax.ShapeDtypeStruct((4,), f32),
+            "v_ref": jax.ShapeDtypeStruct((4,), f32),
+            "d_min": jax.ShapeDtypeStruct((n_obj + 2,), f32),
+            "d_last": jax.ShapeDtypeStruct((n_obj + 2,), f32),
+            "power": jax.ShapeDtypeStruct((2,), f32),
+            "failed": jax.ShapeDtypeStruct((), f32),
+            "ctrl": jax.ShapeDtypeStruct((w.nu,), f32),
+        }
+        template = self._c_args
+
+        def run(nsim, raw, qpos, qvel, q_ref, v_ref, v_cmd, ongoing):
+            h = w.handle(nsim)
+            ins = [cphysics._flat(raw, np.uint32, nsim, 2 * w.nstate).view(np.float64),
+                   cphysics._flat(qpos, np.float32, nsim, w.nq), cphysics._flat(qvel, np.float32, nsim, w.nv),
+                   cphysics._flat(q_ref, np.float32, nsim, 4), cphysics._flat(v_ref, np.float32, nsim, 4),
+                   cphysics._flat(v_cmd, np.float32, nsim, 4), cphysics._flat(ongoing, np.float32, nsim, n_obj + 2)]
+            out = {k: np.empty((nsim, *v.shape), v.dtype) for k, v in shapes.items()}
+            a = cphysics.ExcavatorArgs.from_buffer_copy(template)
+            a.state_in, a.qpos32, a.qvel32, a.q_ref, a.v_ref, a.v_cmd, a.ongoing = (x.ctypes.data for x in ins)
+            a.state_out = out["raw"].ctypes.data
+            a.qpos_out, a.qvel_out, a.com = out["qpos"].ctypes.data, out["qvel"].ctypes.data, out["com"].ctypes.data
+            a.q_ref_out, a.v_ref_out = out["q_ref"].ctypes.data, out["v_ref"].ctypes.data
+            a.d_min, a.d_last, a.power = out["d_min"].ctypes.data, out["d_last"].ctypes.data, out["power"].ctypes.data
+            a.failed, a.ctrl_out = out["failed"].ctypes.data, out["ctrl"].ctypes.data
+            with h.lock:
+                h.lib.cp_excavator_step(h.ptr, ctypes.byref(a))
+            bad = out["failed"] > 0  # MuJoCo raised in the world (its outputs were not written): a NaN failure
+            out["qpos"][bad], out["qvel"][bad] = np.nan, np.nan
+            return out
+
+        ongoing = jnp.concatenate([s.touching, s.ground_contact[None], s.self_contact[None]])
+        r = cphysics.host_call(run, shapes, s.data.raw, s.data.qpos, s.data.qvel, s.q_ref, s.v_ref, v_cmd, ongoing)
+        data = cphysics.CData(raw=r["raw"], qpos=r["qpos"], qvel=r["qvel"], subtree_com=r["com"], ctrl=r["ctrl"])
+        d_min, d_last = r["d_min"], r["d_last"]
+        last = (d_last[:n_obj], d_last[n_obj], d_last[n_obj + 1])
+        return data, r["q_ref"], r["v_ref"], d_min[:n_obj], d_min[n_obj], d_min[n_obj + 1], r["power"], last
+
     # ------------------------------------------------------------------ protocol
     def reset(self, key: jax.Array) -> EnvState:
         q0 = jnp.asarray(self.start_q)
@@ -450,41 +596,10 @@ class ExcavatorEnv:
             )
         s: ExcavatorState = state.inner
         v_cmd = jnp.clip(action, -1.0, 1.0) * self._vmax
-        dt = self.physics_dt
-        lo, hi = jnp.asarray(self._lo), jnp.asarray(self._hi)
-
-        def substep(carry, _):
-            data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, _last = carry
-            dv = jnp.clip(self._alpha * (v_cmd - v_ref), -self._amax * dt, self._amax * dt)
-            v_ref = v_ref + dv
-            q = data.qpos[self._qadr]
-            q_ref = jnp.clip(q_ref + v_ref * dt, q - self._emax, q + self._emax)
-            q_ref = jnp.clip(q_ref, lo, hi)
-            pushing_out = ((q_ref >= hi) & (v_ref > 0)) | ((q_ref <= lo) & (v_ref < 0))
-            v_ff = jnp.where(pushing_out, 0.0, v_ref)
-            data = data.replace(ctrl=q_ref + self._ff * v_ff)
-            data = self._mjx.step(self.model, data)
-            d_obj, d_ground, d_self = self._distances(data)
-            joint_power = data.qfrc_actuator[self._dadr] * data.qvel[self._dadr]
-            # [driving, overrunning] joint power: the engine charges the two differently (engine.engine_step)
-            power = power + jnp.stack([jnp.sum(jnp.maximum(joint_power, 0.0)), jnp.sum(jnp.maximum(-joint_power, 0.0))])
-            return (
-                data,
-                q_ref,
-                v_ref,
-                jnp.minimum(d_obj_min, d_obj),
-                jnp.minimum(d_ground_min, d_ground),
-                jnp.minimum(d_self_min, d_self),
-                power,
-                (d_obj, d_ground, d_self),
-            ), None
-
-        big = jnp.asarray(_BIG, jnp.float32)
-        far = jnp.full((self.n_objects,), _BIG, jnp.float32)
-        init = (s.data, s.q_ref, s.v_ref, far, big, big, jnp.zeros((2,), jnp.float32), (far, big, big))
-        (data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last), _ = jax.lax.scan(
-            substep, init, None, length=self.n_physics
-        )
+        if self.physics == "mujoco":
+            data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last = self._c_physics(s, v_cmd)
+        else:
+            data, q_ref, v_ref, d_obj_min, d_ground_min, d_self_min, power, last = self._mjx_physics(s, v_cmd)
         d_obj_last, d_ground_last, d_self_last = last
         cfg = self.config
 
