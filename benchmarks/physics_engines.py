@@ -6,7 +6,7 @@ Per engine (``physics=mujoco`` / ``physics=mjx``, jaxprior/envs/cphysics.py), on
   (thesis task, 60 Hz, 4 substeps) with uniform random actions, compiled as one ``lax.scan`` of ``--steps``
   batched steps; steady env-steps/s (compilation excluded, reported apart) at each ``--excavator-envs`` count;
 * **excavator training**: the compiled PPO iteration of ``jaxprior reward train`` with the Dynamic+Safety reward
-  hook (``benchmarks.reward_chapter._ppo_rate``: the learned priors of a 2-epoch fit on a fresh 8-operator
+  hook (``benchmarks.reward_chapter._ppo_rate``: the learned priors of a 2-epoch fit on a fresh 16-operator
   dataset, since the rate does not depend on how well they are fitted) at the ``cpu`` and ``medium`` presets'
   world counts;
 * **humanoid physics**: ``vec_step`` of :class:`~jaxprior.stride.task_env.HumanoidTaskEnv` (the ``cpu`` STRIDE
@@ -69,6 +69,22 @@ def physics_rate(env, num_envs: int, steps: int, episode_length: int, seed: int 
             "env_steps_per_s": num_envs * steps / wall, "finite": bool(np.isfinite(np.asarray(r)).all())}
 
 
+def raw_c_rate(mj_model, nsim: int, nstep: int, calls: int = 20) -> dict:
+    """The ceiling: bare ``mj_step`` of the same model on mujoco's batch pool (``mujoco.batch.Batch.step``),
+    no servo law, no events, no JAX - physics steps/s of ``nsim`` worlds."""
+    from mujoco import batch as mjbatch
+
+    from jaxprior.envs import cphysics
+
+    b = mjbatch.Batch(mj_model, nsim=nsim, nthread=cphysics.default_threads())
+    b.step(nstep=nstep)
+    t = time.perf_counter()
+    for _ in range(calls):
+        b.step(nstep=nstep)
+    wall = time.perf_counter() - t
+    return {"num_envs": nsim, "physics_steps_per_s": nsim * nstep * calls / wall}
+
+
 def excavator_physics(engine, envs_list, steps):
     from jaxprior.envs.excavator import ExcavatorConfig, ExcavatorEnv
 
@@ -77,6 +93,8 @@ def excavator_physics(engine, envs_list, steps):
     for n in envs_list:
         out[str(n)] = physics_rate(env, n, steps, 280)
         out[str(n)]["physics_steps_per_s"] = out[str(n)]["env_steps_per_s"] * env.n_physics
+        if engine == "mujoco":
+            out[str(n)]["bare_mj_step"] = raw_c_rate(env.mj_model, n, env.n_physics)
         _log(f"excavator physics {engine} {n} worlds: {out[str(n)]}")
     return out
 
@@ -101,8 +119,8 @@ def _fit_prior():
 
     cfg = get_preset("reward", "cpu")
     with tempfile.TemporaryDirectory() as tmp:
-        ds = operators.make_dataset(tmp, operators=8, seed=0, progress=False)
-        split = split_experts(ds, 2, seed=0)
+        ds = operators.make_dataset(tmp, operators=16, seed=0, progress=False)
+        split = split_experts(ds, 1, seed=0)
         prior, _ = kl_reward.fit_expert_prior(ds, split, key=jax.random.PRNGKey(0), epochs=2,
                                               batch_size=cfg.prior_batch_size, lr=cfg.prior_lr, stride=8)
     return prior
@@ -127,6 +145,8 @@ def humanoid_physics(engine, envs_list, steps):
     env = setup.env(cfg.behaviours[0])
     for n in envs_list:
         out[str(n)] = physics_rate(env, n, steps, 1000)
+        if engine == "mujoco":
+            out[str(n)]["bare_mj_step"] = raw_c_rate(env.worlds.model, n, env._n_frames)
         _log(f"humanoid physics {engine} {n} worlds: {out[str(n)]}")
     return out
 
