@@ -28,7 +28,11 @@ def test_config_diff_names_the_keys_a_record_and_a_preset_differ_in(tmp_path, ca
     rc, _, err = _diff(capsys, "--preset", "medium", "--absent-as-default", rec, "--json", tmp_path / "d.json")
     assert rc == 1, err
     rows = json.loads((tmp_path / "d.json").read_text())[str(rec)]
-    assert {r[0] for r in rows} == {"config.goal_bonus_priors", "config.settings"}
+    from jaxprior.envs import cphysics
+
+    here = cphysics.resolve("auto")  # the engine today's preset runs on here; the record ran on MJX
+    assert {r[0] for r in rows} == {"config.goal_bonus_priors", "config.settings"} | (
+        {"config.physics"} if here != "mjx" else set())
     assert ["config.goal_bonus_priors", "false (absent: default)", True] in rows
     # the run's own config.json against the preset that made it: nothing differs; a record without a
     # config is named as such, and a file that is not a record is refused in one line (exit 2)
@@ -36,7 +40,7 @@ def test_config_diff_names_the_keys_a_record_and_a_preset_differ_in(tmp_path, ca
     import experiments
     from jaxprior.core.config import to_dict
 
-    today = to_dict(experiments.presets("reward")["medium"]())
+    today = {**to_dict(experiments.presets("reward")["medium"]()), "physics": here}  # as a run records it
     (tmp_path / "config.json").write_text(json.dumps(today))
     rc, out, err = _diff(capsys, "--preset", "medium", tmp_path / "config.json")
     assert rc == 0 and "0 key(s) differ" in out, out + err

@@ -40,9 +40,13 @@ def recorded_config(path: pathlib.Path) -> dict:
 
 
 def preset_config(name: str) -> dict:
-    """``{"config": ..., "env": ...}`` of preset ``name`` today, as a run of it would record them."""
+    """``{"config": ..., "env": ...}`` of preset ``name`` today, as a run of it here would record them (the
+    physics engine resolved as ``reward train`` resolves it: ``auto`` is the C engine on a CPU backend)."""
+    import dataclasses
+
     import experiments
     from jaxprior.core.config import to_dict
+    from jaxprior.envs import cphysics
     from jaxprior.envs.excavator.env import ExcavatorConfig
     from jaxprior.reward.experiment import ppo_env_config
 
@@ -50,13 +54,15 @@ def preset_config(name: str) -> dict:
     if name not in presets:
         raise ValueError(f"unknown preset {name!r}; expected one of {sorted(presets)}")
     cfg = presets[name]()
+    cfg = dataclasses.replace(cfg, physics=cphysics.resolve(cfg.physics, "preset"))
     return {"config": to_dict(cfg), "env": to_dict(ppo_env_config(cfg) or ExcavatorConfig())}
 
 
 #: Keys whose default, when they were added, was not the behaviour before them: ``calibration`` came with
-#: the calibrated operators as its default (commit 4979bdd, 2026-12-17); a record without it was made on the
-#: earlier, uncalibrated population.
-ADDED_WITH_A_NEW_DEFAULT = {"config.calibration": "uncalibrated"}
+#: the calibrated operators as its default (commit 4979bdd, 2026-12-17), so a record without it was made on the
+#: earlier, uncalibrated population; ``physics`` came with MuJoCo's C engine (``auto``: the C engine on a CPU,
+#: 2026-12-25), so a record without it ran on MJX.
+ADDED_WITH_A_NEW_DEFAULT = {"config.calibration": "uncalibrated", "config.physics": "mjx", "env.physics": "mjx"}
 
 
 def class_defaults() -> dict:
@@ -70,7 +76,9 @@ def class_defaults() -> dict:
 
     out = {"config": to_dict(RewardExperimentConfig()), "env": to_dict(ExcavatorConfig())}
     assert all(k in flatten_config(out) for k in ADDED_WITH_A_NEW_DEFAULT)  # the key still exists
-    out["config"] = {**out["config"], **{k.split(".", 1)[1]: v for k, v in ADDED_WITH_A_NEW_DEFAULT.items()}}
+    for dotted, value in ADDED_WITH_A_NEW_DEFAULT.items():
+        section, key = dotted.split(".", 1)
+        out[section] = {**out[section], key: value}
     return out
 
 
