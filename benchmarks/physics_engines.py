@@ -193,37 +193,37 @@ def main(argv=None):
     hum_paper = get_preset("stride", "paper").ppo.num_envs
     hum_cpu = get_preset("stride", "cpu").ppo.num_envs
     hum_envs = [int(x) for x in args.humanoid_envs.split(",")] if args.humanoid_envs else [hum_cpu, hum_paper]
-    figures: dict = {"load_start": _load(), "cpus": os.cpu_count(), "threads": {}}
-    prior = _fit_prior() if "excavator_ppo" in parts else None
-    for engine in engines:
-        f = figures[engine] = {"load_before": _load()}
-        t = time.perf_counter()
-        if "excavator_physics" in parts:
-            f["excavator_physics"] = excavator_physics(engine, exc_envs, args.steps)
-        if "excavator_ppo" in parts:
-            f["excavator_ppo"] = excavator_ppo(engine, exc_presets, args.ppo_updates, prior)
-        if "humanoid_physics" in parts:
-            f["humanoid_physics"] = humanoid_physics(engine, hum_envs, args.steps)
-        if "humanoid_ppo" in parts:
-            f["humanoid_ppo"] = humanoid_ppo(engine, [("cpu", "cpu", None), ("paper_worlds", "cpu", hum_paper)],
-                                             args.stride_updates)
-        f["load_after"] = _load()
-        f["wall_s"] = time.perf_counter() - t
-    if len(engines) == 2:
-        ratios = {}
-        c, m = figures["mujoco"], figures["mjx"]
-        for part, key in (("excavator_physics", "env_steps_per_s"), ("excavator_ppo", "env_steps_per_s"),
-                          ("humanoid_physics", "env_steps_per_s"), ("humanoid_ppo", "env_steps_per_s_steady")):
-            if part in c:
-                ratios[part] = {row: c[part][row][key] / m[part][row][key] for row in c[part]}
-        figures["ratio_mujoco_over_mjx"] = ratios
-        _log(f"ratios: {ratios}")
     from jaxprior.envs import cphysics
 
-    figures["threads"] = cphysics.default_threads()
-    figures["load_end"] = _load()
+    figures: dict = {"load_start": _load(), "cpus": os.cpu_count(), "threads": cphysics.default_threads(),
+                     **{e: {} for e in engines}}
     config = dict(vars(args), excavator_envs=exc_envs, humanoid_envs=hum_envs)
-    path = write_result(args.out, config, figures)
+    prior = _fit_prior() if "excavator_ppo" in parts else None
+    runners = {
+        "excavator_physics": lambda e: excavator_physics(e, exc_envs, args.steps),
+        "excavator_ppo": lambda e: excavator_ppo(e, exc_presets, args.ppo_updates, prior),
+        "humanoid_physics": lambda e: humanoid_physics(e, hum_envs, args.steps),
+        "humanoid_ppo": lambda e: humanoid_ppo(e, [("cpu", "cpu", None), ("paper_worlds", "cpu", hum_paper)],
+                                               args.stride_updates),
+    }
+    keys = {"excavator_physics": "env_steps_per_s", "excavator_ppo": "env_steps_per_s",
+            "humanoid_physics": "env_steps_per_s", "humanoid_ppo": "env_steps_per_s_steady"}
+    # part by part, both engines back to back (the same load), the record rewritten after each part so that
+    # an interrupted run keeps what it measured
+    for part in parts:
+        for engine in engines:
+            t = time.perf_counter()
+            load = _load()
+            figures[engine][part] = runners[part](engine)
+            figures[engine][part + "_load"] = {"before": load, "after": _load(), "wall_s": time.perf_counter() - t}
+        if len(engines) == 2:
+            c, m = figures["mujoco"][part], figures["mjx"][part]
+            figures.setdefault("ratio_mujoco_over_mjx", {})[part] = {row: c[row][keys[part]] / m[row][keys[part]]
+                                                                     for row in c}
+            _log(f"ratio {part}: {figures['ratio_mujoco_over_mjx'][part]}")
+        figures["parts_done"] = parts[: parts.index(part) + 1]
+        figures["load_end"] = _load()
+        path = write_result(args.out, config, figures)
     _log(f"wrote {path}")
 
 

@@ -131,3 +131,26 @@ def test_frames_kernel_equals_a_plain_mj_step_loop():
     np.testing.assert_array_equal(np.asarray(data.qpos), d.qpos.astype(np.float32))
     np.testing.assert_array_equal(np.asarray(data.raw).view(np.float64)[1:1 + m.nq], d.qpos)
     np.testing.assert_array_equal(np.asarray(fields["xpos"]), d.xpos.astype(np.float32))
+
+
+def test_a_reward_run_resumes_only_under_its_engine(tmp_path):
+    """A chapter-2 run directory records the engine it resolved; a resume under the other is refused in one line
+    naming both (a directory from before the C engine, with no ``physics`` key, counts as MJX)."""
+    import dataclasses
+    import json
+
+    from jaxprior.core.driver import RunDirError
+    from jaxprior.reward.experiment import RUN_CONFIG, RewardExperimentConfig, open_experiment
+
+    cfg = RewardExperimentConfig(physics="mjx")
+    open_experiment(tmp_path, cfg, resume=False)
+    with pytest.raises(RunDirError) as err:
+        open_experiment(tmp_path, dataclasses.replace(cfg, physics="mujoco"), resume=True)
+    msg = str(err.value)
+    assert "\n" not in msg and "physics=mjx" in msg and "physics=mujoco" in msg
+    open_experiment(tmp_path, cfg, resume=True)  # the same engine resumes
+    saved = json.loads((tmp_path / RUN_CONFIG).read_text())
+    del saved["physics"]  # a run directory written before the C engine
+    (tmp_path / RUN_CONFIG).write_text(json.dumps(saved))
+    with pytest.raises(RunDirError, match="it ran on physics=mjx, this call would run on physics=mujoco"):
+        open_experiment(tmp_path, dataclasses.replace(cfg, physics="mujoco"), resume=True)
