@@ -33,7 +33,12 @@ typedef struct {
   int nstate;
 } cp_handle;
 
+/* MuJoCo writes warnings it has no handler for to MUJOCO_LOG.TXT in the working directory; a diverging
+ * world's are counted in mjData.warning, which the kernels read, so their text is dropped instead. */
+static void cp_quiet_warning(const char* msg) { (void)msg; }
+
 void* cp_make(const void* mjb, long size, int nsim, int nthread, char* err, int errsz) {
+  if (!mju_user_warning) mju_user_warning = cp_quiet_warning;
   mjModel* m = mj_loadModelBuffer(mjb, (mjtSize)size);
   if (!m) {
     if (err && errsz) strncpy(err, "mj_loadModelBuffer failed", errsz - 1);
