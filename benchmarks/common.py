@@ -50,11 +50,11 @@ def device_tag() -> str:
 def new_result_path(out_dir: pathlib.Path, stem: str, today: datetime.date | None = None) -> pathlib.Path:
     """``out_dir/<stem>_<YYYYMMDD>.json``, or the first of ``..._<YYYYMMDD>b.json``, ``c``, ... that does not exist."""
     day = (today or datetime.datetime.now(datetime.timezone.utc).date()).strftime("%Y%m%d")
-    for letter in [""] + list(string.ascii_lowercase):
+    for letter in [""] + list(string.ascii_lowercase[1:]):
         path = out_dir / f"{stem}_{day}{letter}.json"
         if not path.exists():
             return path
-    raise FileExistsError(f"write_result: {out_dir}/{stem}_{day}[a-z].json all exist; move some away or pass force=True")
+    raise FileExistsError(f"write_result: {out_dir}/{stem}_{day}[b-z].json all exist; move some away or pass force=True")
 
 
 def write_result(name: str, config: dict, figures: dict, out_dir: pathlib.Path | None = None,

@@ -12,7 +12,8 @@ iteration, four line-search iterations, Euler damping off; read from ``brax/envs
 that cannot be loaded here (``warp`` needs the ``warp-lang`` and ``mujoco-warp`` packages) or fails for a model
 is recorded with its error instead of figures; the rest still runs.
 
-Usage: ``python -m benchmarks.mjx_impls --impl jax|warp [--worlds 1 256 4096 32768] [--steps N] [--repeats 3]``.
+Usage: ``python -m benchmarks.mjx_impls --impl jax|warp [--worlds 1 256 4096 32768] [--steps N] [--repeats 3]
+[--models excavator humanoid]``.
 """
 
 from __future__ import annotations
@@ -23,12 +24,14 @@ import time
 import traceback
 
 
-def models() -> dict:
+def models(names=("excavator", "humanoid")) -> dict:
     import mujoco
 
     from jaxprior.envs.excavator import ExcavatorConfig, ExcavatorEnv
 
-    out = {"excavator": ExcavatorEnv(ExcavatorConfig()).mj_model}
+    out = {"excavator": ExcavatorEnv(ExcavatorConfig()).mj_model} if "excavator" in names else {}
+    if "humanoid" not in names:
+        return out
     try:
         from etils import epath
 
@@ -84,11 +87,12 @@ def run(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=0, help="physics steps per timed call (0: 2**17 / worlds, within 16..256)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--models", nargs="+", choices=("excavator", "humanoid"), default=["excavator", "humanoid"])
     args = p.parse_args(argv)
     if min(args.worlds) < 1 or args.repeats < 1 or args.steps < 0:
         raise SystemExit(f"mjx_impls: --worlds, --repeats must be >= 1 and --steps >= 0, got {vars(args)}")
     figures: dict = {}
-    for name, m in models().items():
+    for name, m in models(args.models).items():
         rows = []
         if isinstance(m, Exception):
             figures[name] = {"error": f"model not loaded: {type(m).__name__}: {m}"}
