@@ -289,7 +289,8 @@ def main(argv=None) -> int:
     def log(msg: str) -> None:
         print(f"[campaign {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
-    ensure_wheels(env, log)
+    if not args.dry_run:  # the dry run uses this machine's environment as it is
+        ensure_wheels(env, log)
     log(f"card {card}, code {code}, commit {commit}, budget {args.budget:.0f} s, records -> {out}")
     summary = []
     for s in steps:
