@@ -157,9 +157,38 @@ class TokenizerConfig:
 # networks
 
 
-def _norm(groups: int, width: int, dtype=jnp.float32) -> nn.GroupNorm:
+def _norm(groups: int, width: int, dtype=jnp.float32, activation: str | None = None) -> "GroupNorm":
     # flax computes the group statistics in float32 whatever the compute dtype
-    return nn.GroupNorm(num_groups=math.gcd(groups, width), epsilon=1e-6, dtype=dtype)
+    return GroupNorm(groups=math.gcd(groups, width), dtype=dtype, activation=activation)
+
+
+class GroupNorm(nn.Module):
+    """Flax's ``nn.GroupNorm`` (epsilon 1e-6), optionally followed by the activation, under ``jax.checkpoint``.
+
+    The same parameters under the same names (``GroupNorm_<i>/scale``, ``bias``) and the same forward values
+    as ``nn.GroupNorm`` then the activation; what changes is what the backward pass keeps. Without the
+    checkpoint, autodiff stores the centred input, the normalised input and the activation's sigmoid of every
+    norm, each a full activation tensor (at the paper size 256 x 64 x 64 x 64 float32 = 268 MB); with it only
+    the norm's input is kept and the cheap element-wise chain is recomputed in the backward pass (issue #38.1:
+    the tokenizer step's bytes accessed, ``benchmarks/dart_costs.py``)."""
+
+    groups: int
+    dtype: Any = jnp.float32
+    activation: Optional[str] = None
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (c,), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (c,), jnp.float32)
+        norm = nn.GroupNorm(num_groups=self.groups, epsilon=1e-6, dtype=self.dtype, parent=None)
+        act = _ACTIVATIONS[self.activation] if self.activation else None
+
+        def f(x, scale, bias):
+            y = norm.apply({"params": {"scale": scale, "bias": bias}}, x)
+            return act(y) if act is not None else y
+
+        return jax.checkpoint(f)(x, scale, bias)
 
 
 def _conv(features: int, kernel, dtype, **kw) -> nn.Conv:
@@ -177,10 +206,9 @@ class ResBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
-        act = _ACTIVATIONS[self.activation]
         dt = self.dtype
-        h = _conv(self.width, (3, 3), dt, padding="SAME", name="conv1")(act(_norm(self.groups, x.shape[-1], dt)(x)))
-        h = act(_norm(self.groups, self.width, dt)(h))
+        h = _conv(self.width, (3, 3), dt, padding="SAME", name="conv1")(_norm(self.groups, x.shape[-1], dt, self.activation)(x))
+        h = _norm(self.groups, self.width, dt, self.activation)(h)
         h = nn.Dropout(self.dropout, deterministic=not train)(h)
         h = _conv(self.width, (3, 3), dt, padding="SAME", name="conv2")(h)
         if x.shape[-1] != self.width:
@@ -215,7 +243,6 @@ class Encoder(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         cfg = self.cfg
-        act = _ACTIVATIONS[cfg.activation]
         dt = jnp.dtype(cfg.dtype)
         res = cfg.image_size
         h = _conv(cfg.base_channels, (3, 3), dt, padding="SAME", name="conv_in")(x)
@@ -232,7 +259,7 @@ class Encoder(nn.Module):
         h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name="mid_res0")(h, train)
         h = AttnBlock(cfg.norm_groups, dt, name="mid_attn")(h)
         h = ResBlock(width, cfg.norm_groups, cfg.activation, cfg.dropout, dt, name="mid_res1")(h, train)
-        h = act(_norm(cfg.norm_groups, width, dt)(h))
+        h = _norm(cfg.norm_groups, width, dt, cfg.activation)(h)
         return _conv(cfg.embed_dim, (3, 3), dt, padding="SAME", name="conv_out")(h).astype(jnp.float32)
 
 
@@ -244,7 +271,6 @@ class Decoder(nn.Module):
     @nn.compact
     def __call__(self, z: jax.Array, train: bool = False) -> jax.Array:
         cfg = self.cfg
-        act = _ACTIVATIONS[cfg.activation]
         dt = jnp.dtype(cfg.dtype)
         res = cfg.grid
         width = cfg.base_channels * cfg.channel_mult[-1]
@@ -262,7 +288,7 @@ class Decoder(nn.Module):
                 h = jnp.repeat(jnp.repeat(h, 2, axis=1), 2, axis=2)  # nearest-neighbour 2x
                 h = _conv(width, (3, 3), dt, padding="SAME", name=f"up{level}_sample")(h)
                 res *= 2
-        h = act(_norm(cfg.norm_groups, h.shape[-1], dt)(h))
+        h = _norm(cfg.norm_groups, h.shape[-1], dt, cfg.activation)(h)
         return _conv(cfg.channels, (3, 3), dt, padding="SAME", name="conv_out")(h).astype(jnp.float32)
 
 
