@@ -10,8 +10,10 @@ the error path are those of :mod:`jaxprior.core.commands`: a bad input prints on
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import pathlib
+import textwrap
 from typing import Any, Callable, Mapping, Sequence
 
 from jaxprior.core import commands
@@ -60,11 +62,28 @@ def _fit_priors_args(p: argparse.ArgumentParser, presets: Mapping[str, Callable[
     commands.add_run_args(p, presets, default_preset="cpu", run_dir=False)
 
 
+def _help_config(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]], cfg) -> bool:
+    """``--help-config``: the preset's docstring (what it keeps from the thesis and where it deviates), then
+    every key with its value and doc."""
+    if getattr(args, "help_config", False):
+        items: list[str] = []  # the docstring's paragraphs and "- " bullets, each rewrapped to 100 columns
+        for line in (inspect.getdoc(presets[args.preset]) or "").splitlines():
+            if not line.strip() or line.startswith("- ") or not items or not items[-1]:
+                items.append(line.strip())
+            else:
+                items[-1] += " " + line.strip()
+        print(f"preset {args.preset}:")
+        for item in items:
+            print("\n".join(textwrap.wrap(item, 100, subsequent_indent="  " if item.startswith("- ") else "")))
+        print()
+    return commands.help_config(args, cfg)
+
+
 def fit_priors(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
     """``reward fit-priors [--dataset DIR] [--out DIR] [--preset P] [key=value]``: the priors stage of ``train`` alone
     (:func:`jaxprior.reward.experiment.fit_priors`, with the preset's prior keys); prints the separation."""
     cfg = commands.load_config(args, presets)
-    if commands.help_config(args, cfg):
+    if _help_config(args, presets, cfg):
         return 0
     from jaxprior.reward.dataset import INDEX_FILE, load_dataset
     from jaxprior.reward.experiment import PRIOR_FILES, fit_priors as fit
@@ -127,7 +146,7 @@ def make_dataset(args: argparse.Namespace) -> int:
 def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
     """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``."""
     cfg = commands.load_config(args, presets)
-    if commands.help_config(args, cfg):
+    if _help_config(args, presets, cfg):
         return 0
     run_dir = commands.require_run_dir(args, reusable=("dataset",))  # a dataset there is the run's input
     _check_inputs(pathlib.Path(run_dir), **commands.resume_of(args))

@@ -16,7 +16,8 @@
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
    ``table_2_6_ci.csv``: the same with 95 % t-intervals; ``fig_2_12.png``: goal error, dynamic reward and safety
    reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
-   tested setting by setting (:func:`direction_checks`).
+   tested setting by setting (:func:`direction_checks`), and every config key of the run (``config.*`` and the
+   PPO env's ``env.*``, also in ``summary.json``; :func:`config_table`). ``separation.json`` records its config too.
 
 The final-policy numbers of Table 2.6 come from an evaluation episode per world of the trained policy
 (:class:`Evaluator`; its mode, or its sampled actions with ``eval_policy=sample``): the Table 2.1 running averages at the end of the episode (they are averages
@@ -43,6 +44,7 @@ from jaxprior.envs.excavator.events import COUNTERS
 from jaxprior.reward.hook import SETTINGS, RewardPriorHook
 from jaxprior.reward.kl_reward import RewardConfig
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
+from jaxprior.reward.stats import distance_to_range, t_interval, welch_interval
 
 #: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode). The thesis labels its fuel
 #: row "in %", but its values (experts 3-5) are the L/h of Table 2.1's fuel-rate average: the engine module's
@@ -98,10 +100,18 @@ class RewardExperimentConfig:
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
                                "(a deviation in form, not in effect; docs/results/ch2_absorbing_20261218.md).",
                                choices=("one", "start_distance"))
+    task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
+                             "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "
+                             "constant), thesis = (1 - d)/d0, literal = 1 - d in metres, Eq. 2.7 as printed.",
+                             choices=("normalised", "thesis", "literal"))
     frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
                                  "PPO hook's windows cover.", low=1)
+    physics: str = field("auto", doc="Physics engine of the operator sessions and PPO (ExcavatorConfig.physics): "
+                         "mujoco = MuJoCo's C engine, mjx = MJX (every figure before 2026-12-25), auto = mujoco "
+                         "on a CPU backend; a run records the engine it resolved and resumes only under it.",
+                         choices=("auto", "mjx", "mujoco"))
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the evaluation of each final policy.", low=1)
     eval_policy: str = field("mode", doc="How the final policy acts in the Table 2.6 evaluation: mode = its "
@@ -109,7 +119,8 @@ class RewardExperimentConfig:
                              "start); sample = sampled actions, as in training (the thesis does not say which).",
                              choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
-                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it. On the CPU only one device "
+                             "is accepted: the excavator PPO hung on 2 virtual CPU devices (check_devices).", low=0)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -197,18 +208,6 @@ def _fmt_range(lo_hi) -> str:
     return f"{lo:.1f}-{hi:.1f}"
 
 
-def t_interval(values) -> tuple[float, float, float]:
-    """Mean and the 95 % Student-t interval ``(mean, lo, hi)`` over seeds (``lo = hi = mean`` for one seed)."""
-    from scipy import stats
-
-    v = np.asarray(values, np.float64)
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, m, m
-    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
-    return m, m - half, m + half
-
-
 def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ranges: dict, settings,
                 iqr: dict | None = None) -> None:
     """Table 2.6: ``path_csv`` (mean and s.d. over seeds, the columns of docs/results/ch2_cpu_table_2_6.csv),
@@ -250,30 +249,6 @@ def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ran
         seeds_ok = " | ".join(f"{sum(f['success_rate'] >= 0.5 for f in finals[s])}/{len(finals[s])}" for s in settings)
         body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | {no_range}{seeds_ok} | — |\n"
     path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
-
-
-def welch_interval(a, b) -> tuple[float, float, float]:
-    """``mean(a) − mean(b)`` and its 95 % Welch interval ``(diff, lo, hi)`` (Welch 1947: unequal variances,
-    Welch–Satterthwaite degrees of freedom). ``lo = hi = diff`` when either side has one value or both have
-    no spread."""
-    from scipy import stats
-
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    diff = float(a.mean() - b.mean())
-    if len(a) < 2 or len(b) < 2:
-        return diff, diff, diff
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    if va + vb == 0:
-        return diff, diff, diff
-    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
-    half = float(stats.t.ppf(0.975, dof) * np.sqrt(va + vb))
-    return diff, diff - half, diff + half
-
-
-def distance_to_range(values, lo: float, hi: float) -> np.ndarray:
-    """Each value's distance to ``[lo, hi]``: 0 inside it, else to the nearer end."""
-    v = np.asarray(values, np.float64)
-    return np.maximum(0.0, np.maximum(lo - v, v - hi))
 
 
 def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range", infractions: bool = True) -> list[dict]:
@@ -396,8 +371,13 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
         raise RunDirError(f"nothing to resume: {out} holds no started run; start the run without --resume")
     config = to_dict(cfg)
     if resume and (out / RUN_CONFIG).exists():
+        saved = json.loads((out / RUN_CONFIG).read_text())
+        saved.setdefault("physics", "mjx")  # every run before the C engine (2026-12-25) ran on MJX
+        if saved["physics"] != config.get("physics", saved["physics"]):
+            raise RunDirError(f"cannot resume {out}: it ran on physics={saved['physics']}, this call would run on "
+                              f"physics={config['physics']}; pass physics={saved['physics']}")
         try:
-            check_config({"config": json.loads((out / RUN_CONFIG).read_text()), "checkpoint_path": str(out / RUN_CONFIG)},
+            check_config({"config": saved, "checkpoint_path": str(out / RUN_CONFIG)},
                          config)
         except ConfigMismatchError as err:
             raise RunDirError(f"cannot resume {out} under another config: {err}") from None
@@ -417,18 +397,29 @@ def has_checkpoint(run_dir: pathlib.Path) -> bool:
 
 
 def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
-    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``
-    and ``cfg.frames_per_step`` (the PPO env's only: the operators' sessions are simulated at 60 Hz without a
-    bonus). Returns ``env_config`` itself when neither is set."""
+    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``,
+    ``cfg.frames_per_step`` and ``cfg.task_reward`` (the PPO env's only: the operators' sessions are simulated at
+    60 Hz without a bonus). Returns ``env_config`` itself when none is set."""
     from jaxprior.envs.excavator.env import ExcavatorConfig
 
-    if not cfg.goal_bonus and cfg.frames_per_step == 1:
+    if not cfg.goal_bonus and cfg.frames_per_step == 1 and cfg.task_reward == "normalised" and cfg.physics == "auto":
         return env_config
     base = env_config if env_config is not None else ExcavatorConfig()
     changes = {"goal_bonus": cfg.goal_bonus} if cfg.goal_bonus else {}
+    if cfg.physics != "auto":
+        changes["physics"] = cfg.physics
+    if cfg.task_reward != "normalised":
+        changes["task_reward"] = cfg.task_reward
     if cfg.frames_per_step != 1:
         changes["frames_per_step"] = cfg.frames_per_step
     return dataclasses.replace(base, **changes)
+
+
+def _dataset_env_config(cfg: RewardExperimentConfig):
+    """The operator sessions' env settings: the thesis' task on ``cfg.physics`` (None: the default env)."""
+    from jaxprior.envs.excavator.env import ExcavatorConfig
+
+    return None if cfg.physics == "auto" else ExcavatorConfig(physics=cfg.physics)
 
 
 def prior_weight(cfg: RewardExperimentConfig, env) -> float:
@@ -444,6 +435,19 @@ def prior_hook(prior, cfg: RewardExperimentConfig, env, setting: str) -> RewardP
                            goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
 
 
+def check_devices(cfg: RewardExperimentConfig) -> None:
+    """Refuses ``num_devices`` other than one device on the CPU (a one-line ``ValueError``): the MJX excavator
+    PPO over 2 virtual CPU devices hung (0 % CPU for 14 min, docs/multi_device.md), most likely XLA's CPU
+    thread-pool deadlock between the devices' concurrent batched LAPACK calls (docs/STATUS.md); the C engine
+    (``physics=mujoco``) over several devices is untested. On GPUs the key works as in every trainer."""
+    if jax.default_backend() != "cpu":
+        return
+    if cfg.num_devices > 1 or (cfg.num_devices == 0 and jax.device_count() > 1):
+        raise ValueError(f"num_devices = {cfg.num_devices}: expected 1 on the CPU (the reward chapter's excavator PPO "
+                         "hung on 2 CPU devices, an XLA CPU thread-pool deadlock suspected; docs/multi_device.md); "
+                         "several devices only on GPUs")
+
+
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
         env_config=None, resume_step: int | None = None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
@@ -457,6 +461,11 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     the steps there are.
     """
     resume = resume or resume_step is not None
+    from jaxprior.envs import cphysics
+
+    # the engine is recorded resolved (auto -> mjx | mujoco), so a resume under another engine is refused
+    cfg = dataclasses.replace(cfg, physics=cphysics.resolve(cfg.physics, "reward run"))
+    check_devices(cfg)
     check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
     parallel.check_batch(parallel.mesh_for(cfg.num_devices), "ppo.num_envs", cfg.ppo.num_envs)  # and this
     out = open_experiment(out_dir, cfg, resume=resume)
@@ -475,7 +484,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
         dataset = load_dataset(data_dir)
     else:
         dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress,
-                                         calibration=cfg.calibration)
+                                         calibration=cfg.calibration, env_config=_dataset_env_config(cfg))
     timings["dataset_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -524,7 +533,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     checks = direction_checks(finals, ranges) + direction_checks(finals, iqr, "expert IQR", infractions=False)
     plot_fig_2_12(curves, out / "fig_2_12.png")
     timings["total_s"] = time.perf_counter() - t0
-    summary = {"config": to_dict(cfg), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
+    summary = {"config": to_dict(cfg), "env": to_dict(env.config), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
                "prior": prior_info, "finals": finals, "expert_ranges": ranges, "expert_iqr": iqr, "prior_weight": weight, "direction_checks": checks, "timings": timings,
                "device": jax.devices()[0].device_kind}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
@@ -600,8 +609,8 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
     heldout = {sid: {"expert": bool(dataset.index[sid].expert), "table_2_2_score": float(dataset.index[sid].score),
                      "steps": int(dataset.index[sid].steps), "learned": sep["predicted"][sid]}
                for sid in split.evaluation}
-    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout}, indent=1,
-                                                    default=float) + "\n")
+    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout,
+                                                     "config": to_dict(cfg)}, indent=1, default=float) + "\n")
     plot_separation(heldout, sep, out / "separation_roc.png", out / "separation_scatter.png")
     (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
     kl_reward.save_prior(prior_path, prior, calibration=made_with, frames_per_step=cfg.frames_per_step)  # last: a prior.npz means every file above is complete
@@ -703,5 +712,17 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
            if direction else "")
         + "\n## Fig. 2.12\n\n![fig 2.12](fig_2_12.png)\n"
+        + config_table(s)
     )
     (out / "report.md").write_text(text)
+
+
+def config_table(summary: dict) -> str:
+    """The ``## Config`` section of ``report.md``: every key the run was made with, one row each (the
+    experiment's ``config.*`` and the PPO env's ``env.*``, from ``summary.json``), so that a report can be
+    compared key by key with a preset (``scripts/ch2/config_diff.py``)."""
+    from jaxprior.core.checkpoint import flatten_config
+
+    flat = flatten_config({k: summary[k] for k in ("config", "env") if k in summary})
+    rows = "".join(f"| `{key}` | `{json.dumps(value)}` |\n" for key, value in flat.items())
+    return "\n## Config\n\nEvery key of this run (`summary.json`: `config`, `env`).\n\n| key | value |\n|---|---|\n" + rows

@@ -69,6 +69,7 @@ IsaacGym humanoid with tasks described only in its supplement):
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import warnings
@@ -82,10 +83,13 @@ from flax import struct
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.config import field
-from jaxprior.envs import humanoid as H
+from jaxprior.envs import cphysics
+from jaxprior.envs import humanoid
 from jaxprior.core.env import EnvState
 from jaxprior.stride.motion import amp_obs
-from jaxprior.stride.motion import motions as M
+from jaxprior.stride.motion.clip import MotionClip, resample_clip
+from jaxprior.stride.motion.gaits import BEHAVIOURS
+from jaxprior.stride.motion import motions
 from jaxprior.envs import rotations as rot
 from jaxprior.envs.quiet_imports import quiet_import
 
@@ -126,6 +130,12 @@ class TaskEnvConfig:
     amp_feature_source: Literal["tree", "data"] = field(
         "tree", doc="AMP features from tree forward kinematics of the new qpos (exact) or from MJX geom_xpos (lagged)."
     )
+    physics: str = field(
+        "auto", doc="Physics engine: mujoco = MuJoCo's C engine on the host CPU (Brax's model and solver settings, all "
+        "worlds of a step in one call), mjx = Brax's MJX pipeline (what the figures before 2026-12-25 used), auto = "
+        "mujoco when JAX's default backend is the CPU, else mjx (jaxprior/envs/cphysics.py).",
+        choices=("auto", "mjx", "mujoco"),
+    )
 
     def __post_init__(self):
         cfglib.validate(self)
@@ -156,6 +166,55 @@ class TaskState:
 
 
 @struct.dataclass
+class CPipeline:
+    """The humanoid's physics state under ``physics=mujoco``: what Brax's MJX pipeline state offers the env.
+
+    ``q``, ``qd``, ``x`` and ``xd`` are built from MuJoCo's fields as ``brax.mjx.pipeline`` builds them (so
+    Brax's own ``_get_obs`` reads them); like an ``mjx.Data`` after ``mjx.step``, the derived fields
+    (``xpos``, ``xquat``, ``cvel``, ``subtree_com``, ``geom_xpos``) belong to the state before the last substep.
+    """
+
+    data: cphysics.CData
+    xpos: jax.Array
+    xquat: jax.Array
+    cvel: jax.Array
+    geom_xpos: jax.Array
+    body_rootid: tuple = struct.field(pytree_node=False, default=())
+
+    @property
+    def qpos(self):
+        return self.data.qpos
+
+    @property
+    def qvel(self):
+        return self.data.qvel
+
+    @property
+    def q(self):
+        return self.data.qpos
+
+    @property
+    def qd(self):
+        return self.data.qvel
+
+    @property
+    def subtree_com(self):
+        return self.data.subtree_com
+
+    @property
+    def x(self):
+        base = quiet_import("brax.base")
+        return base.Transform(pos=self.xpos[1:], rot=self.xquat[1:])
+
+    @property
+    def xd(self):
+        base = quiet_import("brax.base")
+        cvel = base.Motion(vel=self.cvel[1:, 3:], ang=self.cvel[1:, :3])
+        offset = self.xpos[1:, :] - self.data.subtree_com[np.asarray(self.body_rootid[1:])]
+        return base.Transform.create(pos=offset).vmap().do(cvel)
+
+
+@struct.dataclass
 class ReferenceFrames:
     """Reference frames for reference-state initialisation (a pytree of constants).
 
@@ -170,7 +229,7 @@ class ReferenceFrames:
 
 
 def reference_frames(
-    clips: Mapping[str, M.MotionClip] | Sequence[M.MotionClip], amp_frames: int, *, fps: float = H.CONTROL_FPS
+    clips: Mapping[str, MotionClip] | Sequence[MotionClip], amp_frames: int, *, fps: float = humanoid.CONTROL_FPS
 ) -> ReferenceFrames:
     """Preprocess clips (resampled to ``fps``, default the env's control rate) for reference-state init."""
     items = list(clips.values()) if isinstance(clips, Mapping) else list(clips)
@@ -179,9 +238,9 @@ def reference_frames(
     qpos, qvel, feats, starts = [], [], [], []
     total = 0
     for clip in items:
-        if not isinstance(clip, M.MotionClip):
+        if not isinstance(clip, MotionClip):
             raise TypeError(f"reference_frames: expected MotionClip items, got {type(clip).__name__}")
-        clip = M.resample_clip(clip, fps)
+        clip = resample_clip(clip, fps)
         if clip.num_frames < amp_frames:
             raise ValueError(
                 f"reference_frames: clip {clip.name!r} has {clip.num_frames} frames, fewer than amp_frames={amp_frames}"
@@ -233,9 +292,9 @@ class HumanoidTaskEnv:
             self.brax_env = brax_envs.get_environment("humanoid", backend="mjx")
         # Brax's ``observation_size`` property runs an eager (op-by-op) reset, minutes on a busy CPU; the
         # 244-d frame is instead checked when tracing (the window is built with shape (n + 1, 244)).
-        if int(self.brax_env.action_size) != H.NUM_JOINTS:
+        if int(self.brax_env.action_size) != humanoid.NUM_JOINTS:
             raise ValueError(
-                f"HumanoidTaskEnv: expected the Brax humanoid's {H.NUM_JOINTS} actuators, got {self.brax_env.action_size}"
+                f"HumanoidTaskEnv: expected the Brax humanoid's {humanoid.NUM_JOINTS} actuators, got {self.brax_env.action_size}"
             )
         self.config = config
         self.reference = reference_frames(clips, config.amp_frames) if clips else None
@@ -249,6 +308,20 @@ class HumanoidTaskEnv:
         self._ctrl_lo = np.asarray(sys.actuator.ctrl_range[:, 0], np.float32)
         self._ctrl_hi = np.asarray(sys.actuator.ctrl_range[:, 1], np.float32)
         self._init_q = np.asarray(sys.init_q, np.float32)
+        self.physics = cphysics.resolve(config.physics, "HumanoidTaskEnv")
+        if self.physics == "mujoco":
+            import mujoco
+
+            m = copy.deepcopy(sys.mj_model)  # Brax's model, with the solver settings of its MJX humanoid (brax/envs/humanoid.py)
+            for name in ("timestep", "solver", "iterations", "ls_iterations", "disableflags"):
+                setattr(m.opt, name, np.asarray(getattr(sys.opt, name)).item())
+            self.worlds = cphysics.Worlds(m)
+            self._n_frames = int(self.brax_env._n_frames)
+            d = mujoco.MjData(m)
+            d.qpos[:] = self._init_q
+            mujoco.mj_forward(m, d)
+            self._data0 = self.worlds.data(d)
+            self._rootid = tuple(int(i) for i in m.body_rootid)
 
     def stride_sizes(self) -> dict:
         """Keyword arguments for :class:`jaxprior.stride.policy.StrideConfig` that match this env's obs."""
@@ -258,6 +331,27 @@ class HumanoidTaskEnv:
             action_size=self.action_size,
             window_frames=self.config.window_frames,
         )
+
+    # ------------------------------------------------------------------ physics
+    _C_FIELDS = ("xpos", "xquat", "cvel", "geom_xpos")
+
+    def _c_pipeline(self, data, fields):
+        return CPipeline(data=data, body_rootid=self._rootid, **{f: fields[f] for f in self._C_FIELDS})
+
+    def _pipeline_init(self, qpos, qvel):
+        if self.physics == "mjx":
+            return self.brax_env.pipeline_init(qpos, qvel)
+        d0 = jax.tree.map(jnp.asarray, self._data0)
+        d0 = d0.replace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
+        data, fields, _ = cphysics.frames_step(self.worlds, d0, jnp.zeros((self.worlds.nu,), jnp.float32), 0,
+                                               self._C_FIELDS)
+        return self._c_pipeline(data, fields)
+
+    def _pipeline_step(self, ps, ctrl):
+        if self.physics == "mjx":
+            return self.brax_env.pipeline_step(ps, ctrl)
+        data, fields, _ = cphysics.frames_step(self.worlds, ps.data, ctrl, self._n_frames, self._C_FIELDS)
+        return self._c_pipeline(data, fields)
 
     # ------------------------------------------------------------------ pieces
     def _features(self, ps) -> jax.Array:
@@ -315,8 +409,8 @@ class HumanoidTaskEnv:
         c = self.config
         k_noise_q, k_noise_v, k_ref, k_pick, k_yaw = jax.random.split(key, 5)
         n = c.reset_noise
-        qpos = jnp.asarray(self._init_q) + jax.random.uniform(k_noise_q, (H.QPOS_SIZE,), minval=-n, maxval=n)
-        qvel = jax.random.uniform(k_noise_v, (H.QVEL_SIZE,), minval=-n, maxval=n)
+        qpos = jnp.asarray(self._init_q) + jax.random.uniform(k_noise_q, (humanoid.QPOS_SIZE,), minval=-n, maxval=n)
+        qvel = jax.random.uniform(k_noise_v, (humanoid.QVEL_SIZE,), minval=-n, maxval=n)
         history = None
         if self.reference is not None and c.reference_init_prob > 0:
             ref = self.reference
@@ -341,7 +435,7 @@ class HumanoidTaskEnv:
         c = self.config
         k_pose, k_goal, k_stream = jax.random.split(key, 3)
         qpos, qvel, history = self._initial_pose(k_pose)
-        ps = self.brax_env.pipeline_init(qpos, qvel)
+        ps = self._pipeline_init(qpos, qvel)
         zeros_a = jnp.zeros((self.action_size,), jnp.float32)
         frame = self._frame(ps, zeros_a)
         feat = self._features(ps)
@@ -393,7 +487,7 @@ class HumanoidTaskEnv:
         a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         ctrl = (a + 1.0) * (self._ctrl_hi - self._ctrl_lo) * 0.5 + self._ctrl_lo
         ps0 = ts.pipeline
-        ps = self.brax_env.pipeline_step(ps0, ctrl)
+        ps = self._pipeline_step(ps0, ctrl)
         com_vel = (ps.subtree_com[1, :2] - ps0.subtree_com[1, :2]) / self.dt
         com_vel = jnp.nan_to_num(com_vel.astype(jnp.float32))
 
@@ -432,10 +526,10 @@ class HumanoidTaskEnv:
 
 def make_task_env(config: Optional[TaskEnvConfig] = None, *, clip_seconds: float = 2.0, behaviours=None) -> HumanoidTaskEnv:
     """A :class:`HumanoidTaskEnv` whose reference-state init (if enabled) uses procedural clips of
-    ``behaviours`` (default: all of :data:`jaxprior.stride.motion.motions.BEHAVIOURS`) at the control rate."""
+    ``behaviours`` (default: all of :data:`jaxprior.stride.motion.gaits.BEHAVIOURS`) at the control rate."""
     config = config or TaskEnvConfig()
     clips = None
     if config.reference_init_prob > 0:
-        names = behaviours or M.BEHAVIOURS
-        clips = [M.generate(b, clip_seconds, H.CONTROL_FPS) for b in names]
+        names = behaviours or BEHAVIOURS
+        clips = [motions.generate(b, clip_seconds, humanoid.CONTROL_FPS) for b in names]
     return HumanoidTaskEnv(config, clips)
