@@ -7,8 +7,11 @@ exponent range). This benchmark builds two agents from one preset (default ``cpu
 one epoch with the first, and from that same state and replay trains the tokenizer, then the world model on
 the token cache, then the actor-critic, ``--steps`` steps each with the same keys in both; both start from
 identical float32 weights (the initialisers do not depend on the compute dtype). Reported per component:
-the float32 and bfloat16 loss of every step and the largest relative difference
-``|L_bf16 - L_f32| / |L_f32|`` (and over the run's mean), against ``--tolerance``.
+the float32 and bfloat16 loss of every step and the relative difference ``|L_bf16 - L_f32| / |L_f32|`` at the
+first step (same weights and batch: precision alone), at its largest over the run and of the run's mean loss;
+the first-step and run-mean differences are checked against ``--tolerance``. The actor-critic loss is a sum of
+signed terms near zero on imagined rollouts that are sampled (they diverge with the world model's logits), so
+its relative figures are reported, not meaningful step by step.
 
 Usage: ``python -m benchmarks.dart_bf16 [--preset cpu] [--steps 20] [--tolerance 0.05] [--set key=value ...]``.
 """
@@ -70,12 +73,15 @@ def run(argv=None) -> dict:
         f, b = np.asarray(v["float32"]), np.asarray(v["bfloat16"])
         rel = np.abs(b - f) / np.maximum(np.abs(f), 1e-8)
         mean_rel = float(abs(b.mean() - f.mean()) / max(abs(f.mean()), 1e-8))
-        within = bool(np.isfinite(b).all() and rel.max() <= args.tolerance)
+        # the first step sees the same weights and batch in both: its difference is precision alone; later
+        # steps follow diverging weights (and, for the actor-critic, differently sampled imagined rollouts)
+        within = bool(np.isfinite(b).all() and rel[0] <= args.tolerance and mean_rel <= args.tolerance)
         ok &= within
         figures["components"][c] = {"loss_key": LOSS[c], "float32": f.tolist(), "bfloat16": b.tolist(),
-                                    "max_rel_diff": float(rel.max()), "mean_loss_rel_diff": mean_rel,
+                                    "first_step_rel_diff": float(rel[0]), "max_rel_diff": float(rel.max()),
+                                    "mean_loss_rel_diff": mean_rel,
                                     "within_tolerance": within}
-        print(f"{c}: max relative difference {rel.max():.4f}, of the run's mean {mean_rel:.4f} "
+        print(f"{c}: relative difference first step {rel[0]:.4f}, largest {rel.max():.4f}, of the run's mean {mean_rel:.4f} "
               f"({'within' if within else 'OUTSIDE'} {args.tolerance})", flush=True)
     figures["all_within_tolerance"] = ok
     from benchmarks.common import write_result
