@@ -1,11 +1,13 @@
 """Where each Safety policy ended against how many infractions it committed, over every `medium` variant run.
 
-Usage: python ch2_single_deviation_20261218b_tradeoff.py OUT_PREFIX
+    python -m scripts.ch2.safety_distance_infraction_tradeoff OUT_PREFIX [--results docs/results]
+
 Reads the committed finals: `medium`'s Task and Safety (ch2_absorbing_20261218_safety_direction.json) and the
 Safety columns of the single-deviation variants (the *_summary_seeds*.json files of ch2_single_deviation_20261218
 and ch2_single_deviation_20261218b). Writes OUT_PREFIX.json (Spearman's rho between final goal distance and
 infractions over the Safety policies, with a 95 % bootstrap interval over policies, with and without the
 `reward.form=literal` variant) and OUT_PREFIX.png (the scatter, Task's policies beside them).
+Made ``docs/results/ch2_single_deviation_20261218b_tradeoff.json|png``.
 """
 import json
 import pathlib
@@ -13,9 +15,11 @@ import sys
 
 import numpy as np
 
-from jaxprior.reward.kl_reward import bootstrap_ci, spearman
+from jaxprior.core.commands import ArgumentParser, run_verb
+from jaxprior.reward.stats import bootstrap_ci, spearman
 
-HERE = pathlib.Path(__file__).parent
+#: Where the committed finals are read from by default.
+RESULTS = pathlib.Path(__file__).resolve().parents[2] / "docs" / "results"
 VARIANTS = {  # label: committed summaries of its two processes (seeds 0-2 and 3-4)
     "reward.form=literal": "ch2_single_deviation_20261218_literal_summary_seeds{}.json",
     "ppo.reward_scale=1": "ch2_single_deviation_20261218_reward_scale_summary_seeds{}.json",
@@ -34,15 +38,17 @@ def spearman_ci(x, y, reps=10_000, seed=0):
     return rho, bootstrap_ci(lambda idx: spearman(x[idx], y[idx]), np.arange(len(x)), n=reps, seed=seed)
 
 
-def main(prefix):
-    base = json.loads((HERE / "ch2_absorbing_20261218_safety_direction.json").read_text())["finals"]
+def tradeoff(prefix, results=RESULTS):
+    """Write ``prefix.json`` (Spearman's rho with its interval) and ``prefix.png`` from the finals in ``results``."""
+    results = pathlib.Path(results)
+    base = json.loads((results / "ch2_absorbing_20261218_safety_direction.json").read_text())["finals"]
     points = {"medium": [(f["final_goal_distance"], f["total_infractions"]) for f in base["safety"]]}
     for label, pattern in VARIANTS.items():
         points[label] = []
         for part in SEED_FILES.get(label, ("012", "34")):
-            path = HERE / pattern.format(part)
+            path = results / pattern.format(part)
             if not path.exists():
-                raise SystemExit(f"{path} is missing: every variant's committed summaries are needed")
+                raise FileNotFoundError(f"{path} is missing: every variant's committed summaries are needed")
             points[label] += [(f["final_goal_distance"], f["total_infractions"])
                               for f in json.loads(path.read_text())["finals"]["safety"]]
     task = [(f["final_goal_distance"], f["total_infractions"]) for f in base["task"]]
@@ -75,7 +81,21 @@ def main(prefix):
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(prefix + ".png", dpi=120)
+    return out
+
+
+def main(argv=None) -> int:
+    prog = "python -m scripts.ch2.safety_distance_infraction_tradeoff"
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap.add_argument("prefix", help="OUT_PREFIX: writes OUT_PREFIX.json and OUT_PREFIX.png")
+    ap.add_argument("--results", default=str(RESULTS), help="directory of the committed finals (default docs/results)")
+    args = ap.parse_args(argv)
+    def work() -> int:
+        tradeoff(args.prefix, args.results)
+        return 0
+
+    return run_verb(prog, work)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    sys.exit(main())

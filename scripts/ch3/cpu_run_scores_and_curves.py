@@ -1,8 +1,8 @@
 """Tables, interval and learning curves of the 20-minute CPU DART runs on Boxing (docs/results/ch3_cpu20.md).
 
 Reads the run directories of ``jaxprior dart train`` (``metrics.jsonl``, ``eval.csv``, ``eval_episodes.csv``)
-and the ``--json`` lines of ``jaxprior dart random-baseline``, and writes, next to this file and never over an
-existing file:
+and the ``--json`` lines of ``jaxprior dart random-baseline``, and writes into ``--out-dir`` (default
+``docs/results``), never over an existing file:
 
 * ``ch3_cpu20_scores.csv`` / ``ch3_cpu20_random.csv``: ``game, seed, score`` (mean test return per run);
 * ``ch3_cpu20_stats.json``: the agent-minus-random difference with two 95 % intervals (a Welch t-interval over
@@ -10,33 +10,36 @@ existing file:
 * ``ch3_cpu20_curves.png``: world-model loss, imagined return (the actor-critic's mean λ-return and mean
   imagined reward per step) and test return against the epoch, every seed, with the random policy's mean.
 
-Usage: ``python docs/results/ch3_cpu20_analysis.py RUNS_DIR`` where RUNS_DIR holds ``boxing_seed<k>/`` and
+Usage: ``python -m scripts.ch3.cpu_run_scores_and_curves RUNS_DIR`` where RUNS_DIR holds ``boxing_seed<k>/`` and
 ``random_seed<k>.log``. For a later set of runs compared with the same random episodes:
-``python docs/results/ch3_cpu20_analysis.py RUNS_DIR --prefix ch3_cpu20_grid8 --random-from
+``python -m scripts.ch3.cpu_run_scores_and_curves RUNS_DIR --prefix ch3_cpu20_grid8 --random-from
 docs/results/ch3_cpu20_stats.json --title "..."`` writes ``<prefix>_scores.csv``, ``<prefix>_stats.json`` and
 ``<prefix>_curves.png`` (no random CSV: those episodes are already committed).
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import pathlib
+import sys
 
 import numpy as np
 from scipy import stats
 
-HERE = pathlib.Path(__file__).resolve().parent
+from jaxprior.core.commands import ArgumentParser, run_verb
+
+PROG = "python -m scripts.ch3.cpu_run_scores_and_curves"
+RESULTS = pathlib.Path(__file__).resolve().parents[2] / "docs" / "results"
 GAME = "Boxing"
 #: the figure title of the original runs (ch3_cpu20_curves.png); later runs pass their own with --title
 TITLE = f"DART cpu preset, {GAME}, 24 epochs (3,000 env steps); 2-core CPU, shared"
 
 
-def _new(name: str) -> pathlib.Path:
-    path = HERE / name
+def _new(out_dir: pathlib.Path, name: str) -> pathlib.Path:
+    path = out_dir / name
     if path.exists():
-        raise SystemExit(f"{path} already exists; results files are never overwritten")
+        raise FileExistsError(f"{path} already exists; results files are never overwritten")
     return path
 
 
@@ -125,9 +128,10 @@ def _plot(runs, rand_mean: float, path: pathlib.Path, suptitle: str) -> None:
     fig.savefig(path, dpi=110, format="png")
 
 
-def main(root: str, prefix: str = "ch3_cpu20", random_from: str | None = None,
-         title: str = TITLE) -> None:
-    root = pathlib.Path(root)
+def analyse(root: str, prefix: str = "ch3_cpu20", random_from: str | None = None,
+            title: str = TITLE, out_dir=RESULTS) -> dict:
+    """Write the scores, the stats and the curves of the runs under ``root`` into ``out_dir``."""
+    root, out_dir = pathlib.Path(root), pathlib.Path(out_dir)
     runs = _runs(root)
     if random_from:
         earlier = json.loads(pathlib.Path(random_from).read_text())
@@ -135,11 +139,11 @@ def main(root: str, prefix: str = "ch3_cpu20", random_from: str | None = None,
     else:
         rand = _random(root)
     if not runs or not rand:
-        raise SystemExit(f"{root}: expected finished boxing_seed<k>/ runs and random_seed<k>.log files")
+        raise FileNotFoundError(f"{root}: expected finished boxing_seed<k>/ runs and random_seed<k>.log files")
     agent = {s: r["episodes"] for s, r in runs.items()}
-    _write_scores(_new(f"{prefix}_scores.csv"), agent)
+    _write_scores(_new(out_dir, f"{prefix}_scores.csv"), agent)
     if not random_from:
-        _write_scores(_new(f"{prefix}_random.csv"), rand)
+        _write_scores(_new(out_dir, f"{prefix}_random.csv"), rand)
     a = np.asarray([g.mean() for g in agent.values()])
     b = np.asarray([g.mean() for g in rand.values()])
     out = {"agent_seed_means": a.tolist(), "random_seed_means": b.tolist(),
@@ -153,16 +157,23 @@ def main(root: str, prefix: str = "ch3_cpu20", random_from: str | None = None,
         out["welch_t_over_seeds"] = {"diff": d, "lo": lo, "hi": hi, "df": df}
     d, lo, hi, p = _bootstrap(agent, rand)
     out["bootstrap_over_episodes"] = {"diff": d, "lo": lo, "hi": hi, "reps": 20_000, "frac_diff_le_0": p}
-    _new(f"{prefix}_stats.json").write_text(json.dumps(out, indent=1) + "\n")
-    _plot(runs, float(b.mean()), _new(f"{prefix}_curves.png"), title)
+    _new(out_dir, f"{prefix}_stats.json").write_text(json.dumps(out, indent=1) + "\n")
+    _plot(runs, float(b.mean()), _new(out_dir, f"{prefix}_curves.png"), title)
     print(json.dumps({k: v for k, v in out.items() if not k.endswith("episodes")}, indent=1))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap.add_argument("runs_dir", help="holds boxing_seed<k>/ runs and random_seed<k>.log files")
+    ap.add_argument("--prefix", default="ch3_cpu20", help="name prefix of the files written")
+    ap.add_argument("--random-from", help="an earlier *_stats.json whose random episodes to compare against")
+    ap.add_argument("--title", default=TITLE, help="the figure's title")
+    ap.add_argument("--out-dir", default=str(RESULTS), help="where the files are written (default docs/results)")
+    args = ap.parse_args(argv)
+    return run_verb(PROG, lambda: analyse(args.runs_dir, args.prefix, args.random_from, args.title, args.out_dir)
+                    and 0 or 0)
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs_dir")
-    ap.add_argument("--prefix", default="ch3_cpu20", help="name prefix of the files written next to this script")
-    ap.add_argument("--random-from", help="an earlier *_stats.json whose random episodes to compare against")
-    ap.add_argument("--title", default=TITLE)
-    args = ap.parse_args()
-    main(args.runs_dir, args.prefix, args.random_from, args.title)
+    sys.exit(main())

@@ -16,12 +16,12 @@ Every configuration trains for the same number of Adam steps and batch (``--step
 tokenizer's own loss (L1 + codebook + commitment + perceptual, as the preset sets it). Time per step is the
 2-core CPU's. Usage (about 30 min for the default list on 2 idle cores)::
 
-    PYTHONPATH=. .venv/bin/python docs/results/ch3_tokenizer_probe.py --out docs/results/ch3_tokenizer_probe_20261217.json
+    python -m scripts.ch3.tokenizer_probe --out docs/results/ch3_tokenizer_probe_20261217.json
 """
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
 
 import jax
@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.dart import tokenizer_tiny
+from jaxprior.core.commands import ArgumentParser
 from jaxprior.dart.tokenizer import Tokenizer
 from jaxprior.envs.atari import AtariBatch, AtariConfig
 
@@ -104,8 +105,8 @@ def probe(name: str, overrides: dict, train: np.ndarray, test: np.ndarray, steps
     }
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv=None) -> int:
+    ap = ArgumentParser(prog="python -m scripts.ch3.tokenizer_probe", description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--batch", type=int, default=16)
@@ -113,7 +114,7 @@ def main():
     ap.add_argument("--test-frames", type=int, default=500)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--only", nargs="+", default=list(CANDIDATES))
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     train, test = frames(0, args.train_frames), frames(1, args.test_frames)
     rows = []
     for seed in args.seeds:
@@ -127,7 +128,8 @@ def main():
             with open(args.out, "w") as f:  # rewritten after every row: an interrupted probe keeps what it measured
                 json.dump({"device": "2-core CPU", "jax": jax.__version__, "args": vars(args), "rows": rows}, f,
                           indent=1)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

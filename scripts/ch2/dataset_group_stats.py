@@ -1,9 +1,19 @@
-"""Per-group statistics of a simulated dataset: expert/novice and skill bands (the results doc of the calibration)."""
-import json, sys
+"""Per-group statistics of a simulated dataset: expert/novice and skill bands (the results doc of the calibration).
+
+    python -m scripts.ch2.dataset_group_stats OUT_JSON NAME=DATASET_DIR [NAME=DATASET_DIR ...]
+
+Each DATASET_DIR is a ``reward make-dataset`` directory (its ``operators.json`` gives each operator's skill).
+Made ``docs/results/ch2_calibrated_dataset_stats.json`` (see ``docs/results/ch2_calibrated_dataset.md``).
+"""
+import json
+import sys
+
 import numpy as np
+
+from jaxprior.core.commands import ArgumentParser
 from jaxprior.envs.excavator import events
 from jaxprior.reward.dataset import load_dataset
-from jaxprior.reward.experiment import t_interval
+from jaxprior.reward.stats import t_interval
 
 THESIS = {"torque_pct": (24.0, 34.0), "power_pct": (10.0, 20.0), "fuel_lph": (3.0, 5.0)}
 PENALISED = tuple(c for c in events.COUNTERS if events.PENALTIES[c] != 0)
@@ -65,9 +75,14 @@ def summary(d):
     return out
 
 
-if __name__ == "__main__":
-    res = {name: summary(d) for name, d in (a.split("=", 1) for a in sys.argv[2:])}
-    json.dump(res, open(sys.argv[1], "w"), indent=1)
+def main(argv=None) -> int:
+    ap = ArgumentParser(prog="python -m scripts.ch2.dataset_group_stats", description=__doc__.splitlines()[0])
+    ap.add_argument("out", help="JSON file to write")
+    ap.add_argument("datasets", nargs="+", help="NAME=DATASET_DIR")
+    args = ap.parse_args(argv)
+    res = {name: summary(d) for name, d in (a.split("=", 1) for a in args.datasets)}
+    with open(args.out, "w") as f:
+        json.dump(res, f, indent=1)
     for name, s in res.items():
         print(f"## {name}: {s['sessions']} sessions, calibration {s['calibration']}")
         print("| group | n | torque % | power % | fuel L/h | infractions | steps | Table 2.2 score | skill |")
@@ -80,3 +95,8 @@ if __name__ == "__main__":
                   f"{st['steps']['mean']:.0f} [{st['steps']['ci95'][0]:.0f}, {st['steps']['ci95'][1]:.0f}] | {f('score')} | {st['skill']['mean']:.2f} |")
         print("inside:", json.dumps(s["fraction_inside_thesis_expert_range"]))
         print("pearson with skill:", json.dumps({k: round(v, 2) for k, v in s["pearson_with_skill"].items()}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

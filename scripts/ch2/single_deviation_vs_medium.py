@@ -1,36 +1,37 @@
 """One deviation of `medium` switched to the thesis' value, for one setting: its Table 2.6 column against `medium`'s.
 
-Usage: python ch2_single_deviation_20261218.py MEDIUM_DIRECTION_JSON SETTING OUT_JSON LABEL=RUN_DIR[,RUN_DIR...] ...
+    python -m scripts.ch2.single_deviation_vs_medium MEDIUM_DIRECTION_JSON SETTING OUT_JSON LABEL=RUN_DIR[,RUN_DIR...] ...
+
 MEDIUM_DIRECTION_JSON holds `medium`'s finals (Task and SETTING, e.g. ch2_medium_12hz_20261218_direction.json).
 Each LABEL names one variant whose SETTING seeds are spread over the `reward train` run dirs after "=" (their
 summary.json finals are concatenated; a seed in two dirs is refused). For each variant and quantity it prints
 the mean [95 % t-interval], variant − Task and variant − `medium`'s SETTING, both with 95 % Welch intervals.
+Made the ``*_single_deviation*`` tables of ``docs/results/ch2_single_deviation_20261218.md`` and ``…b.md``.
 """
 import json
 import pathlib
 import sys
 
-import numpy as np
-
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from ch2_paper_literal_20261218_compare import QUANTITIES, welch  # noqa: E402
-
-from jaxprior.reward.experiment import t_interval  # noqa: E402
+from jaxprior.core.commands import ArgumentParser, run_verb
+from jaxprior.reward.stats import t_interval
+from scripts.ch2.compare_presets_table_2_6 import QUANTITIES, welch
 
 
 def variant_finals(dirs, setting):
+    """The ``setting`` finals of the ``summary.json`` of every run dir, and their seeds (a seed in two is refused)."""
     finals, seeds = [], []
     for d in dirs:
         s = json.loads((pathlib.Path(d) / "summary.json").read_text())
         new = list(s["config"]["seeds"])
         if set(new) & set(seeds):
-            raise SystemExit(f"seeds {sorted(set(new) & set(seeds))} are in more than one run dir")
+            raise ValueError(f"seeds {sorted(set(new) & set(seeds))} are in more than one run dir")
         seeds += new
         finals += s["finals"][setting]
     return finals, seeds
 
 
-def main(medium_path, setting, out_path, variants):
+def compare(medium_path, setting, out_path, variants):
+    """Print and write (``out_path``) each ``LABEL=RUN_DIR[,RUN_DIR...]`` variant's column against `medium`'s."""
     medium = json.loads(pathlib.Path(medium_path).read_text())["finals"]
     out = {"medium": medium_path, "setting": setting, "variants": {}}
     print(f"| variant ({setting}) | quantity | mean [95 % t] | − Task [95 % Welch] | − medium {setting} [95 % Welch] |")
@@ -52,5 +53,16 @@ def main(medium_path, setting, out_path, variants):
     pathlib.Path(out_path).write_text(json.dumps(out, indent=1) + "\n")
 
 
+def main(argv=None) -> int:
+    prog = "python -m scripts.ch2.single_deviation_vs_medium"
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap.add_argument("medium", help="direction.json with medium's finals (Task and SETTING)")
+    ap.add_argument("setting", help="the setting compared, e.g. safety")
+    ap.add_argument("out", help="JSON file to write")
+    ap.add_argument("variants", nargs="+", help="LABEL=RUN_DIR[,RUN_DIR...] (reward train run dirs of the variant)")
+    args = ap.parse_args(argv)
+    return run_verb(prog, lambda: compare(args.medium, args.setting, args.out, args.variants) or 0)
+
+
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:])
+    sys.exit(main())

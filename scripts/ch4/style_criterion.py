@@ -1,6 +1,7 @@
 """Style criterion of thesis ch. 4 (Fig. 4.4-4.5) read off finished curricula run with every threshold off.
 
-Usage: python docs/results/ch4_style_criterion.py OUT_PREFIX LABEL=RUN_DIR [LABEL=RUN_DIR ...]
+    python -m scripts.ch4.style_criterion OUT_PREFIX LABEL=RUN_DIR [LABEL=RUN_DIR ...]
+
 
 Each RUN_DIR is a ``jaxprior stride train`` run made with ``style_threshold=99 task_threshold=99
 survival_threshold=0`` (no behaviour stops early), so its ``metrics.jsonl`` holds the whole curve up to the cap.
@@ -14,7 +15,7 @@ A behaviour after the first starts from the previous behaviour's policy at the c
 iteration: that is where this post-hoc reading differs from a run that stops at the criterion.
 
 Writes OUT_PREFIX.csv (one row per run, behaviour, criterion: first iteration or empty), OUT_PREFIX_curves.csv
-(means over blocks of 25 iterations) and OUT_PREFIX_curves.png.
+(means over blocks of 25 iterations) and OUT_PREFIX_curves.png. Made ``docs/results/ch4_style_criterion_20261217*``.
 """
 
 import csv
@@ -25,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxprior.core.commands import ArgumentParser, run_verb
 from jaxprior.stride.curriculum import CurriculumConfig, success_step
 
 # (name, style threshold, task threshold, survival fraction). BCE style reward r = -log(1 - D) (AMP hook):
@@ -44,6 +46,7 @@ BLOCK = 25
 
 
 def runs(spec):
+    """(label, method, behaviour dir, metrics rows) of every behaviour of every ``LABEL=RUN_DIR``."""
     for item in spec:
         label, _, path = item.partition("=")
         root = Path(path)
@@ -62,7 +65,8 @@ def d_trained(rows, window=5, accuracy=0.95):
     return None
 
 
-def main(prefix, spec):
+def criterion_table(prefix, spec):
+    """Write OUT_PREFIX.csv, OUT_PREFIX_curves.csv and OUT_PREFIX_curves.png for the ``LABEL=RUN_DIR`` runs."""
     base = CurriculumConfig(success_window=5, min_updates=10, style_from_below=True)
     table, curves = [], []
     for label, method, beh, rows in runs(spec):
@@ -110,5 +114,14 @@ def main(prefix, spec):
         print(row)
 
 
+def main(argv=None) -> int:
+    prog = "python -m scripts.ch4.style_criterion"
+    ap = ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap.add_argument("prefix", help="OUT_PREFIX of the CSVs and the PNG")
+    ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR: a stride train run with every threshold off")
+    args = ap.parse_args(argv)
+    return run_verb(prog, lambda: criterion_table(args.prefix, args.runs) or 0)
+
+
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2:])
+    sys.exit(main())
