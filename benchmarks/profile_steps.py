@@ -28,7 +28,7 @@ import time
 
 import jax
 
-from benchmarks import profile_trace as PT
+from benchmarks import profile_trace
 
 
 def _log(msg: str) -> None:
@@ -36,16 +36,16 @@ def _log(msg: str) -> None:
 
 
 def run_stride(args, out_dir: str) -> dict:
-    from benchmarks import stride_humanoid as SH
+    from benchmarks import stride_humanoid
     from jaxprior.core.ppo import make_train
     from jaxprior.stride import curriculum
 
-    base = SH.preset(args.preset or ("paper" if jax.devices()[0].platform != "cpu" else "cpu"))
+    base = stride_humanoid.preset(args.preset or ("paper" if jax.devices()[0].platform != "cpu" else "cpu"))
     ns = argparse.Namespace(num_envs=args.num_envs, unroll=base.ppo.rollout_length,
                             minibatches=base.ppo.num_minibatches, epochs=base.ppo.update_epochs,
                             hidden=list(base.ppo.policy_hidden), updates_per_chunk=args.updates,
                             episode_length=base.ppo.episode_length, behaviour=base.behaviours[0], updates=args.updates)
-    cfg = SH.bench_config(ns, base)
+    cfg = stride_humanoid.bench_config(ns, base)
     setup = curriculum.CurriculumSetup(cfg)
     name = cfg.behaviours[0]
     out = {"num_envs": args.num_envs, "updates_per_call": args.updates,
@@ -66,10 +66,10 @@ def run_stride(args, out_dir: str) -> dict:
         def call(compiled=compiled, state=state):
             jax.block_until_ready(compiled(state))
 
-        s = PT.profile(f"stride_{trainer}", compiled, call, args.calls, out_dir, PT.PPO_SCOPES)
+        s = profile_trace.profile(f"stride_{trainer}", compiled, call, args.calls, out_dir, profile_trace.PPO_SCOPES)
         s["compile_s"] = compile_s
         s["env_steps_per_s"] = out["env_steps_per_call"] / s["wall_s_per_call"]
-        PT.print_summary(f"stride/{trainer} ({s['env_steps_per_s']:.0f} env-steps/s)", s)
+        profile_trace.print_summary(f"stride/{trainer} ({s['env_steps_per_s']:.0f} env-steps/s)", s)
         out[trainer] = s
     return out
 
@@ -108,10 +108,10 @@ def run_dart(args, out_dir: str) -> dict:
         def call(compiled=compiled, a=a):
             jax.block_until_ready(compiled(*a))
 
-        s = PT.profile(f"dart_{label}", compiled, call, args.calls, out_dir, PT.DART_SCOPES)
+        s = profile_trace.profile(f"dart_{label}", compiled, call, args.calls, out_dir, profile_trace.DART_SCOPES)
         s["compile_s"] = compile_s
         s["overrides"] = overrides
-        PT.print_summary(f"dart/{label} actor-critic step", s)
+        profile_trace.print_summary(f"dart/{label} actor-critic step", s)
         out[label] = s
     return out
 

@@ -4,19 +4,14 @@
   every 2nd window, the four reward settings × 2 seeds of short PPO runs.
 * ``medium``: the chapter's claims at a budget the 2-core CPU can run — 200 operators (about 40 experts),
   priors on 20 of them (the other experts and every novice are held out), 5 PPO seeds per setting of
-  65,536 agent steps each (327,680 frames of 60 Hz), staggered episode starts. Since 2026-12-18
-  (docs/results/ch2_task_budget_20261218c.md) it is the thesis code's **12 Hz agent**: ``frames_per_step=5``
-  and 280-step episodes (23.3 s), the priors fitted on the sessions resampled to that rate (150 epochs, the
-  gradient steps that 30 epochs made on the 60 Hz windows); the absorbing-goal bonus ``goal_bonus=100`` with
-  ``ppo.reward_scale=0.1`` (``scale_hook_rewards`` keeps Eq. 2.6's weights), both deviations
-  (ch2_task_budget_20261218b.md); and the policies evaluated by their sampled actions
-  (``eval_policy=sample``: the mode hovers just outside the 0.3 m goal tolerance while the sampled policy
-  finishes, ch2_task_budget_20261218c.md). Since 2026-12-18 (second run) the goal is absorbing for the
-  enabled prior terms too (``goal_bonus_priors``: the goal step also pays 100 per enabled term), so that
-  finishing forfeits no prior reward in any setting (RewardPriorHook's docstring); at this budget it changed
-  nothing measurable, since the prior settings hardly reach the goal in training (ch2_absorbing_20261218.md).
-  Earlier results of this preset (ch2_medium*.md) were made with its 60 Hz version (98,304 env steps, 30 prior epochs on the 60 Hz rows, mode evaluation, no bonus); their
-  summary.json holds that config.
+  65,536 agent steps each (327,680 frames of 60 Hz), staggered episode starts. The agent is the thesis code's
+  **12 Hz agent** (``frames_per_step=5``, 280-step episodes of 23.3 s); the priors are fitted on the sessions
+  resampled to that rate (150 epochs). Deviations: the absorbing-goal bonus ``goal_bonus=100`` with
+  ``ppo.reward_scale=0.1`` (``scale_hook_rewards`` keeps Eq. 2.6's weights); the goal absorbing for the enabled
+  prior terms too (``goal_bonus_priors``: the goal step also pays 100 per enabled term, so that finishing
+  forfeits no prior reward in any setting; RewardPriorHook's docstring); and the policies evaluated by their
+  sampled actions (``eval_policy=sample``: the mode hovers just outside the 0.3 m goal tolerance while the
+  sampled policy finishes). Every run's ``summary.json`` holds the config it was made with.
 * ``paper-literal``: ``medium`` with Eq. 2.1-2.9 and §2.2.5 as printed — the task reward R_G = 1 − d in
   metres (Eq. 2.7, ``task_reward=literal``, not floored), no decoder-input dropout, no level-skip term, β_I = 1
   and no count grid in the infraction VAE, the KL reward R = 1 − KL (no scale κ, no clip), w_D = w_S = 1
@@ -33,10 +28,8 @@
   PPO with a 2-layer ELU MLP, lr 3e-4; 5 seeds; GPU-sized world count and budget. The thesis' "280 steps
   per episode" were steps of its released code, which advanced 5 simulator frames (60 Hz) per action, i.e.
   23.3 s: the preset is that 12 Hz agent (``frames_per_step=5``, 280 steps; the priors read the sessions at
-  the same rate), 4M agent steps per run (20M frames, the physics of the earlier 20M 60 Hz steps). 280
-  steps at 60 Hz (4.7 s) are less than our simulated experts need (median 382 frames,
-  docs/results/ch2_calibrated_dataset.json); a Task-only policy with them never reached the goal
-  (docs/results/ch2_medium.md, ch2_task_budget_20261218.md).
+  the same rate), 4M agent steps per run (20M frames). 280 steps at 60 Hz (4.7 s) are less than our simulated experts
+  need (median 382 frames).
   (The thesis used separate actor/critic step sizes, 3e-4 / 1e-3; this preset uses 3e-4 for both, and
   ``paper-literal`` sets the critic's 1e-3 through ``ppo.value_learning_rate``.)
   Staggered episode starts (``ppo.stagger_starts``) keep 4096 worlds from resetting together, which made

@@ -8,40 +8,17 @@
   once the trailing 5-iteration mean of PPO's ``episode_length`` (each world's last finished episode)
   is at least 0.9 × 64 steps, from iteration 10 on (``survival_threshold`` in
   :func:`jaxprior.stride.curriculum.success_step`). Style and task rewards are recorded and reported,
-  but not required, because at this budget neither moves (calibration below). A behaviour that misses
+  but not required (below). A behaviour that misses
   the criterion is reported at the cap, censored.
 
-  Calibration (one run of this preset with the thresholds off and a cap of 150, seed 0, 2-core CPU,
-  with D's inputs normalised by the fixed reference statistics, ``amp.normalizer = "reference"``):
-
-  - *Style reward* (``amp/style_reward``, BCE ``softplus(l)``) over iterations 1-5 averages 5.1 (Run,
-    STRIDE and MLP) and 1.3 (Walk, STRIDE): these are rewards of an untrained discriminator whose
-    logits on agent windows are huge (|l| ≈ 15-40: agent features lie far outside the reference
-    statistics that normalise D's input, whose std is floored at 1e-2), so ``softplus`` of a random
-    sign pays far above log 2. That is why the old criterion (style ≥ 0.75 over 3 iterations from
-    iteration 5) passed at once. By iteration 20 D's accuracy is 0.81-1.00 and from then on the
-    trailing-5 style reward of all six runs stays ≤ 0.034 up to iteration 150 (D accuracy → 1.0): no
-    policy fools a trained D at this scale, so any style threshold that means "looks like the
-    reference" (the untrained policy's equilibrium value would be log 2 ≈ 0.69) is reached by none.
-  - *Task reward* (heading, ``exp(-0.25 (v* - d*·v)²)``, v* ~ U[0.5, 2] m/s): standing still pays
-    E[exp(-0.25 v*²)] = 0.669 per step, so the old threshold 0.3 needs no progress. Per-run means over
-    150 iterations are 0.649-0.661, i.e. stand-still level; trailing-5 means peak at 0.72-0.76 only as
-    noise. A threshold with real goal-directed progress (0.70, ≈ 0.1 m/s along d*) is not met
-    reproducibly either.
-  - *Episode length* does move: from ≈ 22 steps (iterations 1-5: the humanoid falls) to ≈ 64 (it
-    stays up). Trailing-5 mean ≥ 0.9 × 64 first at iteration 54 (STRIDE, Run), 45 (MLP, Run), 25
-    (STRIDE, Walk after Run), 53 (MLP from scratch, Walk) and 10 = the first allowed (fine-tuned MLP,
-    Walk: it keeps the Run policy's balance): differences the criterion can measure. One seed; the
-    gaps between these numbers have not been checked against seed-to-seed spread.
-
-  Since then both presets normalise D's input with running statistics of agent and reference windows
-  (``amp.normalizer = "running"``, AMP's practice; see :mod:`jaxprior.stride.amp`). With it the style
-  reward starts near log 2 (≈ 0.7 at iteration 2-5) instead of 5.1 and ends at 0.1-0.5 rather than
-  ≤ 0.034 (docs/results/ch4_cpu.md): D no longer separates agent from reference on barely-moving
-  features alone, but the style reward still falls as D trains, so the balance criterion stays.
-  Longer runs of this preset with the thresholds off (600 iterations, and 1,200 with Table 4.1's
-  α_D = 1e-5; docs/results/ch4_style_criterion_20261217.md) confirm it: no policy's style reward rises back
-  to a threshold of 0.357 (D ≥ 0.3 on agent windows) or 0.105 once D has trained.
+  Balance, because at this budget neither of the other two moves measurably: once the discriminator has
+  trained, no policy's style reward comes back to a threshold that means "looks like the reference" (0.357:
+  D >= 0.3 on agent windows, or 0.105), and the heading task reward of a humanoid standing still,
+  E[exp(-0.25 v*^2)] = 0.669 per step for v* ~ U[0.5, 2] m/s, is within noise of every run's. The episode
+  length does move, from about 22 steps (the humanoid falls) to about 64 (it stays up). D's input is
+  normalised with running statistics of agent and reference windows (``amp.normalizer = "running"``, AMP's
+  practice; :mod:`jaxprior.stride.amp`). The calibration runs behind these numbers are
+  docs/results/ch4_cpu.md and docs/results/ch4_style_criterion_20261217.md.
 * ``paper``: the eight behaviours of §4.5.1 with Table 4.1 (H = 8, N_env = 512, B = 256, E = 5, lr 1e-4,
   α_D = 1e-5, γ = λ = 0.95, 2500 epochs, d_c = 128, r_min = -1) and Alg. 4.1 sizes (:func:`paper_stride_config`),
   for a GPU, with ``style_from_below`` (a style threshold is reached only from below). ``--order 2`` (``jaxprior stride train``, :mod:`jaxprior.stride.cli`) switches to curriculum.ORDER_2.
@@ -143,8 +120,7 @@ def paper() -> CurriculumConfig:
         min_updates=50,
         success_window=20,
         style_from_below=True,  # with α_D = 1e-5 the untrained D's high style reward lasts hundreds of iterations
-        # the thresholds argued from the reward scales in docs/results/ch4_style_criterion_20261217.md: style
-        # 0.357 = D >= 0.3 on the agent's windows; task 0.70 = about 0.1 m/s of progress (standing earns 0.669)
+        # style 0.357 = D >= 0.3 on the agent's windows; task 0.70 = about 0.1 m/s of progress (standing earns 0.669)
         style_threshold=0.357,
         task_threshold=0.70,
         eval_envs=64,

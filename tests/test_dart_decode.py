@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 
 import experiments
-from experiments import dart as D
+from experiments import dart as dart_presets
 from jaxprior.core.config import ConfigError, override
 from jaxprior.dart import world_model as wm
 from jaxprior.dart import imagination
 
 P, A = 6, 3
-SEQ = D.world_model_tiny(A, num_layers=1)  # one layer: the pinned rollout compiles faster
-PAR = D.world_model_tiny(A, decode="parallel")
+SEQ = dart_presets.world_model_tiny(A, num_layers=1)  # one layer: the pinned rollout compiles faster
+PAR = dart_presets.world_model_tiny(A, decode="parallel")
 K, T = PAR.tokens_per_frame, PAR.context_steps
 TRAIN_STEPS, BATCH = 40, 32  # token loss at 40 updates: 0.39x its first value (the test asks < 0.6x)
 
@@ -73,7 +73,7 @@ def test_sequential_imagination_is_pinned():
     """Values of ``imagine`` (decode='sequential', the default) as computed before the decode option existed
     (same config, seed, context and policy; tests run at XLA's level 0, tests/conftest.py)."""
     assert SEQ.decode == "sequential" and wm.WorldModelConfig().decode == "sequential"
-    assert D.paper().world_model.decode == D.cpu().world_model.decode == "sequential"
+    assert dart_presets.paper().world_model.decode == dart_presets.cpu().world_model.decode == "sequential"
     params = wm.init(jax.random.key(7), SEQ)
     ctx = (jnp.arange(16, dtype=jnp.int32).reshape(2, 2, 4) * 5) % 16
     roll = imagination.imagine(params, _policy, jnp.zeros((), jnp.int32), ctx, jnp.asarray([[1], [2]], jnp.int32), 3,
@@ -188,4 +188,4 @@ def test_bad_decode_value_is_one_line():
     text = str(err.value)
     assert "\n" not in text and "world_model.decode" in text and "'sequential'" in text and "'parallel'" in text
     with pytest.raises(ValueError, match="decode='parallel' needs context_steps >= 2"):
-        D.world_model_tiny(A, decode="parallel", context_steps=1)
+        dart_presets.world_model_tiny(A, decode="parallel", context_steps=1)

@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 
-from experiments import dart as D
+from experiments import dart as dart_presets
 from jaxprior.core.config import ConfigError, fields_without_doc
 from jaxprior.dart.policy import ActorCriticState, DartPolicy, ImaginedRollout
 
@@ -22,7 +22,7 @@ B_LOSS = 16  # batch of every imagined rollout in this file (one compiled shape)
 
 @pytest.fixture(scope="module")
 def base():
-    policy = DartPolicy(D.policy_tiny(A))
+    policy = DartPolicy(dart_presets.policy_tiny(A))
     return policy, policy.init(jax.random.PRNGKey(0))
 
 
@@ -38,25 +38,25 @@ def _random_mem(key, b, d=32):
 
 
 def test_config_presets_and_validation():
-    paper = D.policy_paper(6)
+    paper = dart_presets.policy_paper(6)
     enc = paper.encoder_config()
     assert (paper.vocab_size, paper.tokens_per_obs, paper.sequence_length) == (512, 16, 18)
     assert (enc.embed_dim, enc.num_layers, enc.num_heads, enc.dropout, enc.max_len) == (512, 6, 8, 0.2, 18)
-    pol = D.policy_transformer()  # Table 3.8's stack
+    pol = dart_presets.policy_transformer()  # Table 3.8's stack
     assert (pol.embed_dim, pol.num_layers, pol.num_heads, pol.max_len, pol.dropout) == (512, 6, 8, 18, 0.2)
-    assert pol.head_dim == 64 and hash(pol) == hash(D.policy_transformer()) and enc == pol
+    assert pol.head_dim == 64 and hash(pol) == hash(dart_presets.policy_transformer()) and enc == pol
     assert (paper.gamma, paper.lam, paper.entropy_weight, paper.learning_rate, paper.grad_clip) == (
         0.995, 0.95, 0.001, 1e-4, 10.0)
     assert (paper.horizon, paper.temperature_train, paper.temperature_test) == (20, 1.0, 0.5)
     assert fields_without_doc(paper) == []
-    assert D.policy_tiny(A).embed_dim == 32
+    assert dart_presets.policy_tiny(A).embed_dim == 32
     with pytest.raises(ConfigError, match="memory"):
-        D.policy_tiny(A, memory="off")
+        dart_presets.policy_tiny(A, memory="off")
     with pytest.raises(ConfigError, match="obs_mask_ratio"):
-        D.policy_tiny(A, obs_mask_ratio=1.5)
+        dart_presets.policy_tiny(A, obs_mask_ratio=1.5)
     with pytest.raises(ConfigError, match="divisible"):
-        D.policy_tiny(A, num_heads=3)
-    assert D.policy_tiny(A, obs_mask_ratio=0.75).num_masked_tokens == 3
+        dart_presets.policy_tiny(A, num_heads=3)
+    assert dart_presets.policy_tiny(A, obs_mask_ratio=0.75).num_masked_tokens == 3
 
 
 # ------------------------------------------------------------------------------------------------ shapes
@@ -125,7 +125,7 @@ def test_policy_fn_and_attention_map(base):
 
 def test_masked_memory_ignores_mem(base):
     on_policy, on_params = base
-    masked = DartPolicy(D.policy_tiny(A, memory="masked"))
+    masked = DartPolicy(dart_presets.policy_tiny(A, memory="masked"))
     params = masked.init(jax.random.PRNGKey(0))
     tok = _tokens(jax.random.PRNGKey(6), (B_LOSS, K))
     m1, m2 = _random_mem(jax.random.PRNGKey(7), B_LOSS), _random_mem(jax.random.PRNGKey(8), B_LOSS)
@@ -142,7 +142,7 @@ def test_masked_memory_ignores_mem(base):
 
 
 def test_no_positional_encoding_is_permutation_equivariant(base):
-    nope = DartPolicy(D.policy_tiny(A, positional_encoding=False))
+    nope = DartPolicy(dart_presets.policy_tiny(A, positional_encoding=False))
     params = nope.init(jax.random.PRNGKey(0))
     assert "pos_embedding" not in params["params"]["encoder"]
     tok = jnp.tile(jnp.array([[1, 2, 3, 4], [5, 6, 7, 8]]), (B_LOSS // 2, 1))
@@ -161,7 +161,7 @@ def test_no_positional_encoding_is_permutation_equivariant(base):
 
 
 def test_full_observation_mask_ignores_tokens():
-    policy = DartPolicy(D.policy_tiny(A, obs_mask_ratio=1.0))
+    policy = DartPolicy(dart_presets.policy_tiny(A, obs_mask_ratio=1.0))
     params = policy.init(jax.random.PRNGKey(0))
     mem = _random_mem(jax.random.PRNGKey(10), B_LOSS)
     t1, t2 = _tokens(jax.random.PRNGKey(11), (B_LOSS, K)), _tokens(jax.random.PRNGKey(12), (B_LOSS, K))
@@ -178,7 +178,7 @@ def test_full_observation_mask_ignores_tokens():
     e2 = policy.step(params, mem, t2, None, False)[0]
     assert float(jnp.max(jnp.abs(e1 - e2))) > 1e-5
     # a partial ratio masks exactly round(r K) tokens per example
-    half = DartPolicy(D.policy_tiny(A, obs_mask_ratio=0.5))
+    half = DartPolicy(dart_presets.policy_tiny(A, obs_mask_ratio=0.5))
     mask = half._token_mask(jax.random.PRNGKey(14), B_LOSS, True)
     np.testing.assert_array_equal(np.asarray(mask).sum(-1), np.full(B_LOSS, K - 2))
     assert len({tuple(r) for r in np.asarray(mask)}) > 1  # drawn per example
@@ -222,7 +222,7 @@ def test_loss_masks_steps_after_an_end_and_differentiates_the_memory_chain(base)
 
 
 def test_codebook_embedding_is_frozen_and_refreshable():
-    cfg = D.policy_tiny(A, token_embedding="codebook", codebook_dim=8)
+    cfg = dart_presets.policy_tiny(A, token_embedding="codebook", codebook_dim=8)
     policy = DartPolicy(cfg)
     book = jax.random.normal(jax.random.PRNGKey(30), (VOCAB, 8))
     with pytest.raises(ValueError, match="needs the tokenizer codebook"):
@@ -253,7 +253,7 @@ def _memory_task_accuracy(memory: str, steps: int = 100):
     """Cue (token 1 or 2 in all K slots) shown only at step 0; step 1 shows filler 3 whatever the cue; the
     target action at step 1 is cue - 1. Trained supervised (cross-entropy at step 1, through the MEM chain)
     with the tiny config's Adam step size 1e-3 (with the memory on, 100 steps reach a loss of 0.016)."""
-    policy = DartPolicy(D.policy_tiny(2, memory=memory))
+    policy = DartPolicy(dart_presets.policy_tiny(2, memory=memory))
     params = policy.init(jax.random.PRNGKey(0))
     cue = jnp.array([1, 2] * 8)
     tokens = jnp.full((16, 2, K), 3).at[:, 0, :].set(cue[:, None])

@@ -6,11 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import dart as D
+from experiments import dart as dart_presets
 from jaxprior.core import config as cfglib
 from jaxprior.core import vq
 from jaxprior.dart import perceptual as perc
-from jaxprior.dart import tokenizer as T
+from jaxprior.dart import tokenizer
 
 
 def _moving_squares(n: int, size: int, seed: int = 0) -> np.ndarray:
@@ -35,15 +35,15 @@ def _moving_squares(n: int, size: int, seed: int = 0) -> np.ndarray:
 @pytest.fixture(scope="module")
 def tiny():
     """The 64×64 tiny preset (16 tokens, N = 32, d = 16) and fresh weights."""
-    cfg = D.tokenizer_tiny()
-    tok = T.Tokenizer(cfg)
+    cfg = dart_presets.tokenizer_tiny()
+    tok = tokenizer.Tokenizer(cfg)
     return tok, tok.init(jax.random.PRNGKey(0))
 
 
 @pytest.fixture(scope="module")
 def micro():
     """16×16 frames, two downsamplings → still a 4×4 grid of 16 tokens; cheap to compile."""
-    cfg = D.tokenizer_tiny(
+    cfg = dart_presets.tokenizer_tiny(
         image_size=16, num_down=2, channel_mult=(1, 1, 1), base_channels=4, attn_resolutions=(), norm_groups=2
     )
     return cfg
@@ -54,24 +54,24 @@ def micro():
 
 
 def test_paper_config_matches_table_3_6():
-    cfg = D.tokenizer_paper()
+    cfg = dart_presets.tokenizer_paper()
     assert cfg.image_size == 64 and cfg.channels == 3
     assert cfg.num_down == 4 and cfg.grid == 4 and cfg.tokens_per_frame == 16  # K = 16
     assert cfg.codebook_size == 512 and cfg.embed_dim == 512
     assert cfg.num_res_blocks == 2 and cfg.attn_resolutions == (8, 16)
     assert cfg.activation == "swish" and cfg.learning_rate == 1e-4 and cfg.batch_size == 64
-    assert cfglib.fields_without_doc(T.TokenizerConfig) == []
+    assert cfglib.fields_without_doc(tokenizer.TokenizerConfig) == []
     # the paper model is constructible (shape-only, no compute)
-    st = jax.eval_shape(lambda k: T.init(k, cfg), jax.random.PRNGKey(0))
+    st = jax.eval_shape(lambda k: tokenizer.init(k, cfg), jax.random.PRNGKey(0))
     assert st.codebook.codes.shape == (512, 512)
-    assert 2_000_000 < T.param_count(st.params) < 5_000_000
+    assert 2_000_000 < tokenizer.param_count(st.params) < 5_000_000
 
 
 def test_config_rejects_inconsistent_levels():
     with pytest.raises(cfglib.ConfigError, match="channel_mult needs num_down"):
-        D.tokenizer_tiny(num_down=3)
+        dart_presets.tokenizer_tiny(num_down=3)
     with pytest.raises(cfglib.ConfigError, match="divisible"):
-        D.tokenizer_tiny(image_size=60)
+        dart_presets.tokenizer_tiny(image_size=60)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -115,7 +115,7 @@ def test_bad_input_rejected(tiny):
     with pytest.raises(ValueError, match=r"codebook.codes must have shape \(32, 16\)"):
         tok.encode(st.params, other, jnp.zeros((1, 64, 64, 3), jnp.uint8))
     with pytest.raises(ValueError, match="needs perceptual_params"):
-        T.Tokenizer(D.tokenizer_tiny(perceptual=perc.PerceptualConfig(kind="learned")))
+        tokenizer.Tokenizer(dart_presets.tokenizer_tiny(perceptual=perc.PerceptualConfig(kind="learned")))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -128,8 +128,8 @@ def test_training_lowers_reconstruction_loss():
     Losses are the train-step metrics, computed on each batch before its update (no extra compile);
     step 0 is the untrained model, the last 10 steps average over batches the step did not fit yet.
     """
-    cfg = D.tokenizer_tiny(image_size=32, num_down=3, channel_mult=(1, 1, 1, 1))
-    tok = T.Tokenizer(cfg)
+    cfg = dart_presets.tokenizer_tiny(image_size=32, num_down=3, channel_mult=(1, 1, 1, 1))
+    tok = tokenizer.Tokenizer(cfg)
     frames = jnp.asarray(_moving_squares(32, 32, seed=1))
     state = tok.init_train(jax.random.PRNGKey(1))
     codes0 = state.codebook.codes
@@ -153,7 +153,7 @@ def test_ema_mode_and_straight_through_gradient(micro):
     path to the encoder is the straight-through estimator z + sg(e − z); so a nonzero encoder
     gradient means straight-through works (with z_q = e the encoder would get exactly 0)."""
     cfg = dataclasses.replace(micro, codebook_update="ema", commitment_weight=0.0, perceptual_weight=0.0)
-    tok = T.Tokenizer(cfg)
+    tok = tokenizer.Tokenizer(cfg)
     state = tok.init_train(jax.random.PRNGKey(4))
     frames = jnp.asarray(_moving_squares(8, 16, seed=3))
     new, m = tok.train_step(state, frames, jax.random.PRNGKey(0))
@@ -214,7 +214,7 @@ def test_learned_feature_net_trains_and_plugs_in(micro):
     x = jnp.asarray(frames[:2], jnp.float32) / 255.0
     assert np.all(np.asarray(perc.distance(cfg, params, x, x)) < 1e-6)  # float round-off of two conv calls
     assert np.all(np.asarray(perc.distance(cfg, params, x, jnp.clip(x + 0.2, 0, 1))) > 0.0)
-    tok = T.Tokenizer(dataclasses.replace(micro, perceptual=cfg), perceptual_params=params)
+    tok = tokenizer.Tokenizer(dataclasses.replace(micro, perceptual=cfg), perceptual_params=params)
     st = tok.init(jax.random.PRNGKey(0))
     _, m = tok.loss(st.params, st.codebook, jnp.asarray(frames[:2]), jax.random.PRNGKey(0))
     assert float(m["perceptual"]) > 0.0
@@ -223,7 +223,7 @@ def test_learned_feature_net_trains_and_plugs_in(micro):
 
 
 def test_perceptual_weight_zero_disables_term(micro):
-    tok = T.Tokenizer(dataclasses.replace(micro, perceptual_weight=0.0))
+    tok = tokenizer.Tokenizer(dataclasses.replace(micro, perceptual_weight=0.0))
     st = tok.init(jax.random.PRNGKey(0))
     total, m = tok.loss(st.params, st.codebook, jnp.asarray(_moving_squares(2, 16)), jax.random.PRNGKey(0))
     assert float(m["perceptual"]) == 0.0
@@ -234,8 +234,8 @@ def test_perceptual_weight_zero_disables_term(micro):
 def test_bfloat16_compute_matches_float32_and_trains(micro):
     """``dtype='bfloat16'``: same parameters, latents within bf16 rounding of the float32 pass, float32
     outputs, and a few train steps still lower the reconstruction loss."""
-    f32 = T.Tokenizer(micro)
-    b16 = T.Tokenizer(dataclasses.replace(micro, dtype="bfloat16"))
+    f32 = tokenizer.Tokenizer(micro)
+    b16 = tokenizer.Tokenizer(dataclasses.replace(micro, dtype="bfloat16"))
     st = f32.init_train(jax.random.PRNGKey(4))
     frames = jnp.asarray(_moving_squares(8, 16, seed=3))
     z32 = np.asarray(f32.encode_latents(st.params, frames))

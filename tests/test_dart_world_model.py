@@ -11,13 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import dart as D
+from experiments import dart as dart_presets
 from jaxprior.core.config import ConfigError, fields_without_doc
 from jaxprior.dart import world_model as wm
 from jaxprior.dart import imagination
 
 P, A = 6, 3
-CFG = D.world_model_tiny(A)  # K = 4, N = 16, 6 context steps, 32-d, 2 layers
+CFG = dart_presets.world_model_tiny(A)  # K = 4, N = 16, 6 context steps, 32-d, 2 layers
 K, T = CFG.tokens_per_frame, CFG.context_steps
 TRAIN_STEPS, BATCH = 200, 32
 
@@ -83,19 +83,19 @@ def held_out():
 
 
 def test_paper_config_matches_table_3_7():
-    cfg = D.world_model_paper(num_actions=9)
+    cfg = dart_presets.world_model_paper(num_actions=9)
     assert (cfg.tokens_per_frame, cfg.vocab_size, cfg.context_steps, cfg.num_actions) == (16, 512, 20, 9)
     assert (cfg.weight_decay, cfg.learning_rate, cfg.grad_clip, cfg.batch_size, cfg.horizon) == (0.01, 1e-4, 10.0,
                                                                                                   64, 20)
-    assert cfg.max_len == 340 and cfg.transformer == D.world_model_transformer()
-    tc = D.world_model_transformer()  # Table 3.7's stack
+    assert cfg.max_len == 340 and cfg.transformer == dart_presets.world_model_transformer()
+    tc = dart_presets.world_model_transformer()  # Table 3.7's stack
     assert (tc.embed_dim, tc.num_layers, tc.num_heads, tc.max_len, tc.dropout, tc.attention_dropout) == (
         256, 10, 4, 340, 0.1, 0.1)
     assert fields_without_doc(wm.WorldModelConfig) == []
     with pytest.raises(ValueError, match="divisible by num_heads"):
-        D.world_model_tiny(A, embed_dim=30, num_heads=4)
+        dart_presets.world_model_tiny(A, embed_dim=30, num_heads=4)
     with pytest.raises(ConfigError, match="dtype"):
-        D.world_model_tiny(A, dtype="float16")
+        dart_presets.world_model_tiny(A, dtype="float16")
     flops = wm.train_step_flops(cfg)
     assert flops["tokens"] == 64 * 340 and flops["train"] == 3 * flops["forward"]
     assert flops["forward"] == flops["dense"] + flops["attention"] + flops["heads"]

@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxprior.envs import humanoid as H
-from jaxprior.stride.motion import amp_obs as A
+from jaxprior.envs import humanoid
+from jaxprior.stride.motion import amp_obs
 from jaxprior.stride.motion.clip import make_clip, resample_clip, transform_clip
 from jaxprior.stride.motion.gaits import BEHAVIOURS, GAITS, GaitParams
 from jaxprior.stride.motion import motions
@@ -30,44 +30,44 @@ def clips():
 
 def random_states(n, seed=0):
     rng = np.random.default_rng(seed)
-    q = np.zeros((n, H.QPOS_SIZE))
+    q = np.zeros((n, humanoid.QPOS_SIZE))
     q[:, :3] = rng.normal(size=(n, 3))
     quat = rng.normal(size=(n, 4))
     q[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-    q[:, 7:] = rng.uniform(H.JOINT_LOWER, H.JOINT_UPPER, size=(n, H.NUM_JOINTS))
-    return q.astype(np.float32), rng.normal(size=(n, H.QVEL_SIZE)).astype(np.float32)
+    q[:, 7:] = rng.uniform(humanoid.JOINT_LOWER, humanoid.JOINT_UPPER, size=(n, humanoid.NUM_JOINTS))
+    return q.astype(np.float32), rng.normal(size=(n, humanoid.QVEL_SIZE)).astype(np.float32)
 
 
 # ---------------------------------------------------------------- humanoid layer
 
 
 def test_joint_table_is_read_from_the_mjcf():
-    m = H.MJ_MODEL
-    assert H.NUM_JOINTS == 17 and H.QPOS_SIZE == 24 and H.QVEL_SIZE == 23
-    for j in H.HUMANOID_JOINTS:
+    m = humanoid.MJ_MODEL
+    assert humanoid.NUM_JOINTS == 17 and humanoid.QPOS_SIZE == 24 and humanoid.QVEL_SIZE == 23
+    for j in humanoid.HUMANOID_JOINTS:
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j.name)
         assert m.jnt_qposadr[jid] == j.qpos_index == 7 + j.index
         assert m.jnt_dofadr[jid] == j.qvel_index == 6 + j.index
         np.testing.assert_allclose([j.lower, j.upper], m.jnt_range[jid])
     # Brax's action order starts with abdomen_y; ACTUATOR_JOINTS maps it.
     for k in range(m.nu):
-        assert H.JOINT_NAMES[H.ACTUATOR_JOINTS[k]] == mujoco.mj_id2name(
+        assert humanoid.JOINT_NAMES[humanoid.ACTUATOR_JOINTS[k]] == mujoco.mj_id2name(
             m, mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[k, 0]
         )
-    assert H.JOINT_NAMES[H.ACTUATOR_JOINTS[0]] == "abdomen_y"
-    np.testing.assert_allclose(H.JOINT_UPPER[H.JOINT_INDEX["right_knee"]], np.radians(-2.0), rtol=1e-6)
-    assert H.END_EFFECTOR_BODIES == ("right_lower_arm", "left_lower_arm", "right_foot", "left_foot", "torso")
-    assert H.CONTROL_FPS == pytest.approx(1 / 0.015)
+    assert humanoid.JOINT_NAMES[humanoid.ACTUATOR_JOINTS[0]] == "abdomen_y"
+    np.testing.assert_allclose(humanoid.JOINT_UPPER[humanoid.JOINT_INDEX["right_knee"]], np.radians(-2.0), rtol=1e-6)
+    assert humanoid.END_EFFECTOR_BODIES == ("right_lower_arm", "left_lower_arm", "right_foot", "left_foot", "torso")
+    assert humanoid.CONTROL_FPS == pytest.approx(1 / 0.015)
 
 
 def test_tree_kinematics_matches_mujoco():
     q, v = random_states(6)
-    kin = H.tree_kinematics(q, v)
-    d = mujoco.MjData(H.MJ_MODEL)
+    kin = humanoid.tree_kinematics(q, v)
+    d = mujoco.MjData(humanoid.MJ_MODEL)
     for i in range(len(q)):
         d.qpos[:], d.qvel[:] = q[i], v[i]
-        mujoco.mj_forward(H.MJ_MODEL, d)
-        ref = H.kinematics_from_data(d)
+        mujoco.mj_forward(humanoid.MJ_MODEL, d)
+        ref = humanoid.kinematics_from_data(d)
         for name in ("body_pos", "body_lin_vel", "body_ang_vel", "ee_pos"):
             np.testing.assert_allclose(
                 np.asarray(getattr(kin, name))[i], np.asarray(getattr(ref, name)), atol=2e-5, err_msg=name
@@ -75,32 +75,32 @@ def test_tree_kinematics_matches_mujoco():
         got, want = np.asarray(kin.body_quat)[i], np.asarray(ref.body_quat)
         np.testing.assert_allclose(np.abs(np.sum(got * want, -1)), 1.0, atol=1e-5)
     # Kinematics.point maps a body-frame point to the world: the hand geom's centre is an end effector
-    hand = np.asarray(H.MJ_MODEL.geom_pos[H.END_EFFECTOR_GEOM_IDS[0]])
+    hand = np.asarray(humanoid.MJ_MODEL.geom_pos[humanoid.END_EFFECTOR_GEOM_IDS[0]])
     np.testing.assert_allclose(kin.point("right_lower_arm", hand), kin.ee_pos[:, 0], atol=1e-6)
 
 
 def test_mjx_forward_kinematics_matches_tree():
     q, v = random_states(1, seed=3)
-    got = jax.jit(H.forward_kinematics)(q[0], v[0])
-    want = H.tree_kinematics(q[0], v[0])
+    got = jax.jit(humanoid.forward_kinematics)(q[0], v[0])
+    want = humanoid.tree_kinematics(q[0], v[0])
     for name in ("body_pos", "body_lin_vel", "body_ang_vel", "ee_pos"):
         np.testing.assert_allclose(
             np.asarray(getattr(got, name)), np.asarray(getattr(want, name)), atol=2e-5, err_msg=name
         )
     with pytest.raises(ValueError, match="qpos \\(24,\\)"):
-        H.forward_kinematics(q, v)
+        humanoid.forward_kinematics(q, v)
 
 
 def test_qvel_convention_root_angular_velocity_is_body_frame():
     q, _ = random_states(1, seed=5)
     omega_world = np.asarray([[0.3, -1.2, 0.7]], np.float32)
-    qvel = H.velocities_to_qvel(q[:, 3:7], np.zeros((1, 3)), omega_world, np.zeros((1, 17)))
-    kin = H.tree_kinematics(q, qvel)
+    qvel = humanoid.velocities_to_qvel(q[:, 3:7], np.zeros((1, 3)), omega_world, np.zeros((1, 17)))
+    kin = humanoid.tree_kinematics(q, qvel)
     np.testing.assert_allclose(np.asarray(kin.body_ang_vel)[0, 0], omega_world[0], atol=1e-5)
-    lin, ang, jv = H.qvel_to_velocities(q, qvel)
+    lin, ang, jv = humanoid.qvel_to_velocities(q, qvel)
     np.testing.assert_allclose(ang, omega_world, atol=1e-6)
     with pytest.raises(ValueError, match="joint_angles must have last dimension 17"):
-        H.pose_to_qpos(np.zeros(3), np.asarray([1.0, 0, 0, 0]), np.zeros(16))
+        humanoid.pose_to_qpos(np.zeros(3), np.asarray([1.0, 0, 0, 0]), np.zeros(16))
 
 
 def test_leg_ik_puts_the_foot_on_the_target():
@@ -110,19 +110,19 @@ def test_leg_ik_puts_the_foot_on_the_target():
         d = direction / np.linalg.norm(direction, axis=1, keepdims=True) * rng.uniform(0.45, 0.74, (50, 1))
         hx, hy, kn, ok = motions._leg_ik(leg, d)
         assert ok.all()
-        q = np.zeros((50, H.QPOS_SIZE), np.float32)
+        q = np.zeros((50, humanoid.QPOS_SIZE), np.float32)
         q[:, 3] = 1.0
-        q[:, 7 + H.JOINT_INDEX[leg.names[0]]] = hx
-        q[:, 7 + H.JOINT_INDEX[leg.names[2]]] = hy
-        q[:, 7 + H.JOINT_INDEX[leg.names[3]]] = kn
-        kin = H.tree_kinematics_host(q)
-        hip = kin.body_pos[:, H.BODY_INDEX[f"{side}_thigh"]]
-        foot = kin.ee_pos[:, H.END_EFFECTORS.index(f"{side}_foot")]
+        q[:, 7 + humanoid.JOINT_INDEX[leg.names[0]]] = hx
+        q[:, 7 + humanoid.JOINT_INDEX[leg.names[2]]] = hy
+        q[:, 7 + humanoid.JOINT_INDEX[leg.names[3]]] = kn
+        kin = humanoid.tree_kinematics_host(q)
+        hip = kin.body_pos[:, humanoid.BODY_INDEX[f"{side}_thigh"]]
+        foot = kin.ee_pos[:, humanoid.END_EFFECTORS.index(f"{side}_foot")]
         # the thigh frame with zero hip angles is the hip frame the targets are given in
         zero = q.copy()
         zero[:, 7:] = 0.0
-        kin0 = H.tree_kinematics_host(zero)
-        hip_rot = np.asarray(rot.quat_to_mat(kin0.body_quat[:, H.BODY_INDEX[f"{side}_thigh"]].astype(np.float64)))
+        kin0 = humanoid.tree_kinematics_host(zero)
+        hip_rot = np.asarray(rot.quat_to_mat(kin0.body_quat[:, humanoid.BODY_INDEX[f"{side}_thigh"]].astype(np.float64)))
         np.testing.assert_allclose(np.einsum("nba,nb->na", hip_rot, foot - hip), d, atol=2e-5)
 
 
@@ -149,7 +149,7 @@ def test_library_shapes_finite_and_within_joint_ranges():
         for f in shapes:
             assert np.all(np.isfinite(np.asarray(getattr(clip, f)))), (name, f)
         np.testing.assert_allclose(np.linalg.norm(clip.root_quat, axis=-1), 1.0, atol=1e-5)
-        assert np.all(clip.joint_pos >= H.JOINT_LOWER - 1e-6) and np.all(clip.joint_pos <= H.JOINT_UPPER + 1e-6), name
+        assert np.all(clip.joint_pos >= humanoid.JOINT_LOWER - 1e-6) and np.all(clip.joint_pos <= humanoid.JOINT_UPPER + 1e-6), name
         assert clip.qpos().shape == (61, 24) and clip.qvel().shape == (61, 23)
         # forward speed = stride x cadence / 2
         forward = (clip.root_pos[-1, 0] - clip.root_pos[0, 0]) / clip.duration
@@ -161,7 +161,7 @@ def test_velocities_are_finite_differences(clips):
     dt = clip.dt
     np.testing.assert_allclose(clip.joint_vel[1:-1], (clip.joint_pos[2:] - clip.joint_pos[:-2]) / (2 * dt), atol=1e-4)
     # the root velocity in qvel moves the torso as its positions do
-    kin = H.tree_kinematics_host(np.asarray(clip.qpos()), np.asarray(clip.qvel()))
+    kin = humanoid.tree_kinematics_host(np.asarray(clip.qpos()), np.asarray(clip.qvel()))
     np.testing.assert_allclose(kin.body_lin_vel[1:-1, 0], np.asarray(clip.root_lin_vel)[1:-1], atol=1e-4)
     np.testing.assert_allclose(kin.body_ang_vel[1:-1, 0], np.asarray(clip.root_ang_vel)[1:-1], atol=1e-4)
 
@@ -197,7 +197,7 @@ def mirror_sign(joint):
 
     Reflecting y maps a rotation about axis u by θ to a rotation about -M u by θ (M = diag(1, -1, 1)).
     """
-    right, left = np.asarray(H.joint(f"right_{joint}").axis), np.asarray(H.joint(f"left_{joint}").axis)
+    right, left = np.asarray(humanoid.joint(f"right_{joint}").axis), np.asarray(humanoid.joint(f"left_{joint}").axis)
     return -float(np.round(left @ (right * [1.0, -1.0, 1.0])))
 
 
@@ -205,15 +205,15 @@ def test_left_and_right_are_half_a_cycle_apart(clips):
     half = FRAMES_PER_CYCLE // 2
     for name, clip in clips.items():
         jp = np.asarray(clip.joint_pos)
-        right = jp[:, [H.JOINT_INDEX[f"right_{j}"] for j in MIRRORED]]
-        left = jp[:, [H.JOINT_INDEX[f"left_{j}"] for j in MIRRORED]] * [mirror_sign(j) for j in MIRRORED]
+        right = jp[:, [humanoid.JOINT_INDEX[f"right_{j}"] for j in MIRRORED]]
+        left = jp[:, [humanoid.JOINT_INDEX[f"left_{j}"] for j in MIRRORED]] * [mirror_sign(j) for j in MIRRORED]
         gap = np.max(np.abs(right[:-half] - left[half:]))
         if name == "Limp-Walk":  # the right leg is impaired: the legs are not mirror images
             assert gap > 0.1
             continue
         assert gap < 2e-4, name
         # the pelvis twist and the lateral sway change sign half a cycle later
-        az = jp[:, H.JOINT_INDEX["abdomen_z"]]
+        az = jp[:, humanoid.JOINT_INDEX["abdomen_z"]]
         np.testing.assert_allclose(az[:-half], -az[half:], atol=2e-4)
         y = np.asarray(clip.root_pos)[:, 1]
         np.testing.assert_allclose(y[:-half], -y[half:], atol=2e-4)
@@ -223,16 +223,16 @@ def test_left_and_right_are_half_a_cycle_apart(clips):
 
 
 def _foot_heights(clip):
-    kin = H.tree_kinematics_host(np.asarray(clip.qpos()))
-    return {s: kin.ee_pos[:, H.END_EFFECTORS.index(f"{s}_foot")] for s in ("left", "right")}
+    kin = humanoid.tree_kinematics_host(np.asarray(clip.qpos()))
+    return {s: kin.ee_pos[:, humanoid.END_EFFECTORS.index(f"{s}_foot")] for s in ("left", "right")}
 
 
 def test_stance_feet_stay_planted(clips):
     for name, clip in clips.items():
         for side, foot in _foot_heights(clip).items():
-            contact = foot[:, 2] < H.FOOT_RADIUS + 1e-4
+            contact = foot[:, 2] < humanoid.FOOT_RADIUS + 1e-4
             assert contact.any() and not contact.all(), (name, side)
-            assert foot[:, 2].min() > H.FOOT_RADIUS - 1e-4, (name, side)  # never below the ground
+            assert foot[:, 2].min() > humanoid.FOOT_RADIUS - 1e-4, (name, side)  # never below the ground
             # every contiguous contact interval: the foot moves less than 5 mm horizontally
             edges = np.flatnonzero(np.diff(np.concatenate([[0], contact.astype(int), [0]])))
             for start, stop in zip(edges[::2], edges[1::2], strict=True):
@@ -249,7 +249,7 @@ def test_behaviours_differ_in_their_parameters(clips):
     # cadence measured from the clips: touch-downs per second
     def cadence(clip):
         feet = _foot_heights(clip)
-        downs = sum(np.sum(np.diff((f[:, 2] < H.FOOT_RADIUS + 1e-4).astype(int)) == 1) for f in feet.values())
+        downs = sum(np.sum(np.diff((f[:, 2] < humanoid.FOOT_RADIUS + 1e-4).astype(int)) == 1) for f in feet.values())
         return downs / clip.duration
 
     assert cadence(clips["Run"]) > 1.3 * cadence(clips["Walk"])
@@ -257,7 +257,7 @@ def test_behaviours_differ_in_their_parameters(clips):
     # flight phase: Run has frames with both feet in the air, Walk never does
     def airborne(clip):
         feet = _foot_heights(clip)
-        return np.mean((feet["left"][:, 2] > H.FOOT_RADIUS + 1e-4) & (feet["right"][:, 2] > H.FOOT_RADIUS + 1e-4))
+        return np.mean((feet["left"][:, 2] > humanoid.FOOT_RADIUS + 1e-4) & (feet["right"][:, 2] > humanoid.FOOT_RADIUS + 1e-4))
 
     assert airborne(clips["Run"]) > 0.1 and airborne(clips["Walk"]) == 0.0
     # stomping lifts the feet higher; stooping pitches the torso forward
@@ -269,7 +269,7 @@ def test_behaviours_differ_in_their_parameters(clips):
     }
     assert pitch["Stoop-Walk"] > pitch["Walk"] + 0.4  # sin(torso pitch)
     # joyful arms swing more than walking arms
-    arms = [H.JOINT_INDEX[n] for n in ("right_shoulder1", "right_shoulder2")]
+    arms = [humanoid.JOINT_INDEX[n] for n in ("right_shoulder1", "right_shoulder2")]
     assert (
         np.ptp(clips["Joyful-Walk"].joint_pos[:, arms], axis=0).sum()
         > 2 * np.ptp(clips["Walk"].joint_pos[:, arms], axis=0).sum()
@@ -289,7 +289,7 @@ def test_seed_and_variation():
     c = motions.generate("Walk", 1.0, 30.0, seed=8, variation=0.1)
     np.testing.assert_array_equal(a.joint_pos, b.joint_pos)
     assert np.abs(a.joint_pos - c.joint_pos).max() > 0.05 and np.abs(a.joint_pos - base.joint_pos).max() > 0.05
-    assert np.all(a.joint_pos >= H.JOINT_LOWER - 1e-6) and np.all(a.joint_pos <= H.JOINT_UPPER + 1e-6)
+    assert np.all(a.joint_pos >= humanoid.JOINT_LOWER - 1e-6) and np.all(a.joint_pos <= humanoid.JOINT_UPPER + 1e-6)
     with pytest.raises(ValueError, match="unknown behaviour 'moonwalk'"):
         motions.generate("moonwalk", 1.0, 30.0)
     with pytest.raises(ValueError, match="too long"):
@@ -323,26 +323,26 @@ def test_plots_write_pngs(tmp_path):
 
 def test_amp_features_equal_for_reference_and_simulated_pose(clips):
     clip = clips["Run"]
-    feats = A.clip_features(clip)
-    assert feats.shape == (clip.num_frames, A.AMP_FEATURE_SIZE) and A.AMP_FEATURE_SIZE == 62
+    feats = amp_obs.clip_features(clip)
+    assert feats.shape == (clip.num_frames, amp_obs.AMP_FEATURE_SIZE) and amp_obs.AMP_FEATURE_SIZE == 62
     qp, qv = np.asarray(clip.qpos()), np.asarray(clip.qvel())
-    d = mujoco.MjData(H.MJ_MODEL)
+    d = mujoco.MjData(humanoid.MJ_MODEL)
     for i in range(0, clip.num_frames, 7):
         d.qpos[:], d.qvel[:] = qp[i], qv[i]
-        mujoco.mj_forward(H.MJ_MODEL, d)
-        np.testing.assert_allclose(A.amp_features_from_data(d), feats[i], atol=2e-5)
-    jitted = jax.jit(A.amp_features)(qp, qv)
+        mujoco.mj_forward(humanoid.MJ_MODEL, d)
+        np.testing.assert_allclose(amp_obs.amp_features_from_data(d), feats[i], atol=2e-5)
+    jitted = jax.jit(amp_obs.amp_features)(qp, qv)
     np.testing.assert_allclose(np.asarray(jitted), feats, atol=2e-5)
-    s = A.AMP_FEATURE_SLICES
+    s = amp_obs.AMP_FEATURE_SLICES
     np.testing.assert_allclose(feats[:, s["root_height"]][:, 0], clip.root_pos[:, 2], atol=1e-6)
     np.testing.assert_allclose(feats[:, s["joint_pos"]], clip.joint_pos, atol=1e-6)
 
 
 def test_amp_features_ignore_heading_and_position(clips):
     clip = clips["Limp-Walk"]
-    base = A.clip_features(clip)
+    base = amp_obs.clip_features(clip)
     for yaw in (0.7, -2.5, np.pi):
-        moved = A.clip_features(transform_clip(clip, yaw=yaw, offset=(3.0, -4.0)))
+        moved = amp_obs.clip_features(transform_clip(clip, yaw=yaw, offset=(3.0, -4.0)))
         np.testing.assert_allclose(moved, base, atol=2e-5)
     # but a change of pitch (not a heading change) is seen
     pitch = rot.quat_from_axis_angle(np.asarray([0.0, 1.0, 0.0]), 0.3)
@@ -351,8 +351,8 @@ def test_amp_features_ignore_heading_and_position(clips):
     )
     assert (
         np.abs(
-            A.clip_features(tilted)[:, A.AMP_FEATURE_SLICES["root_rotation"]]
-            - base[:, A.AMP_FEATURE_SLICES["root_rotation"]]
+            amp_obs.clip_features(tilted)[:, amp_obs.AMP_FEATURE_SLICES["root_rotation"]]
+            - base[:, amp_obs.AMP_FEATURE_SLICES["root_rotation"]]
         ).max()
         > 0.2
     )
@@ -360,17 +360,17 @@ def test_amp_features_ignore_heading_and_position(clips):
 
 def test_amp_observation_and_reference_sampler(clips):
     frames = np.arange(5 * 3, dtype=np.float32).reshape(5, 3)
-    obs = A.amp_observation(frames, n=3)
+    obs = amp_obs.amp_observation(frames, n=3)
     assert obs.shape == (3, 9)
     np.testing.assert_array_equal(obs[1], np.concatenate([frames[1], frames[2], frames[3]]))
     with pytest.raises(ValueError, match="n must be >= 2"):
-        A.amp_observation(frames, n=1)
+        amp_obs.amp_observation(frames, n=1)
 
     short = motions.generate("Walk", 0.2, 30.0)
-    sampler = A.reference_sampler({"Run": clips["Run"], "Walk": short}, n=2, fps=H.CONTROL_FPS)
-    run = A.amp_observation(A.clip_features(resample_clip(clips["Run"], H.CONTROL_FPS)), 2)
-    walk = A.amp_observation(A.clip_features(resample_clip(short, H.CONTROL_FPS)), 2)
-    assert sampler.windows.shape == (len(run) + len(walk), 2 * A.AMP_FEATURE_SIZE)
+    sampler = amp_obs.reference_sampler({"Run": clips["Run"], "Walk": short}, n=2, fps=humanoid.CONTROL_FPS)
+    run = amp_obs.amp_observation(amp_obs.clip_features(resample_clip(clips["Run"], humanoid.CONTROL_FPS)), 2)
+    walk = amp_obs.amp_observation(amp_obs.clip_features(resample_clip(short, humanoid.CONTROL_FPS)), 2)
+    assert sampler.windows.shape == (len(run) + len(walk), 2 * amp_obs.AMP_FEATURE_SIZE)
     draw = jax.jit(lambda s, k: s.sample(k, 512))
     batch = np.asarray(draw(sampler, jax.random.key(0)))
     assert batch.shape == (512, 124)

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from benchmarks import profile_trace as PT
+from benchmarks import profile_trace
 
 
 def test_op_names_and_scope_keys():
@@ -17,12 +17,12 @@ def test_op_names_and_scope_keys():
         return z
 
     text = jax.jit(f).lower(jnp.ones((64, 64))).compile().as_text()
-    module, table = PT.op_names(text)
+    module, table = profile_trace.op_names(text)
     assert module.startswith("jit_f")
     names = set(table.values())
     assert any("/alpha/" in n for n in names) and any("/beta/gamma/" in n for n in names)
-    assert PT._scope_key("jit(f)/while/body/beta/gamma/tanh", ("alpha", "gamma", "beta")) == "beta/gamma"
-    assert PT._scope_key("jit(f)/add", ("alpha",)) == "(other)"
+    assert profile_trace._scope_key("jit(f)/while/body/beta/gamma/tanh", ("alpha", "gamma", "beta")) == "beta/gamma"
+    assert profile_trace._scope_key("jit(f)/add", ("alpha",)) == "(other)"
 
 
 def test_profile_attributes_device_time_to_scopes(tmp_path):
@@ -36,7 +36,7 @@ def test_profile_attributes_device_time_to_scopes(tmp_path):
 
     x = jax.random.normal(jax.random.PRNGKey(0), (256, 256))
     compiled = jax.jit(f).lower(x).compile()
-    s = PT.profile("t", compiled, lambda: jax.block_until_ready(compiled(x)), 2, str(tmp_path), ("big", "small"))
+    s = profile_trace.profile("t", compiled, lambda: jax.block_until_ready(compiled(x)), 2, str(tmp_path), ("big", "small"))
     assert s["wall_s_per_call"] > 0 and s["device_busy_s_per_call"] > 0 and s["ops_per_call"] >= 1
     scopes = s["scopes_s_per_call"]
     # XLA may fuse both scopes into one op (named after its root): at least one known scope gets the time
@@ -58,7 +58,7 @@ def test_loops_are_not_counted_twice(tmp_path):
 
     x = jax.random.normal(jax.random.PRNGKey(1), (128, 128))
     compiled = jax.jit(f).lower(x).compile()
-    s = PT.profile("loop", compiled, lambda: jax.block_until_ready(compiled(x)), 3, str(tmp_path), ("loop",))
+    s = profile_trace.profile("loop", compiled, lambda: jax.block_until_ready(compiled(x)), 3, str(tmp_path), ("loop",))
     assert s["ops_per_call"] >= 20  # the body's ops, once per iteration
     assert s["device_busy_s_per_call"] <= 1.05 * s["wall_s_per_call"] * (os.cpu_count() or 1) + 2e-4, s
     assert not any(k.startswith("while") for k in s["top_kernels_s_per_call"])

@@ -9,7 +9,7 @@ import pytest
 
 from jaxprior.core import config as cfglib
 from jaxprior.core.ppo import PPOConfig
-from jaxprior.stride import adaptation as A
+from jaxprior.stride import adaptation
 from jaxprior.stride import curriculum
 from jaxprior.stride import surgery
 from jaxprior.stride.amp import AMPConfig
@@ -30,7 +30,7 @@ CFG = curriculum.CurriculumConfig(
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("adapt")
-    return out, A.run_adaptation(CFG, out, show_progress=False)
+    return out, adaptation.run_adaptation(CFG, out, show_progress=False)
 
 
 def _leaves(tree):
@@ -46,7 +46,7 @@ def test_table_rows_and_outputs(run):
         assert r["stride_floored"] == (r["stride_reached"] and r["stride_epochs"] <= CFG.min_updates)
     for name in ("table42.csv", "table42.json", "adaptation_curves.png"):
         assert (out / name).exists(), name
-    md = A.format_table(rows)
+    md = adaptation.format_table(rows)
     assert md.count("\n") == 4 and "Aim + Crouch" in md
 
 
@@ -57,7 +57,7 @@ def test_report_holds_table_4_2_and_the_deviations(run):
     text = (out / "report.md").read_text()
     lines = text.splitlines()
     assert "Base behaviour Run trained once per method (stride), then adapted separately to Crouch-Walk, Walk" in text
-    for line in A.format_table(s["rows"]).splitlines():  # the >N / ≤N table
+    for line in adaptation.format_table(s["rows"]).splitlines():  # the >N / ≤N table
         assert line in lines, line
     def fmt(v):  # as the report prints a cell: integers/booleans as written, numbers to 4 significant digits
         if v == "":
@@ -81,13 +81,13 @@ def test_speedup_rule():
     base = {"stride": res(10, True), "amp_scratch": res(20, True)}
     tgt = {"Walk": {"stride": res(4, True), "amp_scratch": res(12, True)},
            "Crouch-Walk": {"stride": res(8, True), "amp_scratch": res(30, False)}}
-    rows = A.adaptation_table(base, tgt, "Run", ("Walk", "Crouch-Walk"))
+    rows = adaptation.adaptation_table(base, tgt, "Run", ("Walk", "Crouch-Walk"))
     assert [r["speedup_vs_amp_scratch"] for r in rows] == [2.0, 3.0, 3.75]
     assert [r["censored_vs_amp_scratch"] for r in rows] == [False, False, True]
-    assert ">30" in A.format_table(rows) and "| Aim + Walk | Run | 4 | 12 |" in A.format_table(rows)
-    rows = A.adaptation_table(base, tgt, "Run", ("Walk", "Crouch-Walk"), min_updates=4)
+    assert ">30" in adaptation.format_table(rows) and "| Aim + Walk | Run | 4 | 12 |" in adaptation.format_table(rows)
+    rows = adaptation.adaptation_table(base, tgt, "Run", ("Walk", "Crouch-Walk"), min_updates=4)
     assert [r["stride_floored"] for r in rows] == [False, True, False]
-    assert "| Aim + Walk | Run | ≤4 | 12 |" in A.format_table(rows)
+    assert "| Aim + Walk | Run | ≤4 | 12 |" in adaptation.format_table(rows)
 
 
 def test_branches_share_the_frozen_base(run):
@@ -114,24 +114,24 @@ def test_branches_share_the_frozen_base(run):
 def test_resume_and_refusal(run):
     out, s = run
     with pytest.raises(FileExistsError, match="resume"):
-        A.run_adaptation(CFG, out, show_progress=False)
-    again = A.run_adaptation(CFG, out, resume=True, show_progress=False)
+        adaptation.run_adaptation(CFG, out, show_progress=False)
+    again = adaptation.run_adaptation(CFG, out, resume=True, show_progress=False)
     assert again["rows"] == s["rows"]
     with pytest.raises(ValueError, match="max_updates"):  # finished runs are never reused under another config
-        A.run_adaptation(dataclasses.replace(CFG, max_updates=5), out, resume=True, show_progress=False)
+        adaptation.run_adaptation(dataclasses.replace(CFG, max_updates=5), out, resume=True, show_progress=False)
     # a half-finished run (no table yet) is refused too without resume
     (out / "table42.json").unlink()
     with pytest.raises(FileExistsError, match="resume"):
-        A.run_adaptation(CFG, out, show_progress=False)
+        adaptation.run_adaptation(CFG, out, show_progress=False)
 
 
 def test_adaptation_config_checks():
-    hum = A.adaptation_config(curriculum.CurriculumConfig(behaviours=("Run",)))
+    hum = adaptation.adaptation_config(curriculum.CurriculumConfig(behaviours=("Run",)))
     assert hum.task_env.task == "heading_aim" and hum.behaviours == ("Run", "Crouch-Walk")
     loc = dataclasses.replace(curriculum.CurriculumConfig(behaviours=("Run",)),
                               task_env=dataclasses.replace(curriculum.CurriculumConfig().task_env, task="location_aim"))
-    assert A.adaptation_config(loc).task_env.task == "location_aim"
+    assert adaptation.adaptation_config(loc).task_env.task == "location_aim"
     with pytest.raises(cfglib.ConfigError, match="base"):
-        A.adaptation_config(CFG, base="Walk", targets=("Walk",))
+        adaptation.adaptation_config(CFG, base="Walk", targets=("Walk",))
     with pytest.raises(ValueError, match="unknown behaviour"):
-        A.adaptation_config(CFG, targets=("Moonwalk",))
+        adaptation.adaptation_config(CFG, targets=("Moonwalk",))

@@ -14,12 +14,12 @@ import pytest
 
 from jaxprior.core.config import ConfigError
 from jaxprior.core.ppo import PPOConfig, StepData, make_train
-from jaxprior.envs import humanoid as H
+from jaxprior.envs import humanoid
 from jaxprior.core.env import EnvState
 from jaxprior.stride.motion import amp_obs
 from jaxprior.stride.motion import motions
 from jaxprior.envs import rotations as rot
-from jaxprior.stride import task_env as T
+from jaxprior.stride import task_env
 from jaxprior.stride.amp import AMPConfig, AMPHook
 from jaxprior.stride.policy import StrideConfig
 
@@ -35,7 +35,7 @@ def _compile(fn, *args):
 
 @pytest.fixture(scope="module")
 def walk_clip():
-    return motions.generate("Walk", 1.0, H.CONTROL_FPS)
+    return motions.generate("Walk", 1.0, humanoid.CONTROL_FPS)
 
 
 @pytest.fixture(scope="module")
@@ -45,10 +45,10 @@ def sampler(walk_clip):
 
 @pytest.fixture(scope="module")
 def env(walk_clip):
-    cfg = T.TaskEnvConfig(
+    cfg = task_env.TaskEnvConfig(
         task="heading_aim", window_frames=2, amp_frames=2, reference_init_prob=0.5, termination_reward=-1.0
     )
-    return T.HumanoidTaskEnv(cfg, [walk_clip])
+    return task_env.HumanoidTaskEnv(cfg, [walk_clip])
 
 
 @pytest.fixture(scope="module")
@@ -143,13 +143,13 @@ def test_reference_state_init(env, rollout, walk_clip):
 
 
 def test_task_rewards_follow_amp_forms():
-    heading = T.HumanoidTaskEnv(T.TaskEnvConfig(task="heading"))
-    location = T.HumanoidTaskEnv(T.TaskEnvConfig(task="location_aim", facing_weight=0.0))
+    heading = task_env.HumanoidTaskEnv(task_env.TaskEnvConfig(task="heading"))
+    location = task_env.HumanoidTaskEnv(task_env.TaskEnvConfig(task="location_aim", facing_weight=0.0))
 
     class P:  # only qpos is read by the reward
         qpos = jnp.asarray(heading._init_q)
 
-    ts = T.TaskState(pipeline=None, window=None, amp_window=None, target_dir=jnp.array([1.0, 0.0]),
+    ts = task_env.TaskState(pipeline=None, window=None, amp_window=None, target_dir=jnp.array([1.0, 0.0]),
                      target_speed=jnp.asarray(1.5), target_pos=jnp.array([3.0, 4.0]),
                      face_dir=jnp.array([1.0, 0.0]), steps=None, key=None)
     r_match = heading._task_reward(ts, P, jnp.array([1.5, 0.0]))
@@ -339,11 +339,11 @@ def test_bad_configs_rejected(sampler):
     with pytest.raises(ConfigError, match="replay_fraction"):
         AMPConfig(replay_fraction=1.5)
     with pytest.raises(ConfigError, match="task"):
-        T.TaskEnvConfig(task="dance")
+        task_env.TaskEnvConfig(task="dance")
     with pytest.raises(ConfigError, match="speed_range"):
-        T.TaskEnvConfig(speed_range=(2.0, 1.0))
+        task_env.TaskEnvConfig(speed_range=(2.0, 1.0))
     with pytest.raises(ValueError, match="reference clips"):
-        T.HumanoidTaskEnv(T.TaskEnvConfig(reference_init_prob=0.5))
+        task_env.HumanoidTaskEnv(task_env.TaskEnvConfig(reference_init_prob=0.5))
     hook = AMPHook(sampler, AMPConfig(hidden=(8,)))
     with pytest.raises(ValueError, match="amp_frames"):
         hook.init(jax.random.PRNGKey(0), StyleEnv())

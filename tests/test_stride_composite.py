@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from jaxprior.core import config as cfglib
-from jaxprior.stride import adaptation as A
-from jaxprior.stride import composite as CM
+from jaxprior.stride import adaptation
+from jaxprior.stride import composite
 from jaxprior.stride.amp import AMPConfig
 from jaxprior.stride.motion.amp_obs import AMP_FEATURE_SIZE, ReferenceSampler
 
 from test_stride_adaptation import CFG as ADAPT_CFG
 
 CM_CFG = dataclasses.replace(ADAPT_CFG, methods=("composite_motion",),  # one part: half the compiled hook
-                             composite=CM.CompositeConfig(parts=("lower",), part_weights=(0.5,)))
+                             composite=composite.CompositeConfig(parts=("lower",), part_weights=(0.5,)))
 
 
 def _sampler(frames: int, size: int, seed: int = 0) -> ReferenceSampler:
@@ -27,23 +27,23 @@ def _sampler(frames: int, size: int, seed: int = 0) -> ReferenceSampler:
 
 
 def test_humanoid_parts_partition_the_amp_features():
-    cols = sorted(CM.HUMANOID_PARTS["upper"] + CM.HUMANOID_PARTS["lower"])
+    cols = sorted(composite.HUMANOID_PARTS["upper"] + composite.HUMANOID_PARTS["lower"])
     assert cols == list(range(AMP_FEATURE_SIZE))
-    assert 0 in CM.HUMANOID_PARTS["lower"]  # root height goes with the legs
-    two = CM.part_columns("humanoid", "upper", 2)
-    np.testing.assert_array_equal(two, np.r_[CM.HUMANOID_PARTS["upper"], np.add(CM.HUMANOID_PARTS["upper"], 62)])
+    assert 0 in composite.HUMANOID_PARTS["lower"]  # root height goes with the legs
+    two = composite.part_columns("humanoid", "upper", 2)
+    np.testing.assert_array_equal(two, np.r_[composite.HUMANOID_PARTS["upper"], np.add(composite.HUMANOID_PARTS["upper"], 62)])
 
 
 def test_each_part_discriminator_sees_only_its_features():
     ref = _sampler(2, AMP_FEATURE_SIZE)
-    hook = CM.CompositeHook({"upper": ref, "lower": ref}, "humanoid", AMPConfig(hidden=(8,), buffer_size=8),
-                            CM.CompositeConfig())
+    hook = composite.CompositeHook({"upper": ref, "lower": ref}, "humanoid", AMPConfig(hidden=(8,), buffer_size=8),
+                            composite.CompositeConfig())
     state = jax.jit(hook.init)(jax.random.PRNGKey(0))
     logits = jax.jit(hook.part_logits)  # one compile for every call below
     x = np.random.default_rng(1).normal(size=(5, 2 * AMP_FEATURE_SIZE)).astype(np.float32)
     base = logits(state, x)
     for i, part in enumerate(hook.config.parts):
-        inside = CM.part_columns("humanoid", part, 2)
+        inside = composite.part_columns("humanoid", part, 2)
         outside = np.setdiff1d(np.arange(x.shape[-1]), inside)
         shifted = x.copy()
         shifted[:, outside] += 3.0
@@ -61,7 +61,7 @@ def test_objectives_and_the_advantage_combination():
     # hand-made advantages of K = 3 objectives over (T=2, N=2): per objective standardised, then weighted
     adv = np.array([[[1.0, 10.0, 0.0], [3.0, 30.0, 0.5]], [[5.0, 50.0, 1.0], [7.0, 70.0, 1.5]]], np.float32)
     w = (0.25, 0.25, 0.5)
-    combined, info = CM.combine_advantages(adv, w)
+    combined, info = composite.combine_advantages(adv, w)
     flat = adv.reshape(-1, 3)
     mu, sd = flat.mean(0), flat.std(0)  # population std
     np.testing.assert_allclose(info["mean"], mu, rtol=1e-6)
@@ -72,12 +72,12 @@ def test_objectives_and_the_advantage_combination():
     # advantage, so it contributes the same (objectives 0 and 1 are that pair here)
     np.testing.assert_allclose(info["effective_weights"][0], 10 * info["effective_weights"][1], rtol=1e-5)
     # the weights of the config: normalised to sum 1, parts first, then the task
-    c = CM.CompositeConfig(part_weights=(1.0, 3.0), task_weight=4.0)
+    c = composite.CompositeConfig(part_weights=(1.0, 3.0), task_weight=4.0)
     assert c.weights == (0.125, 0.375, 0.5) and c.objective_names == ("upper", "lower", "task")
 
 
 def test_cooperative_policy_freezes_its_meta_policy():
-    meta = CM.CompositePolicy(3, 3, depth=0, policy_hidden=(8,), value_hidden=(8,))
+    meta = composite.CompositePolicy(3, 3, depth=0, policy_hidden=(8,), value_hidden=(8,))
     coop = dataclasses.replace(meta, depth=1)
     obs = jnp.ones((4, 5))
 
@@ -116,7 +116,7 @@ def test_bad_composite_config_values_give_one_line(capsys):
 @pytest.fixture(scope="module")
 def cm_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("adapt_cm")
-    return out, A.run_adaptation(CM_CFG, out, targets=("Walk",), show_progress=False)
+    return out, adaptation.run_adaptation(CM_CFG, out, targets=("Walk",), show_progress=False)
 
 
 def test_table_4_2_row_of_composite_motion(cm_run):
@@ -125,7 +125,7 @@ def test_table_4_2_row_of_composite_motion(cm_run):
     assert [r["task"] for r in rows] == ["Aim + Run", "Aim + Walk"]
     assert all(isinstance(r["composite_motion_epochs"], int) and r["composite_motion_epochs"] <= CM_CFG.max_updates
                for r in rows)
-    assert "| Aim + Walk | Run |" in A.format_table(rows) and "composite_motion epochs" in A.format_table(rows)
+    assert "| Aim + Walk | Run |" in adaptation.format_table(rows) and "composite_motion epochs" in adaptation.format_table(rows)
     text = (out / "report.md").read_text()
     assert "not implemented" not in text and "Composite Motion" in text and "Both parts imitate" in text
     # the logged adaptive weights follow the rule: ω_k / σ_k of that iteration's advantages
@@ -143,7 +143,7 @@ def test_adapted_policy_keeps_the_base_as_frozen_meta(cm_run):
     from jaxprior.stride import curriculum
 
     out, _ = cm_run
-    setup = curriculum.CurriculumSetup(A.adaptation_config(CM_CFG))
+    setup = curriculum.CurriculumSetup(adaptation.adaptation_config(CM_CFG))
     size = setup.env("Run").observation_size
 
     def restore(path, depth):

@@ -69,7 +69,8 @@ class RewardExperimentConfig:
     operators: int = field(40, doc="Simulated operator sessions in the dataset (thesis: 40 students).", low=2)
     dataset_seed: int = field(0, doc="Seed of the operator population.")
     calibration: str = field("thesis", doc="Operator population and excavator engine: thesis = calibrated to the "
-                             "expert column of Table 2.6 (reward/operators.py), uncalibrated = the earlier one.",
+                             "expert column of Table 2.6 (reward/operators.py), uncalibrated = the uncalibrated population and engine of "
+                             "reward/operators.py.",
                              choices=("thesis", "uncalibrated"))
     n_train_experts: int = field(5, doc="Expert sessions used to train the priors (thesis: 5; the rest are held out).", low=1)
     prior_epochs: int = field(100, doc="Training epochs of both priors (thesis: 1000).", low=1)
@@ -86,18 +87,16 @@ class RewardExperimentConfig:
     goal_bonus: float = field(0.0, doc="Reward on the step that ends a PPO episode at the goal (ExcavatorConfig."
                               "goal_bonus; 0 = the thesis). 1/(1 - gamma) makes the goal absorbing: under our "
                               "normalised R_G, ending at the goal otherwise forfeits the rest of the episode's "
-                              "reward (docs/results/ch2_task_budget_20261218b.md).", low=0.0)
+                              "reward.", low=0.0)
     goal_bonus_priors: bool = field(False, doc="Make the goal absorbing for the enabled prior terms too: the step that "
                                     "ends at the goal also pays goal_bonus x (w_D + w_S) (RewardPriorHook.goal_value; "
                                     "needs goal_bonus > 0). Without it, finishing forfeits the R_D, R_S an idle "
-                                    "excavator keeps earning. At the medium budget it changed nothing measurable: the "
-                                    "prior settings hardly reach the goal in training (docs/results/"
-                                    "ch2_absorbing_20261218.md).")
+                                    "excavator keeps earning.")
     prior_weights: str = field("one", doc="w_D = w_S in R = R_G + w_D R_D + w_S R_S. one = Eq. 2.6 as printed. "
                                "start_distance = 1/||G - B_0|| (0.100 for the thesis' task): our R_G is Eq. 2.7 divided "
                                "by the start-goal distance (ExcavatorConfig.task_reward), which weakens the task term "
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
-                               "(a deviation in form, not in effect; docs/results/ch2_absorbing_20261218.md).",
+                               "(a deviation in form, not in effect).",
                                choices=("one", "start_distance"))
     task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
                              "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "

@@ -159,7 +159,7 @@ class CurriculumConfig:
         False,
         doc="Success needs the trailing style mean to have been below style_threshold first (from min_updates on): an "
         "untrained discriminator pays about log 2 to any motion, so a curve that starts above the threshold has not "
-        "reached it (ours; the paper preset sets it, docs/results/ch4_style_criterion_20261217.md).",
+        "reached it (ours; the paper preset sets it).",
     )
     success_window: int = field(5, doc="PPO iterations averaged for the success test.", low=1)
     min_updates: int = field(

@@ -471,10 +471,10 @@ class StridePolicy:
         z_code = self.projection.apply(slot["proj"], z_task) if self.projection is not None else z_task
         return z_task, z_code
 
-    def _split_obs(self, obs2: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def _split_obs(self, flat_obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         c = self.config
-        window = obs2[:, : c.window_size].reshape(obs2.shape[0], c.window_frames, c.frame_size)
-        return window, obs2[:, c.window_size :]
+        window = flat_obs[:, : c.window_size].reshape(flat_obs.shape[0], c.window_frames, c.frame_size)
+        return window, flat_obs[:, c.window_size :]
 
     # ------------------------------------------------------------------ protocol
     def init(self, key: jax.Array, observation_size: int) -> dict:
@@ -530,11 +530,11 @@ class StridePolicy:
         obs = self._check_obs(obs, "forward")
         return _forward_jit(self, params, obs.reshape(-1, obs.shape[-1]))
 
-    def _forward(self, params: dict, obs2: jax.Array, slice_codes: bool = False) -> StrideForward:
+    def _forward(self, params: dict, flat_obs: jax.Array, slice_codes: bool = False) -> StrideForward:
         c, k = self.config, self.behaviour
-        n = obs2.shape[0]
+        n = flat_obs.shape[0]
         slot = self._slot(params, k - 1)
-        window, goal = self._split_obs(obs2)
+        window, goal = self._split_obs(flat_obs)
         h, z_state = self.state_encoder.apply(slot["state"], window)
         z_task, z_code = self._task_code(slot, goal)
 
@@ -590,17 +590,19 @@ class StridePolicy:
             return rl.TanhGaussian(loc=loc, scale=scale)
         return rl.ClippedGaussian(loc=loc, scale=scale)
 
-    def _value2(self, params: dict, obs2: jax.Array, f: Optional[StrideForward]) -> jax.Array:
+    def _flat_value(self, params: dict, flat_obs: jax.Array, forward: Optional[StrideForward]) -> jax.Array:
+        """The newest slot's critic on observations flattened to ``(batch, observation_size)``; ``forward``, the
+        policy's pass over the same batch when there is one, supplies the encoders' latents."""
         slot = self._slot(params, self.behaviour - 1)
         if self.config.critic_input == "obs":
-            x = obs2
+            x = flat_obs
         else:
-            if f is None:
-                window, goal = self._split_obs(obs2)
+            if forward is None:
+                window, goal = self._split_obs(flat_obs)
                 _, z_state = self.state_encoder.apply(slot["state"], window)
                 z_task = self.task_encoder.apply(slot["task"], goal)
             else:
-                z_state, z_task = f.z_state, f.z_task
+                z_state, z_task = forward.z_state, forward.z_task
             x = jnp.concatenate([z_state, z_task], axis=-1)
         return self.critic.apply(slot["critic"], x)[..., 0]
 
@@ -618,9 +620,9 @@ class StridePolicy:
 
     def _apply_core(self, params: dict, obs: jax.Array) -> PolicyOutput:
         lead = obs.shape[:-1]
-        obs2 = obs.reshape(-1, obs.shape[-1])
-        f = self._forward(params, obs2)
-        value = self._value2(params, obs2, f)
+        flat_obs = obs.reshape(-1, obs.shape[-1])
+        f = self._forward(params, flat_obs)
+        value = self._flat_value(params, flat_obs, f)
         c = self.config
         cap = c.capacity
         hist = jax.nn.one_hot(f.code, cap, dtype=jnp.float32)
@@ -649,7 +651,7 @@ class StridePolicy:
 
     def _value_core(self, params: dict, obs: jax.Array) -> jax.Array:
         lead = obs.shape[:-1]
-        return self._value2(params, obs.reshape(-1, obs.shape[-1]), None).reshape(lead)
+        return self._flat_value(params, obs.reshape(-1, obs.shape[-1]), None).reshape(lead)
 
     def trainable_mask(self, params: dict) -> dict:
         """True only for slot ``k-1`` (its encoders, composer, decoder D_k and critic); every other slot
@@ -676,9 +678,9 @@ class StridePolicy:
 
     def _post_update_core(self, params: dict, obs: jax.Array, key: jax.Array) -> tuple[dict, dict]:
         c, k = self.config, self.behaviour
-        obs2 = obs.reshape(-1, obs.shape[-1])
+        flat_obs = obs.reshape(-1, obs.shape[-1])
         slot = self._slot(params, k - 1)
-        _, z_code = self._task_code(slot, obs2[:, c.window_size :])
+        _, z_code = self._task_code(slot, flat_obs[:, c.window_size :])
         z_code = jax.lax.stop_gradient(z_code)
         cb = codebook_from_params(params["codebook"], c)
         qb = self._query_book(params)
@@ -740,9 +742,9 @@ class StridePolicy:
         k_pick, k_grow = jax.random.split(key)
         init_vectors = None
         if obs is not None:
-            obs2 = obs.reshape(-1, obs.shape[-1])
-            _, z_code = self._task_code(self._slot(params, k - 1), obs2[:, c.window_size :])
-            m = obs2.shape[0]
+            flat_obs = obs.reshape(-1, obs.shape[-1])
+            _, z_code = self._task_code(self._slot(params, k - 1), flat_obs[:, c.window_size :])
+            m = flat_obs.shape[0]
             if m >= c.codes_per_behaviour:
                 pick = jax.random.permutation(k_pick, m)[: c.codes_per_behaviour]
             else:
@@ -800,8 +802,8 @@ class StridePolicy:
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _forward_jit(policy: StridePolicy, params: dict, obs2: jax.Array) -> StrideForward:
-    return policy._forward(params, obs2, slice_codes=True)
+def _forward_jit(policy: StridePolicy, params: dict, flat_obs: jax.Array) -> StrideForward:
+    return policy._forward(params, flat_obs, slice_codes=True)
 
 
 @functools.partial(jax.jit, static_argnums=0)

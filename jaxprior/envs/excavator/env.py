@@ -148,10 +148,10 @@ class ExcavatorConfig:
     goal_tolerance: float = field(0.3, doc="Bucket-teeth distance to the goal (m) that ends the episode.", low=0.0)
     goal_terminates: bool = field(True, doc="Reaching the goal ends the episode (thesis); false: the episode runs "
                                   "to its time limit, and success is read where it ends (no reward forfeited "
-                                  "by ending at the goal, docs/results/ch2_task_budget_20261218.md).")
+                                  "by ending at the goal).")
     goal_bonus: float = field(0.0, doc="Reward added on the step that ends the episode at the goal (needs goal_terminates); "
                               "1/(1 - gamma) x R_G at the goal makes the goal absorbing: ending there pays what staying "
-                              "would, so hovering outside the tolerance no longer pays more (a deviation; 0 = the thesis).",
+                              "would, so hovering outside the tolerance does not pay more (a deviation; 0 = the thesis).",
                               low=0.0)
     reset_noise: float = field(0.0, doc="Uniform noise (rad) on the start joint angles; 0 = the thesis' fixed start.", low=0.0)
     touch_release: float = field(0.02, doc="Separation (m) that ends a contact event (hysteresis).", low=0.0)
