@@ -92,16 +92,17 @@ def paper_literal() -> RewardExperimentConfig:
     the episode ending at the goal with no bonus, reward scale 1.
 
     Deviations it keeps (each also a key of --help-config):
-    - simulator and operators: the MJX excavator (envs/excavator) and 200 simulated operators (operators,
-      calibration=thesis) instead of Vortex and 40 students; priors trained on 20 experts (n_train_experts;
+    - simulator and operators: our MuJoCo excavator (envs/excavator; physics=auto runs MuJoCo's C engine on a
+      CPU, MJX elsewhere) and 200 simulated operators (operators, calibration=thesis) instead of Vortex and
+      40 students; priors trained on 20 experts (n_train_experts;
       thesis: 5) for 150 epochs (prior_epochs; thesis: 1000), every window (prior_stride=1);
     - PPO details the thesis does not print, ours: 64 worlds (ppo.num_envs), 32-step rollouts, 8 minibatches,
       4 epochs, gamma 0.99, GAE lambda 0.95, clip 0.2, entropy 1e-3, 64 units per layer, observation and
       advantage normalisation, staggered episode starts (ppo.stagger_starts);
     - the agent acts every 5 frames of 60 Hz (frames_per_step=5, the rate of the thesis' released code; the text
       gives only the simulator's 60 Hz);
-    - the episode also ends on a physics failure (MJX divergence), which under R_G = 1 - d also ends the
-      negative task reward;
+    - the episode also ends on a physics failure (a diverged simulation), which under R_G = 1 - d also ends
+      the negative task reward;
     - evaluation: one episode in each of 16 worlds with sampled actions (eval_policy=sample; the thesis does
       not say which);
     - the actor's Gaussian is squashed to [-1, 1] by tanh (ppo.distribution=tanh_gaussian; the thesis says only

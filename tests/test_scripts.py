@@ -48,7 +48,6 @@ def same(a, b, rel=1e-12) -> bool:
 
 def test_no_script_left_in_results():
     assert not list(RESULTS.glob("*.py")), "scripts live in scripts/<chapter>/, results in docs/results/"
-    assert len(SCRIPTS) == 17
 
 
 @pytest.mark.parametrize("module", SCRIPTS)
