@@ -128,20 +128,20 @@ def _fit_prior():
 
 def _stride_cfg(engine, preset_name, num_envs=None):
     from experiments import get as get_preset
-    from jaxprior.stride.motion import motions as M
+    from jaxprior.stride.motion.gaits import canonical_behaviour
 
     base = get_preset("stride", preset_name)
     ppo = base.ppo if num_envs is None else dataclasses.replace(base.ppo, num_envs=num_envs)
     return dataclasses.replace(base, task_env=dataclasses.replace(base.task_env, physics=engine), ppo=ppo,
-                               behaviours=(M.canonical_behaviour(base.behaviours[0]),))
+                               behaviours=(canonical_behaviour(base.behaviours[0]),))
 
 
 def humanoid_physics(engine, envs_list, steps):
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     out = {}
     cfg = _stride_cfg(engine, "cpu")
-    setup = C.CurriculumSetup(cfg)
+    setup = curriculum.CurriculumSetup(cfg)
     env = setup.env(cfg.behaviours[0])
     for n in envs_list:
         out[str(n)] = physics_rate(env, n, steps, 1000)
@@ -153,12 +153,12 @@ def humanoid_physics(engine, envs_list, steps):
 
 def humanoid_ppo(engine, rows, updates):
     from benchmarks.stride_humanoid import _time_ours
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     out = {}
     for label, preset_name, n in rows:
         cfg = _stride_cfg(engine, preset_name, n)
-        setup = C.CurriculumSetup(cfg)
+        setup = curriculum.CurriculumSetup(cfg)
         ppo = setup.ppo("stride", 0, cfg.behaviours[0])
         chunk = ppo.config.updates_per_chunk
         out[label] = _time_ours(f"humanoid {engine} {label}", ppo, jax.jit(ppo.init), max(2 * chunk, updates), 0)

@@ -1,6 +1,6 @@
 """Which config keys differ between a recorded chapter-2 run and a preset of today's code.
 
-    .venv/bin/python scripts/ch2/config_diff.py --preset medium FILE [FILE ...] [--json OUT]
+    python -m scripts.ch2.config_diff --preset medium FILE [FILE ...] [--json OUT]
 
 FILE is a record a reward run wrote: its ``summary.json`` or ``separation.json`` (both hold ``config``; a
 ``summary.json`` since 2026-12-25 also ``env``, the PPO env's ExcavatorConfig), or its ``config.json`` (the
@@ -109,7 +109,7 @@ def config_diff(recorded: dict, preset: dict, defaults: dict | None = None) -> l
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m scripts.ch2.config_diff", description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", required=True, help="a reward preset (jaxprior reward presets)")
     p.add_argument("files", nargs="+", type=pathlib.Path, help="summary.json / separation.json / config.json")
     p.add_argument("--json", type=pathlib.Path, help="also write {file: [[key, recorded, preset], ...]} here")
