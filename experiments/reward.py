@@ -24,9 +24,9 @@
   of 500 episodes of 280 steps (140,000 agent steps) per policy. Beside ``medium`` it is the ablation of our
   deviations (docs/results/ch2_*). The deviations it keeps are listed in :func:`paper_literal`'s docstring
   (and by ``jaxprior reward train --preset paper-literal --help-config``). Until 2026-12-25 this preset kept
-  our normalised R_G = 1 − d/d₀ (floored at −1), about 10× weaker against the prior terms than Eq. 2.7; every
-  results file made with it says so (docs/results/ch2_paper_literal_20261218.md,
-  ch2_single_deviation_20261218*.md).
+  our normalised R_G = 1 − d/d₀ (floored at −1), about 10× weaker against the prior terms than Eq. 2.7; the
+  results made with it, or with its deviations one at a time on ``medium``, say so in a dated correction
+  (docs/results/ch2_paper_literal_20261218.md, ch2_single_deviation_20261218*.md).
 * ``demo``: ``make demo``'s smallest honest size: 24 operators, priors on 2 experts for 5 epochs, Task and
   Dynamic+Safety for 2 PPO updates each (one seed). It shows every phase running, not the chapter's claims.
 * ``paper``: the thesis' settings (§2.2.5): priors for 1000 epochs, batch 8, Adam 1e-4 on every window;
