@@ -197,8 +197,8 @@ def test_report_names_behaviours_tables_figures_and_deviations(run):
     assert "Geometric mean" not in text  # STRIDE alone: no baseline to divide by
     reuse = json.loads((out / "reuse.json").read_text())
     rows = list(csv.reader((out / "reuse_matrix.csv").open()))
-    for row, g in zip(rows[1:], reuse["gini"]):
-        assert _md_row(row + [repr(g)]) in lines, row
+    for row, g, a in zip(rows[1:], reuse["gini_existing"], reuse["gini_all_columns"]):
+        assert _md_row(row + [repr(g), repr(a)]) in lines, row
     for fig in ("speedup.png", "reuse_matrix_earlier.png", "skill_trace.png", "curves.png"):
         assert f"]({fig})" in text, fig
     assert "## Deviations from the thesis" in text

@@ -4,6 +4,11 @@
   column ``j`` = the slice (behaviour) whose skills it routes through; entries are mean composer weights
   w_{i←j}, row-normalised.
 * :func:`gini` — row-wise Gini coefficients ("sparse mixtures", §4.6.2: mean 0.76 / 0.74 in the thesis).
+* :func:`reuse_gini` — the Gini figures of a reuse matrix: primary, row ``i`` over the slots that exist when
+  behaviour ``i`` is learned (columns ``<= i``); beside it the row over all columns, which counts the
+  not-yet-existing slots ``> i`` as zeros and so is inflated (a root row of ``n`` columns: ``(n − 1)/n``).
+* :func:`final_composer_table` — forgetting that STRIDE's design does not rule out: each behaviour through
+  the final policy (final composer over all slots) beside its figure at the end of its own training.
 * :func:`cluster_rows` — hierarchical clustering of the rows (average linkage), "consistent clusters".
 * :func:`skill_trace` / :func:`trace_segments` — the per-step codeword sequence of one world
   ("run straight → left-turn → run straight", §4.6.3), from :meth:`jaxprior.stride.policy.StridePolicy.policy_trace`.
@@ -34,6 +39,8 @@ import numpy as np
 __all__ = [
     "reuse_matrix",
     "gini",
+    "reuse_gini",
+    "final_composer_table",
     "cluster_rows",
     "skill_trace",
     "trace_segments",
@@ -132,6 +139,74 @@ def gini(x: Any, *, corrected: bool = False) -> Union[float, np.ndarray]:
     if corrected:
         g = g * n / (n - 1) if n > 1 else np.zeros_like(g)
     return float(g[0]) if a.ndim == 1 else g
+
+
+def reuse_gini(matrix: Any, matrix_earlier: Optional[Any] = None) -> dict:
+    """The row Gini figures of a reuse matrix whose row ``i`` (0-based) is behaviour ``i + 1``.
+
+    Row ``i`` can only weight the slots that exist while behaviour ``i + 1`` is learned, columns ``0..i``;
+    the columns after it are zero by construction. So:
+
+    * ``gini_existing`` (the primary figure): :func:`gini` of ``matrix[i, :i + 1]``. The root row has one
+      slot: its Gini is 0 (one weight is not unequal to anything; :func:`gini` of a length-1 vector), it
+      says nothing about sparsity and is left out of the mean.
+    * ``gini_all_columns``: :func:`gini` of the whole row (what ``reuse.json`` called ``gini`` before
+      2026-12-25): the zeros of the missing slots raise it, the root row to ``(n − 1)/n``.
+    * with ``matrix_earlier`` (:func:`reuse_matrix` with ``include_current=False``: Fig. 4.6's columns, the
+      frozen earlier slots): ``gini_earlier_existing``, row ``i`` over columns ``0..i − 1`` for rows
+      ``i >= 1`` (row 1 has one earlier slot: 0).
+
+    Means (``mean_*``) are over rows 2..n (1-based; ``None`` for a one-row matrix); ``mean_gini_all_columns``
+    is over every row, as the earlier reports printed it, and ``mean_gini_all_columns_rows2`` over rows 2..n.
+    """
+    m = np.asarray(matrix, np.float64)
+    if m.ndim != 2 or m.shape[0] < 1 or m.shape[1] < m.shape[0]:
+        raise ValueError(f"reuse_gini: expected a reuse matrix (rows, cols) with cols >= rows >= 1, got shape {m.shape}")
+    n = m.shape[0]
+    existing = [float(gini(m[i, : i + 1])) for i in range(n)]
+    full = [float(v) for v in np.atleast_1d(gini(m))]
+
+    def mean(xs):
+        return float(np.mean(xs)) if len(xs) else None
+
+    out = {
+        "gini_existing": existing,
+        "mean_gini_existing": mean(existing[1:]),
+        "gini_all_columns": full,
+        "mean_gini_all_columns": mean(full),
+        "mean_gini_all_columns_rows2": mean(full[1:]),
+    }
+    if matrix_earlier is not None:
+        e = np.asarray(matrix_earlier, np.float64)
+        if e.shape != m.shape:
+            raise ValueError(f"reuse_gini: matrix_earlier must have the shape of matrix {m.shape}, got {e.shape}")
+        earlier = [float(gini(e[i, :i])) for i in range(1, n)]
+        out["gini_earlier_existing"] = earlier
+        out["mean_gini_earlier_existing"] = mean(earlier)
+    return out
+
+
+def final_composer_table(results: Sequence[Mapping[str, Any]], final_evals: Sequence[Mapping[str, float]]) -> list[dict]:
+    """One row per behaviour: its figure at the end of its own training (``own_*``: STRIDE's slots ``<= j``
+    and its own normaliser — the forgetting table's figure, unchanged afterwards by construction) beside the
+    same evaluation of the final policy after the whole curriculum (``final_*``: the last slot's composer over
+    all slots, the final normaliser) and the change ``final − own``.
+
+    ``results``: the curriculum's per-behaviour results (``behaviour``, ``index``, ``final_style``,
+    ``final_task``); ``final_evals[j]``: ``{"style", "task"}`` of behaviour ``j`` through the final policy.
+    """
+    if len(results) != len(final_evals):
+        raise ValueError(f"final_composer_table: {len(results)} results but {len(final_evals)} evaluations")
+    rows = []
+    for r, ev in zip(results, final_evals):
+        rows.append({
+            "behaviour": r["behaviour"], "behaviour_index": int(r["index"]),
+            "own_style": float(r["final_style"]), "final_style": float(ev["style"]),
+            "style_change": float(ev["style"]) - float(r["final_style"]),
+            "own_task": float(r["final_task"]), "final_task": float(ev["task"]),
+            "task_change": float(ev["task"]) - float(r["final_task"]),
+        })
+    return rows
 
 
 def cluster_rows(

@@ -24,7 +24,10 @@ policy checkpoint (``policy/``: params + observation normaliser, the one :mod:`j
 edits) and the discriminator (``disc/``), and a re-evaluation of every earlier behaviour (forgetting
 table, :func:`jaxprior.core.rollout.policy_rollout`). For ``stride`` the earlier slots (encoders, composer,
 decoders D_j, critic) and codebook slices are compared leaf by leaf with their state when their own
-behaviour finished; the result is stored as ``frozen_check`` and must read ``ok``.
+behaviour finished; the result is stored as ``frozen_check`` and must read ``ok``. So STRIDE's rows of the
+forgetting table cannot change (zero forgetting by construction: behaviour ``j`` is re-evaluated on the frozen
+slots ``<= j``); what the design does not guarantee, each behaviour through the final policy with the final
+composer over all slots, is ``final_composer.csv`` (:func:`_final_composer_rows`).
 
 Success threshold and epochs
 ----------------------------
@@ -761,6 +764,22 @@ def _forgetting_rows(setup: CurriculumSetup, rec: _Record, index: int, names: Se
     return rows, final_eval, trace_info
 
 
+def _final_composer_rows(setup: CurriculumSetup, rec: _Record, names: Sequence[str]) -> list[dict]:
+    """STRIDE's forgetting that the design does not rule out: after the whole curriculum, every behaviour ``j``
+    run through the *final* policy — ``StridePolicy(n)`` with the final params, i.e. the last slot's encoders
+    and composer over all ``n`` decoders, and the final observation normaliser — scored by behaviour ``j``'s
+    own discriminator, with the evaluation key of its figure at the end of its own training (so only the policy
+    differs). Rows for :func:`jaxprior.stride.analysis.final_composer_table`."""
+    final, n = rec.finals[-1], len(rec.finals)
+    net = StridePolicy(setup.stride_config, n)
+    evals = []
+    for j in range(n):  # ``evaluate`` does not use its ``ppo`` argument
+        ev, _ = setup.evaluate(None, net, setup.env(names[j]), final["params"], final["obs_stats"],
+                               rec.finals[j]["disc"], jax.random.PRNGKey(setup.cfg.seed + 77 + j))
+        evals.append(ev)
+    return analysis.final_composer_table(rec.results, evals)
+
+
 def _result(setup: CurriculumSetup, rec: _Record, index: int, name: str, state, done: int,
             reached: Optional[int], wall_s: float, forgetting: list, final_eval: dict, trace_info) -> dict:
     """The ``result.json`` of a finished behaviour (for ``stride`` also the codebook, frozen-slot check and
@@ -834,7 +853,8 @@ def run_curriculum(
     :func:`unfinished_runs` and :func:`jaxprior.core.driver.runs_holding_step` check beforehand that one does.
 
     Returns ``{"method", "behaviours": [per-behaviour result], "forgetting": [rows], "weights": [...],
-    "traces": [...], "usage": {...}, "final_params"}`` (weights/traces/usage/final_params for stride only).
+    "traces": [...], "usage": {...}, "final_params", "final_composer": [rows]}`` (weights/traces/usage/final_params
+    and the final-composer rows of :func:`_final_composer_rows` for stride only).
     """
     setup = setup or CurriculumSetup(cfg)
     root = _method_root(out_dir, method, resume)
@@ -877,7 +897,8 @@ def run_curriculum(
     out = {"method": method, "behaviours": rec.results, "forgetting": rec.forgetting}
     if method == "stride":
         out.update(weights=rec.weights, traces=rec.traces, usage={"steps": rec.usage_steps, "usage": rec.usage_rows},
-                   final_params=rec.snapshots[-1] if rec.snapshots else None)
+                   final_params=rec.snapshots[-1] if rec.snapshots else None,
+                   final_composer=_final_composer_rows(setup, rec, names) if rec.finals else [])
     return out
 
 
@@ -968,7 +989,8 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
                    resume_step: Optional[int] = None, preset: Optional[str] = None) -> dict:
     """Every method of ``cfg.methods`` on the curriculum, then the comparison and the analyses in ``out_dir``:
 
-    ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
+    ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``final_composer.csv`` (every
+    behaviour through the final policy, :func:`_final_composer_rows`), ``reuse_matrix.csv/png`` (all
     slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
     coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
     ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``; ``report.md``
@@ -1031,6 +1053,8 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
         st = results["stride"]
         summary["frozen_check"] = [r.get("frozen_check") for r in st["behaviours"]]
         summary["active_slices"] = [r.get("active_slices") for r in st["behaviours"]]
+        analysis.write_records_csv(out / "final_composer.csv", st["final_composer"])
+        summary["final_composer"] = st["final_composer"]
         w_list = [np.asarray(r["mean_weights"])[None] for r in st["behaviours"]]
         n_s = len(names)
         mat = analysis.reuse_matrix(w_list, num_slices=setup.stride_config.max_behaviours)[:, :n_s]
@@ -1041,10 +1065,8 @@ def run_experiment(cfg: CurriculumConfig, out_dir, *, resume: bool = False, show
         analysis.plot_reuse_matrix(mat_e, out / "reuse_matrix_earlier.png", names, names, cluster=len(names) > 1,
                                    title="Skill reuse from earlier slices (Fig. 4.6)")
         order, _ = analysis.cluster_rows(mat)
-        reuse = {"matrix": mat.tolist(), "matrix_earlier": mat_e.tolist(), "gini": analysis.gini(mat).tolist(),
-                 "gini_earlier": analysis.gini(mat_e[1:]).tolist() if n_s > 1 else [],
+        reuse = {"matrix": mat.tolist(), "matrix_earlier": mat_e.tolist(), **analysis.reuse_gini(mat, mat_e),
                  "cluster_order": [names[i] for i in order]}
-        reuse["mean_gini"] = float(np.mean(reuse["gini"]))
         _write_json(out / "reuse.json", reuse)
         summary["reuse"] = reuse
         if st["traces"]:

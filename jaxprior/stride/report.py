@@ -4,8 +4,10 @@
 :func:`write_adapt_report` (:func:`jaxprior.stride.adaptation.run_adaptation`) put into the run directory: the
 preset and the config keys that decide what ran, what ran (methods × behaviours with their PPO iterations and
 whether the success threshold was met), the tables as Markdown — read back from the CSV files next to the
-report (``speedup.csv`` for Fig. 4.5, ``forgetting.csv``, ``reuse_matrix.csv`` with the row Gini coefficients of
-``reuse.json`` for Fig. 4.6; ``table42.csv`` for Table 4.2) — links to the figures that exist, and the
+report (``speedup.csv`` for Fig. 4.5, ``forgetting.csv`` (STRIDE's rows labelled as holding by construction),
+``final_composer.csv`` (each behaviour through the final STRIDE policy), ``reuse_matrix.csv`` with the row Gini
+coefficients of ``reuse.json`` for Fig. 4.6, over the slots that exist and over all columns; ``table42.csv`` for
+Table 4.2) — links to the figures that exist, and the
 deviations from the thesis that the code names (:func:`deviations`, taken from the module docstrings so the
 report cannot drift from the code).
 
@@ -183,6 +185,36 @@ def _figure_lines(out: pathlib.Path, figures) -> list[str]:
     return lines + [""]
 
 
+def _final_composer_lines(out: pathlib.Path, names: Sequence[str], methods: Sequence[str]) -> list[str]:
+    """The final-composer table (``final_composer.csv``), with the fine-tuned MLP after the last behaviour beside
+    it when that method ran (its one controller is the same kind of measurement)."""
+    with open(out / "final_composer.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    mlp = {}
+    if "finetune" in methods:
+        with open(out / "forgetting.csv", newline="") as f:
+            mlp = {r["behaviour"]: r for r in csv.DictReader(f)
+                   if r["method"] == "finetune" and r["after_index"] == str(len(names))}
+    lines = ["## Forgetting through the final policy (`final_composer.csv`)", "",
+             "Not guaranteed by the design: after the whole curriculum, each behaviour run through the final STRIDE "
+             "policy (the last slot's composer over all slots, the final normaliser) and scored by its own "
+             "discriminator, beside its figure at the end of its own training (same evaluation key)"
+             + ("; the fine-tuned MLP after the last behaviour beside it." if mlp else "."), ""]
+    head = ["behaviour", "style, own training", "style, final policy", "style change",
+            "task, own training", "task, final policy", "task change"]
+    if mlp:
+        head += ["fine-tuned MLP style", "fine-tuned MLP task"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["behaviour"]] + [cell(r[k]) for k in ("own_style", "final_style", "style_change", "own_task",
+                                                          "final_task", "task_change")]
+        if mlp:
+            m = mlp.get(r["behaviour"], {})
+            cells += [cell(m.get("style")), cell(m.get("task"))]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def write_train_report(out: pathlib.Path, cfg: dict, summary: dict, preset: Optional[str] = None) -> pathlib.Path:
     """``out/report.md`` of a finished ``stride train`` run (``cfg``: the curriculum config as a dict; ``summary``:
     what :func:`~jaxprior.stride.curriculum.run_experiment` returns)."""
@@ -211,19 +243,32 @@ def write_train_report(out: pathlib.Path, cfg: dict, summary: dict, preset: Opti
         lines += ["Geometric mean over behaviours 2 and later: " + "; ".join(
             f"vs {b} {cell(g['geomean'])}× ({g['n']} behaviours, {g['censored']} censored)" for b, g in geo.items()), ""]
     lines += ["## Forgetting (`forgetting.csv`)", "",
-              "Mean per-step style and task reward of each behaviour, re-evaluated after each later behaviour.", "",
-              csv_table(out / "forgetting.csv")]
+              "Mean per-step style and task reward of each behaviour, re-evaluated after each later behaviour.", ""]
+    if "stride" in methods:
+        lines += ["STRIDE's rows are unchanged **by construction**, a property of the design and not a measurement: "
+                  "behaviour j is re-evaluated on slots ≤ j, and those are frozen (the check above). The forgetting "
+                  "the design does not rule out is in the next section.", ""]
+    lines += [csv_table(out / "forgetting.csv")]
+    if (out / "final_composer.csv").exists():
+        lines += _final_composer_lines(out, names, methods)
     if (out / "reuse_matrix.csv").exists() and (out / "reuse.json").exists():
         reuse = json.loads((out / "reuse.json").read_text())
         with open(out / "reuse_matrix.csv", newline="") as f:
             rows = list(csv.reader(f))
         head, body = rows[0], rows[1:]
         lines += ["## Skill reuse (Fig. 4.6, `reuse_matrix.csv`, Gini from `reuse.json`)", "",
-                  "Row: the behaviour's mean composer weight on each slice; Gini of the row (0: even, 1: one slice).",
-                  "", "| " + " | ".join(head + ["Gini"]) + " |", "|" + "---|" * (len(head) + 1)]
-        lines += ["| " + " | ".join([r[0]] + [cell(v) for v in r[1:]] + [cell(g)]) + " |"
-                  for r, g in zip(body, reuse["gini"])]
-        lines += ["", f"Mean Gini {cell(reuse['mean_gini'])}; clustering order {reuse['cluster_order']}.", ""]
+                  "Row i: behaviour i's mean composer weight on each slice (slices after i do not exist yet: 0). "
+                  "Gini (0: even, (m − 1)/m: one of m slices): **over the slots ≤ i** (the slots that exist while "
+                  "behaviour i is learned; the primary figure; one slot for the root row: 0), and over all columns "
+                  "(the missing slots counted as zeros, which inflates it).",
+                  "", "| " + " | ".join(head + ["Gini, slots ≤ i", "Gini, all columns"]) + " |",
+                  "|" + "---|" * (len(head) + 2)]
+        lines += ["| " + " | ".join([r[0]] + [cell(v) for v in r[1:]] + [cell(g), cell(a)]) + " |"
+                  for r, g, a in zip(body, reuse["gini_existing"], reuse["gini_all_columns"])]
+        lines += ["", f"Mean Gini over rows 2-{len(body)}: **{cell(reuse['mean_gini_existing'])} over the slots ≤ i**, "
+                      f"{cell(reuse['mean_gini_all_columns_rows2'])} over all columns; over all rows and columns "
+                      f"{cell(reuse['mean_gini_all_columns'])} (the figure earlier reports gave). "
+                      f"Clustering order {reuse['cluster_order']}.", ""]
     lines += _figure_lines(out, _TRAIN_FIGURES)
     lines += _deviation_lines(methods=methods)
     path = out / "report.md"
