@@ -140,29 +140,50 @@ def test_reward_verbs(capsys):
     assert "score" in capsys.readouterr().err
 
 
-def test_commands_keep_compiled_programs_in_a_persistent_cache(monkeypatch, tmp_path):
-    """The CLI turns on JAX's persistent compilation cache unless told not to, and never overrides a set one."""
+_CACHE_PROBE = """
+import sys
+first = sys.argv[1] == "jax-first"
+if first:  # a Python caller that imported jax before the CLI: the config route, not the environment's
     import jax
+from jaxprior import cli
+path = cli.use_compile_cache()
+import jax
+import jax.numpy as jnp
+events = []
+jax.monitoring.register_event_listener(lambda name, **kw: events.append(name))
+jax.jit(lambda x: jnp.tanh(x @ x.T).sum() + 3.0)(jnp.ones((8, 8))).block_until_ready()
+print(path, events.count("/jax/compilation_cache/cache_hits"))
+"""
+
+
+def test_commands_keep_compiled_programs_in_a_persistent_cache(monkeypatch, tmp_path):
+    """The CLI's persistent compilation cache really serves a second process: a program compiled by one process is
+    a cache hit in the next (whether jax was imported before the CLI or not); `off` and a cache the user set are
+    left alone."""
+
+    def probe(order, **env):
+        clean = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "JAXPRIOR_COMPILE_CACHE")}
+        clean.update(XDG_CACHE_HOME=str(tmp_path), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", **env)
+        out = subprocess.run([sys.executable, "-c", _CACHE_PROBE, order], capture_output=True, text=True, env=clean,
+                             timeout=120)
+        assert out.returncode == 0, out.stderr
+        path, hits = out.stdout.split()
+        return path, int(hits)
+
+    default = tmp_path / "jaxprior" / "xla"
+    assert probe("cli-first") == (str(default), 0)  # the default place; an empty cache: compiled and stored
+    stored = sorted(p.name for p in default.iterdir())
+    assert stored
+    # the next process (jax imported first, the cache named by JAXPRIOR_COMPILE_CACHE) loads instead of compiling
+    path, hits = probe("jax-first", JAXPRIOR_COMPILE_CACHE=str(default))
+    assert path == str(default) and hits >= 1
+    assert sorted(p.name for p in default.iterdir()) == stored  # nothing new was compiled
 
     from jaxprior import cli
 
-    updates = {}
-    monkeypatch.setattr(jax.config, "update", lambda name, value: updates.__setitem__(name, value))
-    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))  # the user's own (or the suite's): kept
     monkeypatch.delenv("JAXPRIOR_COMPILE_CACHE", raising=False)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    assert cli.use_compile_cache() == str(tmp_path / "jaxprior" / "xla")
-    assert updates["jax_compilation_cache_dir"] == str(tmp_path / "jaxprior" / "xla")
-    assert updates["jax_persistent_cache_min_compile_time_secs"] > 0
-
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))  # the user's own: left alone
-    updates.clear()
-    assert cli.use_compile_cache() == str(tmp_path / "mine") and updates == {}
-
+    assert cli.use_compile_cache() == str(tmp_path / "mine")
+    monkeypatch.setenv("JAXPRIOR_COMPILE_CACHE", "off")  # off: nothing set, whatever else is
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
-    monkeypatch.setenv("JAXPRIOR_COMPILE_CACHE", str(tmp_path / "chosen"))
-    assert cli.use_compile_cache() == str(tmp_path / "chosen")
-    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
-    monkeypatch.setenv("JAXPRIOR_COMPILE_CACHE", "off")
-    updates.clear()
-    assert cli.use_compile_cache() is None and updates == {} and "JAX_COMPILATION_CACHE_DIR" not in os.environ
+    assert cli.use_compile_cache() is None and "JAX_COMPILATION_CACHE_DIR" not in os.environ

@@ -5,6 +5,8 @@ tests through a module fixture; make_dataset reuses the same compiled shapes.
 """
 
 import json
+import pathlib
+
 import numpy as np
 import jax
 import pytest
@@ -88,21 +90,29 @@ def test_skill_orders_scores_and_infractions(runs):
     assert lo < 1.8
 
 
-def test_calibrated_experts_average_in_the_thesis_expert_ranges_and_novices_exceed_them(runs):
-    """Table 2.6's expert column on sessions of the real operator code and engine (the default calibration).
-
-    Operators of the skill that most experts of the 200-operator dataset have (0.6-0.7; skill 1 is an ideal
-    operator, more economical than the thesis' experts) average inside each range; the skill-0 novices of the
-    module fixture exceed every upper bound. Reuses the fixture's compiled runner (same shapes)."""
+def test_the_datasets_own_experts_average_in_the_thesis_expert_ranges_and_novices_exceed_them(runs):
+    """Table 2.6's expert column on sessions of the real operator code and engine (the default calibration), on
+    operators no one picked: the experts of the committed 200-operator calibrated dataset
+    (``docs/results/ch2_calibrated_dataset.json``, ``make_dataset(operators=200, seed=0)``) at six evenly spaced
+    ranks of their skill, from the least to the most skilled, redrawn with all their parameters
+    (``sample_population(200, 0)``) and run again with new session noise. Those the Table 2.2 score still calls
+    experts average inside each range; the skill-0 novices of the module fixture exceed every upper bound. Reuses
+    the fixture's compiled runner (same shapes)."""
     _, novices = runs
-    params = op.sample_population(N_OPS, 4, skill=np.array([0.6, 0.6, 0.6, 0.7, 0.7, 0.7]))
+    path = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "ch2_calibrated_dataset.json"
+    record = json.loads(path.read_text())["calibrated"]
+    experts = sorted((r["skill"], int(r["id"].split("_")[1])) for r in record["sessions_list"] if r["expert"])
+    ranks = [int(round(q)) for q in np.linspace(0, len(experts) - 1, N_OPS)]
+    population = op.sample_population(record["sessions"], 0)
+    params = jax.tree.map(lambda x: x[np.asarray([experts[k][1] for k in ranks])], population)
+    np.testing.assert_allclose(np.asarray(params.skill), [experts[k][0] for k in ranks], rtol=1e-6)  # as it drew them
     r = op.run_sessions(params, jax.random.key(8), max_steps=MAX_STEPS)
     last = r["length"] - 1
-    experts = [i for i in range(N_OPS) if events.is_expert(events.score(_totals(r, i)))]
-    assert len(experts) >= 4, [events.score(_totals(r, i)) for i in range(N_OPS)]
+    still = [i for i in range(N_OPS) if events.is_expert(events.score(_totals(r, i)))]
+    assert len(still) >= 4, [events.score(_totals(r, i)) for i in range(N_OPS)]
     for key, (lo, hi) in THESIS_EXPERT_RANGES.items():
-        avg = float(np.mean([r[key][i, last[i]] for i in experts]))
-        assert lo <= avg <= hi, (key, avg, [float(r[key][i, last[i]]) for i in experts])
+        avg = float(np.mean([r[key][i, last[i]] for i in still]))
+        assert lo <= avg <= hi, (key, avg, [float(r[key][i, last[i]]) for i in still])
         for i in range(3, N_OPS):  # the novices of the fixture
             assert novices[key][i, novices["length"][i] - 1] > hi, (key, i)
 

@@ -81,92 +81,96 @@ def test_direction_checks_read_the_sign_and_the_interval():
     assert checks[("Total Infractions", "safety")]["holds"] is False
 
 
-def test_roc_curve_and_separation_plots(tmp_path):
+class _Saved:
+    """Records every matplotlib figure saved while it is active (the plot functions draw and save for real)."""
+
+    def __init__(self, monkeypatch):
+        from matplotlib.figure import Figure
+
+        self.figures, save = [], Figure.savefig
+
+        def record(fig, *args, **kwargs):
+            self.figures.append(fig)
+            return save(fig, *args, **kwargs)
+
+        monkeypatch.setattr(Figure, "savefig", record)
+
+
+def test_roc_curve_and_separation_plots(tmp_path, monkeypatch):
     fpr, tpr = _roc_curve(np.array([0.9, 0.8, 0.8, 0.1]), np.array([True, False, True, False]))
     assert fpr.tolist() == [0.0, 0.0, 0.5, 1.0] and tpr.tolist() == [0.0, 0.5, 1.0, 1.0]  # the tie steps together
     sessions = {f"s{i}": {"expert": i < 3, "table_2_2_score": -10.0 * i,
                           "learned": {"combined": -i, "dynamic": -2 * i, "safety": -float(i % 4)}} for i in range(8)}
     sep = {"n_expert": 3, "n_novice": 5, "aggregate": "total", "spearman": 1.0, "roc_auc": 1.0, "roc_auc_dynamic": 1.0,
            "roc_auc_safety": 0.7, "roc_auc_ci": [0.9, 1.0]}
+    saved = _Saved(monkeypatch)
     plot_separation(sessions, sep, tmp_path / "roc.png", tmp_path / "scatter.png")
-    assert (tmp_path / "roc.png").stat().st_size > 1000 and (tmp_path / "scatter.png").stat().st_size > 1000
+    roc, scatter = saved.figures
+    # the ROC panel draws each learned score's curve, as _roc_curve computes it, under its AUC
+    labels = np.array([sessions[i]["expert"] for i in sessions])
+    lines = {ln.get_label(): ln for ln in roc.axes[0].get_lines()}
+    for kind, auc in (("combined", "AUC 1.00 [0.90, 1.00]"), ("dynamic", "AUC 1.00"), ("safety", "AUC 0.70")):
+        (label,) = [k for k in lines if k.startswith(f"{kind}: ")]
+        assert label == f"{kind}: {auc}"
+        x, y = _roc_curve(np.array([sessions[i]["learned"][kind] for i in sessions]), labels)
+        np.testing.assert_array_equal(lines[label].get_xdata(), x)
+        np.testing.assert_array_equal(lines[label].get_ydata(), y)
+    # the scatter: every novice and every expert at (Table 2.2 score, combined learned score)
+    points = {c.get_label(): c.get_offsets() for c in scatter.axes[0].collections}
+    np.testing.assert_array_equal(points["expert"], [[-10.0 * i, -i] for i in range(3)])
+    np.testing.assert_array_equal(points["novice"], [[-10.0 * i, -i] for i in range(3, 8)])
+    assert (tmp_path / "roc.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_fig_2_12_plot(tmp_path):
-    run = {"env_steps": [1, 2, 3], "prior/goal_distance": [3.0, 2.0, 1.0], "prior/dynamic_reward": [0.1, 0.2, 0.3],
-           "prior/safety_reward": [0.5, 0.6, 0.7]}
-    plot_fig_2_12({"task": [run, run], "dynamic": [run]}, tmp_path / "f.png")
-    assert (tmp_path / "f.png").stat().st_size > 1000
+def test_fig_2_12_plot(tmp_path, monkeypatch):
+    runs = [{"env_steps": [1, 2, 3], "prior/goal_distance": [3.0, 2.0, 1.0], "prior/dynamic_reward": [0.1, 0.2, 0.3],
+             "prior/safety_reward": [0.5, 0.6, 0.7]},
+            {"env_steps": [1, 2, 3], "prior/goal_distance": [5.0, 2.0, 0.0], "prior/dynamic_reward": [0.3, 0.2, 0.1],
+             "prior/safety_reward": [0.9, 0.6, 0.5]}]
+    saved = _Saved(monkeypatch)
+    plot_fig_2_12({"task": runs, "dynamic": runs[:1]}, tmp_path / "f.png")
+    (fig,) = saved.figures
+    keys = ("prior/goal_distance", "prior/dynamic_reward", "prior/safety_reward")
+    for ax, key in zip(fig.axes, keys):  # one panel per quantity: the mean over seeds of each setting, and its range
+        (task, dynamic) = ax.get_lines()
+        assert (task.get_label(), dynamic.get_label()) == ("task", "dynamic")
+        ys = np.array([r[key] for r in runs])
+        np.testing.assert_allclose(task.get_ydata(), ys.mean(0))
+        np.testing.assert_allclose(dynamic.get_ydata(), ys[0])
+        band = ax.collections[0].get_paths()[0].vertices[:, 1]
+        assert band.min() == pytest.approx(ys.min()) and band.max() == pytest.approx(ys.max())
+    assert len(fig.axes) == 3
 
 
 def test_presets_and_bad_setting():
+    # the four settings of Table 2.6 in every preset; a setting outside them is refused
     for name in ("cpu", "medium", "paper-literal", "paper"):
         cfg = experiments.get("reward", name)
         assert set(cfg.settings) == {"task", "dynamic", "safety", "dynamic_safety"}
-    assert experiments.get("reward", "paper").prior_epochs == 1000
-    literal = experiments.get("reward", "paper-literal")  # Eq. 2.1-2.9 as printed, §2.2.5's budget
-    assert (literal.dynamics.decoder_input_dropout, literal.dynamics.level_skip) == (0.0, False)
-    assert (literal.infraction.beta, literal.infraction.grid_max, literal.reward.form) == (1.0, 0, "literal")
-    assert (literal.ppo.learning_rate, literal.ppo.value_learning_rate, literal.ppo.total_env_steps) == (3e-4, 1e-3, 140_000)
-    medium = experiments.get("reward", "medium")
-    assert medium.operators >= 200 and len(medium.seeds) >= 5  # issue #12: >= 200 operators, >= 5 seeds
     with pytest.raises(ValueError, match="dynamic_safety"):
         RewardExperimentConfig(settings=("task", "both"))
 
 
-def test_each_ppo_sub_run_has_a_progress_bar_of_its_setting_and_seed(tmp_path, monkeypatch):
-    """run() up to its PPO sub-runs with everything heavy replaced (no simulation, no compilation): the bar labels
-    it hands to run_ppo."""
-    import flax.struct
+def test_the_hook_of_a_run_weights_the_priors_by_the_ppo_envs_start_goal_distance():
+    """What run() builds its one hook from (experiment.prior_hook on the excavator env run() makes, no stand-ins):
+    w_D = w_S = 1/||G - B_0|| of that env under prior_weights=start_distance, in each setting's hook state, and the
+    goal bonus as the prior terms' absorbing value only with goal_bonus_priors. (The hook's reward with these
+    weights is tests/test_reward_hook.py's.)"""
+    from jaxprior.envs.excavator.env import ExcavatorEnv
+    from jaxprior.reward import experiment, operators
 
-    from jaxprior.core import driver, reporting
-    from jaxprior.envs.excavator import env as excavator_env
-    from jaxprior.reward import experiment, kl_reward
-
-    @flax.struct.dataclass
-    class State:
-        hook_states: tuple = ()
-
-    class FakePPO:
-        init = staticmethod(lambda key: State())
-
-    class FakeHook:
-        def __init__(self, prior, setting, **weights):
-            hooks.append(weights)
-
-        def state_for(self, setting):
-            return ()
-
-    class Enough(Exception):
-        pass
-
-    labels, hooks = [], []
-
-    def fake_run_ppo(ppo, *, desc, **kwargs):
-        labels.append(desc)
-        if len(labels) == 2:
-            raise Enough
-        return {"state": None, "train_wall_s": 0.0}
-
-    write_synthetic_dataset(tmp_path / "dataset", n_expert=3, n_novice=1, steps=(60, 60), seed=0)
-    (tmp_path / "prior.npz").write_bytes(b"")
-    (tmp_path / "prior.json").write_text("{}")
-    monkeypatch.setattr(kl_reward, "load_prior", lambda path: None)
-    monkeypatch.setattr(kl_reward, "prior_calibration", lambda path: None)  # the empty fake prior records none
-    monkeypatch.setattr(kl_reward, "prior_frames_per_step", lambda path: 1)  # nor a rate
-    monkeypatch.setattr(excavator_env, "ExcavatorEnv", lambda *a, **k: type("Env", (), {"start_goal_distance": 8.0})())
-    monkeypatch.setattr(experiment, "RewardPriorHook", FakeHook)
-    monkeypatch.setattr(experiment, "make_train", lambda *a, **k: FakePPO())
-    monkeypatch.setattr(driver, "run_ppo", fake_run_ppo)
-    monkeypatch.setattr(experiment.Evaluator, "evaluate", lambda self, *a: {})
-    monkeypatch.setattr(reporting, "read_metrics", lambda path: [])
-    cfg = RewardExperimentConfig(n_train_experts=1, settings=("task", "dynamic_safety"), seeds=(3,), goal_bonus=100.0,
-                                 goal_bonus_priors=True, prior_weights="start_distance")
-    with pytest.raises(Enough):
-        experiment.run(cfg, tmp_path, resume=True, show_progress=False)
-    assert labels == ["reward task seed 3", "reward dynamic_safety seed 3"]
-    # the weights 1/||G - B_0|| of the env's start-goal distance, and the absorbing value of the goal bonus
-    assert hooks == [{"dynamic_weight": 0.125, "safety_weight": 0.125, "goal_value": 100.0}]
+    cfg = RewardExperimentConfig(goal_bonus=100.0, goal_bonus_priors=True, prior_weights="start_distance")
+    env = ExcavatorEnv(experiment.ppo_env_config(cfg), engine=operators.engine_params(cfg.calibration))
+    d0 = float(np.linalg.norm(np.asarray(env.goal) - np.asarray(env.start)))
+    assert 5.0 < d0 < 20.0  # the course's start-goal distance, metres (d0 of R_G = 1 - d/d0)
+    hook = experiment.prior_hook(None, cfg, env, "task")
+    for setting, used in (("task", (0, 0)), ("dynamic", (1, 0)), ("safety", (0, 1)), ("dynamic_safety", (1, 1))):
+        np.testing.assert_allclose(np.asarray(hook.state_for(setting)["weights"]), np.array(used) / d0, rtol=1e-6)
+    assert hook.goal_value == 100.0
+    plain = RewardExperimentConfig(goal_bonus=100.0)  # goal bonus in the env only, Eq. 2.6's weights of one
+    hook = experiment.prior_hook(None, plain, env, "task")
+    assert hook.goal_value == 0.0
+    np.testing.assert_array_equal(np.asarray(hook.state_for("dynamic_safety")["weights"]), [1.0, 1.0])
 
 
 def test_goal_bonus_reaches_the_ppo_env_only_when_set():

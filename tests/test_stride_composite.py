@@ -123,17 +123,27 @@ def test_table_4_2_row_of_composite_motion(cm_run):
     out, s = cm_run
     rows = s["rows"]
     assert [r["task"] for r in rows] == ["Aim + Run", "Aim + Walk"]
-    assert all(isinstance(r["composite_motion_epochs"], int) and r["composite_motion_epochs"] <= CM_CFG.max_updates
-               for r in rows)
+    # each row's epochs are where that run's own logged curves first pass the success test (the cap if never)
+    from jaxprior.core.reporting import read_metrics
+    from jaxprior.stride import curriculum as C
+
+    acfg = A.adaptation_config(CM_CFG)
+    for r, run in zip(rows, ("base/composite_motion/01_run", "to_walk/composite_motion/02_walk")):
+        step = C.success_step(read_metrics(out / run / "metrics.jsonl"), acfg)
+        assert (r["composite_motion_epochs"], r["composite_motion_reached"]) == (
+            (step, True) if step is not None else (acfg.max_updates, False)), (run, r)
     assert "| Aim + Walk | Run |" in A.format_table(rows) and "composite_motion epochs" in A.format_table(rows)
     text = (out / "report.md").read_text()
     assert "not implemented" not in text and "Composite Motion" in text and "Both parts imitate" in text
-    # the logged adaptive weights follow the rule: ω_k / σ_k of that iteration's advantages
+    # the PPO ran the hook's multi-objective update on one GAE per objective: the objectives' advantages (the part's
+    # style reward, the task reward) differ in spread at every iteration (the rule ω_k/σ_k itself is
+    # test_objectives_and_the_advantage_combination's)
     metrics = [json.loads(line) for line in (out / "to_walk" / "composite_motion" / "02_walk" / "metrics.jsonl").open()]
-    w = CM_CFG.composite.weights
+    names = CM_CFG.composite.objective_names
+    assert len(names) == 2
     for m in metrics:
-        for k, name in enumerate(CM_CFG.composite.objective_names):
-            assert m[f"amp/weight_{name}"] == pytest.approx(w[k] / (m[f"amp/adv_std_{name}"] + 1e-8), rel=1e-4)
+        std = [m[f"amp/adv_std_{name}"] for name in names]
+        assert min(std) > 0 and abs(std[0] - std[1]) > 1e-3 * max(std), (m["step"], std)
         assert {"amp/style_reward", "amp/task_reward", "amp/style_reward_lower", "amp/lower/accuracy"} <= set(m)
 
 

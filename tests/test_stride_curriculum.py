@@ -68,9 +68,37 @@ def test_growth_frozen_slice_and_epochs(run):
     np.testing.assert_array_equal(np.asarray(cb1.codes)[rows], np.asarray(cb2.codes)[rows])
     assert not any(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
                    zip(jax.tree.leaves(p1.params["slots"]["slot_1"]["decoder"]), jax.tree.leaves(p2.params["slots"]["slot_1"]["decoder"])))
-    # STRIDE forgets nothing: behaviour 1 re-evaluated after behaviour 2 scores exactly as before.
+    # The forgetting table's STRIDE rows hold by construction (the frozen slot 1, its own normaliser and key): behaviour
+    # 1 re-evaluated after behaviour 2 scores exactly as before. This fails if the table evaluated it with another
+    # slot count, the current normaliser or another key; what is not guaranteed is the final-composer test below.
     f = [r for r in s["results"]["stride"][1]["forgetting"] if r["behaviour_index"] == 1][0]
     assert f["style"] == res[0]["final_style"] and f["task"] == res[0]["final_task"]
+
+
+def test_every_behaviour_runs_through_the_final_policy_with_the_final_composer(run):
+    """final_composer.csv: the forgetting STRIDE's design does not rule out, recomputed here from the checkpoints on
+    disk (behaviour 2's params and normaliser, all slots, behaviour 1's discriminator, the key of its own figure)."""
+    import csv
+
+    from jaxprior.stride.policy import StridePolicy
+
+    out, s = run
+    rows, res = s["final_composer"], s["results"]["stride"]
+    assert [r["behaviour"] for r in rows] == ["Run", "Crouch-Walk"]
+    assert (rows[1]["final_style"], rows[1]["final_task"]) == (res[1]["final_style"], res[1]["final_task"])  # same policy
+    setup = C.CurriculumSetup(CFG)
+    pol1, disc1 = C._load_finished(setup, "stride", 0, "Run", out / "stride" / "01_run")
+    pol2, _ = C._load_finished(setup, "stride", 1, "Crouch-Walk", out / "stride" / "02_crouch_walk")
+    ev, _ = setup.evaluate(None, StridePolicy(setup.stride_config, 2), setup.env("Run"), pol2["params"],
+                           pol2["obs_stats"], disc1, jax.random.PRNGKey(CFG.seed + 77))
+    assert (rows[0]["final_style"], rows[0]["final_task"]) == pytest.approx((ev["style"], ev["task"]), rel=1e-6)
+    assert (rows[0]["own_style"], rows[0]["own_task"]) == (res[0]["final_style"], res[0]["final_task"])
+    assert rows[0]["task_change"] == pytest.approx(rows[0]["final_task"] - rows[0]["own_task"])
+    assert (rows[0]["final_style"], rows[0]["final_task"]) != (rows[0]["own_style"], rows[0]["own_task"])  # a new figure
+    with open(out / "final_composer.csv", newline="") as fh:
+        assert [r["behaviour"] for r in csv.DictReader(fh)] == ["Run", "Crouch-Walk"]
+    text = (out / "report.md").read_text()
+    assert "## Forgetting through the final policy (`final_composer.csv`)" in text and "**by construction**" in text
 
 
 def test_reuse_matrix_and_outputs(run):
