@@ -125,11 +125,11 @@ def test_table_4_2_row_of_composite_motion(cm_run):
     assert [r["task"] for r in rows] == ["Aim + Run", "Aim + Walk"]
     # each row's epochs are where that run's own logged curves first pass the success test (the cap if never)
     from jaxprior.core.reporting import read_metrics
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     acfg = A.adaptation_config(CM_CFG)
     for r, run in zip(rows, ("base/composite_motion/01_run", "to_walk/composite_motion/02_walk")):
-        step = C.success_step(read_metrics(out / run / "metrics.jsonl"), acfg)
+        step = curriculum.success_step(read_metrics(out / run / "metrics.jsonl"), acfg)
         assert (r["composite_motion_epochs"], r["composite_motion_reached"]) == (
             (step, True) if step is not None else (acfg.max_updates, False)), (run, r)
     assert "| Aim + Walk | Run |" in A.format_table(rows) and "composite_motion epochs" in A.format_table(rows)
@@ -150,10 +150,10 @@ def test_table_4_2_row_of_composite_motion(cm_run):
 def test_adapted_policy_keeps_the_base_as_frozen_meta(cm_run):
     from jaxprior.core import rl
     from jaxprior.core.checkpoint import Checkpointer
-    from jaxprior.stride import curriculum as C
+    from jaxprior.stride import curriculum
 
     out, _ = cm_run
-    setup = C.CurriculumSetup(A.adaptation_config(CM_CFG))
+    setup = curriculum.CurriculumSetup(A.adaptation_config(CM_CFG))
     size = setup.env("Run").observation_size
 
     def restore(path, depth):

@@ -43,6 +43,7 @@ from jaxprior.envs.excavator.events import COUNTERS
 from jaxprior.reward.hook import SETTINGS, RewardPriorHook
 from jaxprior.reward.kl_reward import RewardConfig
 from jaxprior.reward.models import DynamicsVAEConfig, InfractionVAEConfig
+from jaxprior.reward.stats import distance_to_range, t_interval, welch_interval
 
 #: Table 2.6 rows: label -> env info key (value at the end of the evaluation episode). The thesis labels its fuel
 #: row "in %", but its values (experts 3-5) are the L/h of Table 2.1's fuel-rate average: the engine module's
@@ -98,10 +99,18 @@ class RewardExperimentConfig:
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
                                "(a deviation in form, not in effect; docs/results/ch2_absorbing_20261218.md).",
                                choices=("one", "start_distance"))
+    task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
+                             "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "
+                             "constant), thesis = (1 - d)/d0, literal = 1 - d in metres, Eq. 2.7 as printed.",
+                             choices=("normalised", "thesis", "literal"))
     frames_per_step: int = field(1, doc="60 Hz frames per PPO action (ExcavatorConfig.frames_per_step; 1 = 60 Hz, the "
                                  "thesis code: 5, a 12 Hz agent). The priors are fitted on the sessions resampled to "
                                  "the same rate (dataset.Session.at_rate), so their 32-step windows cover what the "
                                  "PPO hook's windows cover.", low=1)
+    physics: str = field("auto", doc="Physics engine of the operator sessions and PPO (ExcavatorConfig.physics): "
+                         "mujoco = MuJoCo's C engine, mjx = MJX (every figure before 2026-12-25), auto = mujoco "
+                         "on a CPU backend; a run records the engine it resolved and resumes only under it.",
+                         choices=("auto", "mjx", "mujoco"))
     seeds: tuple[int, ...] = field((0, 1), doc="PPO seeds per setting.")
     eval_envs: int = field(16, doc="Worlds in the evaluation of each final policy.", low=1)
     eval_policy: str = field("mode", doc="How the final policy acts in the Table 2.6 evaluation: mode = its "
@@ -197,18 +206,6 @@ def _fmt_range(lo_hi) -> str:
     return f"{lo:.1f}-{hi:.1f}"
 
 
-def t_interval(values) -> tuple[float, float, float]:
-    """Mean and the 95 % Student-t interval ``(mean, lo, hi)`` over seeds (``lo = hi = mean`` for one seed)."""
-    from scipy import stats
-
-    v = np.asarray(values, np.float64)
-    m = float(v.mean())
-    if len(v) < 2:
-        return m, m, m
-    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
-    return m, m - half, m + half
-
-
 def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ranges: dict, settings,
                 iqr: dict | None = None) -> None:
     """Table 2.6: ``path_csv`` (mean and s.d. over seeds, the columns of docs/results/ch2_cpu_table_2_6.csv),
@@ -250,30 +247,6 @@ def write_table(path_csv: pathlib.Path, path_md: pathlib.Path, finals: dict, ran
         seeds_ok = " | ".join(f"{sum(f['success_rate'] >= 0.5 for f in finals[s])}/{len(finals[s])}" for s in settings)
         body += f"| Seeds whose policy reaches the goal in ≥ half the worlds | {no_range}{seeds_ok} | — |\n"
     path_md.write_text(f"Mean [95 % t-interval] over {n_seeds} seeds.\n\n" + head + body)
-
-
-def welch_interval(a, b) -> tuple[float, float, float]:
-    """``mean(a) − mean(b)`` and its 95 % Welch interval ``(diff, lo, hi)`` (Welch 1947: unequal variances,
-    Welch–Satterthwaite degrees of freedom). ``lo = hi = diff`` when either side has one value or both have
-    no spread."""
-    from scipy import stats
-
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    diff = float(a.mean() - b.mean())
-    if len(a) < 2 or len(b) < 2:
-        return diff, diff, diff
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    if va + vb == 0:
-        return diff, diff, diff
-    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
-    half = float(stats.t.ppf(0.975, dof) * np.sqrt(va + vb))
-    return diff, diff - half, diff + half
-
-
-def distance_to_range(values, lo: float, hi: float) -> np.ndarray:
-    """Each value's distance to ``[lo, hi]``: 0 inside it, else to the nearer end."""
-    v = np.asarray(values, np.float64)
-    return np.maximum(0.0, np.maximum(lo - v, v - hi))
 
 
 def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range", infractions: bool = True) -> list[dict]:
@@ -396,8 +369,13 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
         raise RunDirError(f"nothing to resume: {out} holds no started run; start the run without --resume")
     config = to_dict(cfg)
     if resume and (out / RUN_CONFIG).exists():
+        saved = json.loads((out / RUN_CONFIG).read_text())
+        saved.setdefault("physics", "mjx")  # every run before the C engine (2026-12-25) ran on MJX
+        if saved["physics"] != config.get("physics", saved["physics"]):
+            raise RunDirError(f"cannot resume {out}: it ran on physics={saved['physics']}, this call would run on "
+                              f"physics={config['physics']}; pass physics={saved['physics']}")
         try:
-            check_config({"config": json.loads((out / RUN_CONFIG).read_text()), "checkpoint_path": str(out / RUN_CONFIG)},
+            check_config({"config": saved, "checkpoint_path": str(out / RUN_CONFIG)},
                          config)
         except ConfigMismatchError as err:
             raise RunDirError(f"cannot resume {out} under another config: {err}") from None
@@ -417,18 +395,29 @@ def has_checkpoint(run_dir: pathlib.Path) -> bool:
 
 
 def ppo_env_config(cfg: RewardExperimentConfig, env_config=None):
-    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``
-    and ``cfg.frames_per_step`` (the PPO env's only: the operators' sessions are simulated at 60 Hz without a
-    bonus). Returns ``env_config`` itself when neither is set."""
+    """The excavator settings of the PPO env: ``env_config`` (default the thesis' task) with ``cfg.goal_bonus``,
+    ``cfg.frames_per_step`` and ``cfg.task_reward`` (the PPO env's only: the operators' sessions are simulated at
+    60 Hz without a bonus). Returns ``env_config`` itself when none is set."""
     from jaxprior.envs.excavator.env import ExcavatorConfig
 
-    if not cfg.goal_bonus and cfg.frames_per_step == 1:
+    if not cfg.goal_bonus and cfg.frames_per_step == 1 and cfg.task_reward == "normalised" and cfg.physics == "auto":
         return env_config
     base = env_config if env_config is not None else ExcavatorConfig()
     changes = {"goal_bonus": cfg.goal_bonus} if cfg.goal_bonus else {}
+    if cfg.physics != "auto":
+        changes["physics"] = cfg.physics
+    if cfg.task_reward != "normalised":
+        changes["task_reward"] = cfg.task_reward
     if cfg.frames_per_step != 1:
         changes["frames_per_step"] = cfg.frames_per_step
     return dataclasses.replace(base, **changes)
+
+
+def _dataset_env_config(cfg: RewardExperimentConfig):
+    """The operator sessions' env settings: the thesis' task on ``cfg.physics`` (None: the default env)."""
+    from jaxprior.envs.excavator.env import ExcavatorConfig
+
+    return None if cfg.physics == "auto" else ExcavatorConfig(physics=cfg.physics)
 
 
 def prior_weight(cfg: RewardExperimentConfig, env) -> float:
@@ -457,6 +446,10 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     the steps there are.
     """
     resume = resume or resume_step is not None
+    from jaxprior.envs import cphysics
+
+    # the engine is recorded resolved (auto -> mjx | mujoco), so a resume under another engine is refused
+    cfg = dataclasses.replace(cfg, physics=cphysics.resolve(cfg.physics, "reward run"))
     check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
     parallel.check_batch(parallel.mesh_for(cfg.num_devices), "ppo.num_envs", cfg.ppo.num_envs)  # and this
     out = open_experiment(out_dir, cfg, resume=resume)
@@ -475,7 +468,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
         dataset = load_dataset(data_dir)
     else:
         dataset = operators.make_dataset(data_dir, operators=cfg.operators, seed=cfg.dataset_seed, progress=show_progress,
-                                         calibration=cfg.calibration)
+                                         calibration=cfg.calibration, env_config=_dataset_env_config(cfg))
     timings["dataset_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
