@@ -1,7 +1,7 @@
 """scripts/ch4/reuse_gini.py on the committed chapter-4 results (issue #31, point 2): it reproduces the all-columns
 Gini each run committed in its reuse.json, and the committed ch4_reuse_gini_20261225.csv from the committed matrices."""
 
-import importlib.util
+import importlib
 import json
 import pathlib
 
@@ -13,10 +13,7 @@ RESULTS = ROOT / "docs" / "results"
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("ch4_reuse_gini", ROOT / "scripts" / "ch4" / "reuse_gini.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return importlib.import_module("scripts.ch4.reuse_gini")
 
 
 def test_reproduces_a_committed_figure_and_the_committed_csv(script, capsys):

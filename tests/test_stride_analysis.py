@@ -39,7 +39,7 @@ def test_reuse_gini_counts_only_the_slots_that_exist_on_a_matrix_derived_by_hand
     # earlier slots only (renormalised): row 2 [1] → 0; row 3 [.625, .375] → 2·0.25/(2·2) = 0.125
     m = np.array([[1.0, 0, 0, 0, 0], [0.25, 0.75, 0, 0, 0], [0.5, 0.3, 0.2, 0, 0]])
     e = np.array([[0.0, 0, 0, 0, 0], [1.0, 0, 0, 0, 0], [0.625, 0.375, 0, 0, 0]])
-    g = A.reuse_gini(m, e)
+    g = analysis.reuse_gini(m, e)
     np.testing.assert_allclose(g["gini_existing"], [0.0, 0.25, 0.2], atol=1e-12)
     np.testing.assert_allclose(g["gini_all_columns"], [0.8, 0.7, 0.52], atol=1e-12)
     np.testing.assert_allclose(g["gini_earlier_existing"], [0.0, 0.125], atol=1e-12)
@@ -47,10 +47,10 @@ def test_reuse_gini_counts_only_the_slots_that_exist_on_a_matrix_derived_by_hand
     assert g["mean_gini_all_columns_rows2"] == pytest.approx(0.61)
     assert g["mean_gini_all_columns"] == pytest.approx(2.02 / 3)
     assert g["mean_gini_earlier_existing"] == pytest.approx(0.0625)
-    one = A.reuse_gini([[1.0, 0.0]])
+    one = analysis.reuse_gini([[1.0, 0.0]])
     assert one["gini_existing"] == [0.0] and one["mean_gini_existing"] is None
     with pytest.raises(ValueError, match="cols >= rows"):
-        A.reuse_gini(np.ones((3, 2)))
+        analysis.reuse_gini(np.ones((3, 2)))
 
 
 def test_reuse_matrix_rows_are_normalised_mean_weights():

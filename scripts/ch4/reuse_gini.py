@@ -18,7 +18,7 @@ The earlier-slots matrix is derived from the matrix (the weight on columns < i, 
 Output: ``docs/results/ch4_reuse_gini_20261225.csv`` (one row per curriculum and behaviour) and the summary table on
 stdout. ``--check`` compares with the committed CSV instead of writing it (exit 1 on a difference).
 
-    .venv/bin/python scripts/ch4/reuse_gini.py [--results DIR] [--out FILE] [--check]
+    python -m scripts.ch4.reuse_gini [--results DIR] [--out FILE] [--check]
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ def summary_table(results: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m scripts.ch4.reuse_gini", description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default=str(ROOT / "docs" / "results"), help="folder of the committed ch4 results")
     p.add_argument("--out", default=None, help=f"CSV to write (default RESULTS/{DEFAULT_OUT})")
     p.add_argument("--check", action="store_true", help="compare with the existing CSV instead of writing it")
