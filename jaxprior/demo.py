@@ -40,10 +40,17 @@ def _phase(show_progress: bool, text: str) -> None:
         print(f"demo: {text}", flush=True)
 
 
+def _ppo_figure(run_dir: pathlib.Path, png: pathlib.Path, env: str) -> pathlib.Path:
+    """The PPO section's learning curve: return, value loss and entropy of every iteration against env steps."""
+    from jaxprior.core.reporting import plot_metrics
+
+    return plot_metrics(run_dir / "metrics.jsonl", ["episode_return", "value_loss", "entropy"], png,
+                        title=f"PPO on Brax {env} (preset cpu): batch means per PPO iteration", x="env_steps")
+
+
 def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     import experiments
     from jaxprior.core.config import to_dict
-    from jaxprior.core.reporting import plot_metrics
     from jaxprior.brax_ppo.experiment import build_ppo
     from jaxprior.core.driver import run_ppo
 
@@ -54,8 +61,7 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), show_progress=show_progress,
                       resume=resume, budget={"ppo.total_env_steps": "env_steps"})
     summary.pop("state")
-    png = plot_metrics(run_dir / "metrics.jsonl", ["episode_return", "value_loss", "entropy"], out / "ppo_learning_curve.png",
-                       title=f"PPO on Brax {cfg.env} (preset cpu)", x="env_steps")
+    png = _ppo_figure(run_dir, out / "ppo_learning_curve.png", cfg.env)
     ev = summary["eval"]
     text = (
         "## 1. Core PPO on Brax `inverted_pendulum`\n\n"
@@ -71,12 +77,37 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     return text, {"ppo": {k: v for k, v in summary.items() if k != "last"}}
 
 
-def _vq_section(out: pathlib.Path) -> tuple[str, dict]:
+def _vq_figure(data_a, data_b, codes, slice_id, loss_a, loss_b, png: pathlib.Path) -> pathlib.Path:
+    """The VQ section's figure: the two behaviours' 2-D data with each slice's codes, and the commitment loss
+    of each EMA fit."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].scatter(*data_a.T, s=2, alpha=0.3, label="behaviour A data")
+    ax[0].scatter(*data_b.T, s=2, alpha=0.3, label="behaviour B data")
+    ax[0].scatter(*codes[slice_id == 0].T, marker="x", s=60, c="k", label="slice 1 codes (frozen)")
+    ax[0].scatter(*codes[slice_id == 1].T, marker="+", s=80, c="r", label="slice 2 codes (new)")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("codebook after two behaviours")
+    ax[0].set_xlabel("data dimension 1")
+    ax[0].set_ylabel("data dimension 2")
+    ax[1].plot(loss_a, label="fit slice 1 on A")
+    ax[1].plot(loss_b, label="fit slice 2 on A+B (slice 1 frozen)")
+    ax[1].set_title("commitment loss of each EMA fit")
+    ax[1].set_xlabel("EMA step")
+    ax[1].set_ylabel("commitment loss (Eq. 4.3)")
+    ax[1].set_yscale("log")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
+
+
+def _vq_section(out: pathlib.Path) -> tuple[str, dict]:
     from jaxprior.core import vq
 
     key = jax.random.PRNGKey(0)
@@ -111,24 +142,8 @@ def _vq_section(out: pathlib.Path) -> tuple[str, dict]:
     share_a = float(np.mean(np.asarray(cb.slice_id)[np.asarray(q_a.indices)] == 0))
     share_b = float(np.mean(np.asarray(cb.slice_id)[np.asarray(q_b.indices)] == 1))
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    ax[0].scatter(*np.asarray(data_a).T, s=2, alpha=0.3, label="behaviour A data")
-    ax[0].scatter(*np.asarray(data_b).T, s=2, alpha=0.3, label="behaviour B data")
-    codes, sid = np.asarray(cb.codes), np.asarray(cb.slice_id)
-    ax[0].scatter(*codes[sid == 0].T, marker="x", s=60, c="k", label="slice 1 (frozen)")
-    ax[0].scatter(*codes[sid == 1].T, marker="+", s=80, c="r", label="slice 2 (new)")
-    ax[0].legend(fontsize=7)
-    ax[0].set_title("codebook after two behaviours")
-    ax[1].plot(np.asarray(loss_a), label="fit slice 1 on A")
-    ax[1].plot(np.asarray(loss_b), label="fit slice 2 on A+B (slice 1 frozen)")
-    ax[1].set_xlabel("EMA step")
-    ax[1].set_ylabel("commitment loss (Eq. 4.3)")
-    ax[1].set_yscale("log")
-    ax[1].legend(fontsize=7)
-    fig.tight_layout()
-    png = out / "vq_growing_codebook.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    png = _vq_figure(np.asarray(data_a), np.asarray(data_b), np.asarray(cb.codes), np.asarray(cb.slice_id),
+                     np.asarray(loss_a), np.asarray(loss_b), out / "vq_growing_codebook.png")
     figures = {
         "commitment_loss_slice1_end": float(loss_a[-1]),
         "commitment_loss_slice2_end": float(loss_b[-1]),

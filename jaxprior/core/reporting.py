@@ -35,6 +35,7 @@ __all__ = [
     "MetricsLogger",
     "read_metrics",
     "plot_metrics",
+    "figure_problems",
     "progress",
     "PhaseLines",
     "format_metrics",
@@ -390,13 +391,17 @@ def plot_metrics(
     out_png: str | os.PathLike,
     *,
     title: str | None = None,
-    x: str = "step",
+    x: str | None = None,
+    xlabel: str | None = None,
 ) -> Path:
     """Plot each metric in ``keys`` against ``x`` in its own subplot and save a PNG; returns its path.
 
     ``rows_or_path`` is a list of rows (as :func:`read_metrics` returns) or a JSONL file / run
     directory. Rows lacking ``x`` or the key are skipped for that key; NaN values leave gaps. Uses
     matplotlib's Agg canvas directly (no pyplot, no display, no global backend change).
+    ``x`` defaults to ``env_steps`` when every row has it (a run's curve against the env steps it took), else
+    ``step``; the axis is labelled ``xlabel`` (default: ``env steps`` / ``step``), with integer ticks when
+    every ``x`` is an integer (no "epoch 2.5").
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -410,6 +415,8 @@ def plot_metrics(
     keys = list(keys)
     if not keys:
         raise ValueError("plot_metrics: keys must name at least one metric")
+    if x is None:
+        x = "env_steps" if rows and all("env_steps" in r for r in rows) else "step"
     available = [c for c in _columns(rows) if c != x]
     series = {}
     for key in keys:
@@ -428,13 +435,76 @@ def plot_metrics(
         ax.plot(xs, ys, lw=1.2, marker="." if len(xs) < 50 else None)
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel(x)
+    axes[-1].set_xlabel(xlabel or {"env_steps": "env steps"}.get(x, x))
+    if all(float(px).is_integer() for pts in series.values() for px, _ in pts):
+        from matplotlib.ticker import MaxNLocator
+
+        axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
     if title:
         fig.suptitle(title)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100, format="png")
     return out
+
+
+def figure_problems(fig: Any) -> list[str]:
+    """What a matplotlib figure leaves unsaid about what it draws, read from its artist tree (not pixels); empty
+    when it says everything. For each panel (an Axes that is not a colour bar):
+
+    * it draws something (a line with points, a scatter, a bar, a band, an image, or text in an axes that
+      says why it is empty): no empty axes;
+    * it has a title or the figure has one, and both axes are labelled (a heat map's tick labels count);
+    * with more than one line / scatter / band, a legend names every one of them (a dashed threshold line
+      or a shaded band nobody explains is a problem), and every legend entry names something drawn.
+    """
+    from matplotlib.collections import Collection, PolyCollection
+    from matplotlib.image import AxesImage
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
+
+    problems = []
+    suptitle = fig._suptitle.get_text() if getattr(fig, "_suptitle", None) is not None else ""
+    colorbars = {id(ax) for ax in fig.axes if getattr(ax, "_colorbar", None) is not None
+                 or ax.get_label() == "<colorbar>"}
+    for i, ax in enumerate(fig.axes):
+        if id(ax) in colorbars or not ax.get_visible():
+            continue
+        name = ax.get_title() or suptitle or f"panel {i + 1}"
+        lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 0]
+        collections = [c for c in ax.collections if isinstance(c, Collection)
+                       and (len(c.get_offsets()) > 0 if not isinstance(c, PolyCollection) else len(c.get_paths()) > 0)]
+        bars = [b for b in ax.patches if isinstance(b, Rectangle) and np.isfinite(b.get_height()) and b.get_height() != 0]
+        images = [im for im in ax.get_images() if isinstance(im, AxesImage)]
+        notes = [t for t in ax.texts if t.get_text().strip()]
+        if not (lines or collections or bars or images or notes):
+            problems.append(f"{name!r}: draws nothing")
+            continue
+        if not (ax.get_title() or suptitle):
+            problems.append(f"panel {i + 1}: no title")
+        ticks = lambda labels: any(t.get_text().strip() for t in labels)
+        shared = ax.get_shared_x_axes().get_siblings(ax)  # stacked panels: the bottom one names the shared axis
+        if not any(a.get_xlabel() for a in shared) and not (images and ticks(ax.get_xticklabels())):
+            problems.append(f"{name!r}: no x-axis label")
+        if not ax.get_ylabel() and not (images and ticks(ax.get_yticklabels())):
+            problems.append(f"{name!r}: no y-axis label")
+        drawn = lines + collections + ([bars[0]] if bars else [])
+        legend = ax.get_legend()
+        if len(drawn) > 1 or legend is not None:
+            entries = {t.get_text() for t in legend.get_texts()} if legend is not None else set()
+            labelled = {str(a.get_label()) for a in lines + collections + bars}
+            unnamed = [type(a).__name__ for a in drawn if str(a.get_label()).startswith("_")
+                       and not (isinstance(a, Rectangle) and any(not str(b.get_label()).startswith("_") for b in bars))]
+            if unnamed:
+                problems.append(f"{name!r}: {len(unnamed)} drawn element(s) not named in a legend ({', '.join(unnamed)})")
+            elif legend is None:
+                problems.append(f"{name!r}: {len(drawn)} elements drawn and no legend")
+            missing = sorted(entries - labelled)
+            if missing:
+                problems.append(f"{name!r}: legend entries that name nothing drawn: {missing}")
+    if not fig.axes:
+        problems.append("the figure has no axes")
+    return problems
 
 
 # --------------------------------------------------------------------------------------------------

@@ -213,7 +213,10 @@ def _write_report(run_dir: pathlib.Path, cfg: DartConfig, summary: dict) -> None
     keys = [k for k in _LOSS_KEYS if any(k in r and math.isfinite(r[k]) for r in rows)]
     lines = [f"# DART on {cfg.game} (seed {cfg.seed})", ""]
     if keys:
-        plot_metrics(rows, keys, run_dir / "losses.png", title=f"DART {cfg.game}: per-epoch means (x axis: epoch)", x="step")
+        # per epoch, not per env step: after the collection epochs the env steps stop growing
+        collected = f"{int(summary['env_steps']):,} env steps collected" if "env_steps" in summary else "env steps"
+        plot_metrics(rows, keys, run_dir / "losses.png", title=f"DART {cfg.game}: each loss's mean over an epoch",
+                     x="step", xlabel=f"DART epoch ({collected} in all)")
         lines += ["![losses](losses.png)", ""]
     lines += ["| metric | first epoch | last epoch |", "|---|---|---|"]
     for k in keys:

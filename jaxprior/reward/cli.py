@@ -47,7 +47,8 @@ def _score_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="a session CSV in the jaxprior dataset format")
     p.add_argument("--prior", default="runs/reward/prior.npz",
                    help="frozen expert prior (from `reward fit-priors` or `make train-reward`)")
-    p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
+    p.add_argument("--plot", default=None, help="PNG to write (an existing one only with --force; default: "
+                   "feedback/SESSION.feedback.png beside the prior, never in the dataset, replaced on a rerun)")
     p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
     p.add_argument("--force", action="store_true", help="overwrite the plot if it already exists")
 
@@ -187,8 +188,15 @@ def score(args: argparse.Namespace) -> int:
     for what, path in (("a session CSV file", args.session), ("a prior .npz file", args.prior)):
         if pathlib.Path(path).is_dir():
             raise commands.UsageError(f"{path} is a directory; expected {what}")
-    png = pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png")
-    commands.refuse_overwrite([png], args.force, "--plot")
+    from jaxprior.reward.score_tool import default_plot_path
+
+    # The default plot is the score's own output beside the prior (never among the dataset's sessions), so a rerun
+    # replaces it; a plot path the user named is overwritten only with --force.
+    png = pathlib.Path(args.plot) if args.plot else default_plot_path(args.session, args.prior)
+    if args.plot:
+        commands.refuse_overwrite([png], args.force, "--plot")
+    else:
+        commands.check_out_dir("the feedback directory", png.parent)
     from jaxprior.reward.dataset import load_session
 
     load_session(args.session)  # a bad session file is named before a missing prior
@@ -204,6 +212,7 @@ def score(args: argparse.Namespace) -> int:
         if isinstance(e, commands.INPUT_ERRORS):
             raise
         raise commands.UsageError(str(e)) from None
+    png.parent.mkdir(parents=True, exist_ok=True)
     png = plot_feedback(fb, png)
     rate = "" if fb["frames_per_step"] == 1 else f" of {fb['frames_per_step']} frames (the prior's agent rate)"
     print(f"session {fb['session']}: {fb['steps']} steps{rate}, learned score {fb['learned_score']:.1f} "

@@ -309,24 +309,37 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
 
 
 def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
+    """Fig. 2.12 (ours): per panel, one line per reward setting (the mean over its seeds) against env steps; a
+    band (min-max over seeds) only where a setting has several seeds. The title names the settings and seeds
+    actually drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("prior/goal_distance", "goal error (m, lower is better)"), ("prior/dynamic_reward", "dynamic reward R_D"),
-              ("prior/safety_reward", "safety reward R_S")]
+    panels = [("prior/goal_distance", "goal error", "distance to the goal (m, lower is better)"),
+              ("prior/dynamic_reward", "dynamic reward R_D", "R_D per step (batch mean)"),
+              ("prior/safety_reward", "safety reward R_S", "R_S per step (batch mean)")]
+    seeds = sorted({len(runs) for runs in curves.values()})
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for ax, (key, title) in zip(axes, panels):
+    for ax, (key, title, ylabel) in zip(axes, panels):
         for setting, runs in curves.items():
             steps = np.asarray(runs[0]["env_steps"])
             ys = np.stack([np.asarray(r[key]) for r in runs])
-            ax.plot(steps, ys.mean(0), label=setting)
-            ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.2)
+            (line,) = ax.plot(steps, ys.mean(0), label=setting if len(runs) == 1 else f"{setting} (mean)")
+            if len(runs) > 1:
+                ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color(),
+                                label=f"{setting}: range over {len(runs)} seeds")
         ax.set_title(title)
         ax.set_xlabel("env steps")
-    axes[0].legend()
-    fig.suptitle("Fig. 2.12 (ours): training with the four reward settings; band = range over seeds")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
+    n = len(curves)
+    of_seeds = (f"{seeds[0]} seed{'s' if seeds[0] > 1 else ''} each" if len(seeds) == 1
+                else f"{min(seeds)}-{max(seeds)} seeds")
+    band = "; band = min-max over seeds" if max(seeds) > 1 else ""
+    fig.suptitle(f"Fig. 2.12 (ours): training with {n} reward setting{'s' if n > 1 else ''} "
+                 f"({', '.join(curves)}), {of_seeds}{band}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -638,7 +651,7 @@ def plot_separation(sessions: dict, sep: dict, roc_path: pathlib.Path, scatter_p
         ci = sep.get(f"roc_auc{suffix}_ci")
         extra = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
         ax.step(fpr, tpr, where="post", label=f"{kind}: AUC {sep[f'roc_auc{suffix}']:.2f}{extra}")
-    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8, label="chance (AUC 0.5)")
     ax.set_xlabel("false-positive rate (novices)")
     ax.set_ylabel("true-positive rate (experts)")
     ax.set_title(f"held-out: {sep['n_expert']} experts, {sep['n_novice']} novices", fontsize=9)
@@ -651,7 +664,7 @@ def plot_separation(sessions: dict, sep: dict, roc_path: pathlib.Path, scatter_p
     yv = np.array([sessions[i]["learned"]["combined"] for i in ids])
     ax.scatter(x[~labels], yv[~labels], s=12, c="tab:red", label="novice")
     ax.scatter(x[labels], yv[labels], s=12, c="tab:blue", label="expert")
-    ax.axvline(-25, color="k", lw=0.6, ls="--")
+    ax.axvline(-25, color="k", lw=0.6, ls="--", label="expert threshold (score > -25)")
     ax.set_xlabel("Table 2.2 score")
     ax.set_ylabel(f"learned score ({sep['aggregate']})")
     ax.set_title(f"Spearman {sep['spearman']:.2f}", fontsize=9)

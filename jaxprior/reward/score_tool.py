@@ -92,7 +92,14 @@ def feedback(session_path: str | pathlib.Path, prior_path: str | pathlib.Path) -
     }
 
 
+def default_plot_path(session: str | pathlib.Path, prior: str | pathlib.Path) -> pathlib.Path:
+    """Where ``reward score`` writes its plot unless told: ``feedback/<session>.feedback.png`` beside the prior
+    (``runs/reward/feedback/``), so the dataset directory stays the sessions it holds."""
+    return pathlib.Path(prior).parent / "feedback" / (pathlib.Path(session).stem + ".feedback.png")
+
+
 def plot_feedback(fb: dict, path: pathlib.Path) -> pathlib.Path:
+    """The per-step reward terms of one session with the low stretches shaded (each shade in the legend)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -102,14 +109,21 @@ def plot_feedback(fb: dict, path: pathlib.Path) -> pathlib.Path:
     d0 = fb["per_step"]["dynamic_first_step"]
     ax.plot(np.arange(d0, d0 + len(fb["per_step"]["dynamic"])), fb["per_step"]["dynamic"], label="dynamic reward R_D")
     ax.plot(np.arange(len(fb["per_step"]["safety"])), fb["per_step"]["safety"], label="safety reward R_S")
+    shaded = set()
     for m in fb["mistakes"]:
-        ax.axvspan(m["start_step"], m["end_step"], color="red" if m["term"] == "safety" else "orange", alpha=0.15)
-    ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xlabel("step (60 Hz)")
+        term = m["term"]
+        label = None if term in shaded else f"{term} reward low (a mistake)"
+        shaded.add(term)
+        ax.axvspan(m["start_step"], m["end_step"], color="red" if term == "safety" else "orange", alpha=0.15,
+                   label=label)
+    ax.axhline(0.0, color="k", lw=0.5, label="0 (below it: marked as a mistake)")
+    rate = int(fb.get("frames_per_step", 1) or 1)
+    ax.set_xlabel("step (60 Hz)" if rate == 1 else f"agent step ({rate} frames of 60 Hz each, the prior's rate)")
+    ax.set_ylabel("reward per step (1 = expert-like)")
     ax.set_ylim(-1.05, 1.05)
     ax.set_title(f"session {fb['session']}: learned score {fb['learned_score']:.1f} (total)"
                  + (f", Table 2.2 score {fb['table_2_2_score']:.0f}" if fb["table_2_2_score"] is not None else ""))
-    ax.legend(loc="lower left")
+    ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
