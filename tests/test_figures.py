@@ -46,7 +46,7 @@ def test_figure_problems_finds_what_a_figure_leaves_unsaid():
     empty, unlabelled = fig.subplots(1, 2)
     empty.set_title("speed-up")
     unlabelled.plot([0, 1], [0, 1], label="stride")
-    unlabelled.axhline(0.5, ls="--")
+    unlabelled.axhline(0.5, ls="--", c="k")
     unlabelled.legend()
     unlabelled.set_title("curves")
     problems = figure_problems(fig)
@@ -138,3 +138,47 @@ def test_dart_losses_are_per_epoch_with_integer_ticks(tmp_path, saved):
     fig.canvas.draw()
     ticks = [t for t in fig.axes[-1].get_xticks() if 1 <= t <= 4]
     assert ticks and all(float(t).is_integer() for t in ticks), ticks
+
+
+def test_stride_figures(tmp_path, saved):
+    """The STRIDE figures of ``stride train``'s demo run: Fig. 4.5 says there is nothing to draw when no baseline
+    has a ratio (it was empty axes); the curves name the dashed success thresholds and the dotted minimum, and
+    are drawn against env steps; forgetting, reuse matrix, skill trace and usage say what they draw."""
+    from jaxprior.stride import analysis
+
+    names = ["Run", "Walk"]
+    analysis.plot_speedup([{"behaviour": n, "speedup_vs_amp_scratch": None, "censored_vs_amp_scratch": None}
+                           for n in names], names, ["stride", "amp_scratch"], tmp_path / "speedup.png")
+    fig = saved["speedup.png"]
+    _assert_says_what_it_draws(fig)
+    assert "no speed-up to draw" in fig.axes[0].get_title()
+    analysis.plot_speedup([{"behaviour": "Run", "speedup_vs_amp_scratch": 2.0, "censored_vs_amp_scratch": False},
+                           {"behaviour": "Walk", "speedup_vs_amp_scratch": 1.5, "censored_vs_amp_scratch": True}],
+                          names, ["stride", "amp_scratch"], tmp_path / "speedup.png")
+    _assert_says_what_it_draws(saved["speedup.png"])
+    assert any("censored" in t.get_text() for t in saved["speedup.png"].axes[0].get_legend().get_texts())
+
+    keys = ["amp/style_reward", "amp/task_reward", "episode_length"]
+    series = {(m, n): [{"step": i, "env_steps": 1024.0 * i, **{k: 0.1 * i for k in keys}} for i in range(1, 6)]
+              for m in ("stride", "amp_scratch") for n in names}
+    analysis.plot_training_curves(series, names, ["stride", "amp_scratch"], keys,
+                                  {"amp/style_reward": 0.0, "amp/task_reward": 0.3, "episode_length": 180.0}, 2,
+                                  tmp_path / "curves.png")
+    fig = saved["curves.png"]
+    _assert_says_what_it_draws(fig)
+    legend = {t.get_text() for t in fig.legends[0].get_texts()}
+    assert {"stride", "amp_scratch", "success threshold", "no success before update 2"} <= legend
+    assert all(ax.get_xlabel() == "env steps" for ax in fig.axes)
+
+    forgetting = {m: [{"behaviour_index": 1, "after_index": a, "style": 0.5} for a in (1, 2)]
+                  for m in ("stride", "amp_scratch")}
+    analysis.plot_forgetting(forgetting, names, tmp_path / "forgetting.png")
+    _assert_says_what_it_draws(saved["forgetting.png"])
+    analysis.plot_reuse_matrix(np.array([[1.0, 0.0], [0.4, 0.6]]), tmp_path / "reuse_matrix.png", names, names)
+    _assert_says_what_it_draws(saved["reuse_matrix.png"])
+    records = [{"step": t, "slice": t // 5, "code": t // 3, "code_name": f"c{t // 3}"} for t in range(10)]
+    analysis.plot_skill_trace(records, tmp_path / "skill_trace.png", weights=np.full((10, 2), 0.5), slice_names=names)
+    _assert_says_what_it_draws(saved["skill_trace.png"])
+    usage = analysis.usage_over_training([2, 4], np.array([[3, 1, 0, 0], [5, 2, 2, 1]]), slice_ids=np.array([0, 0, 1, 1]))
+    analysis.plot_usage(usage, tmp_path / "usage_slices.png", by="slice", names=names)
+    _assert_says_what_it_draws(saved["usage_slices.png"])

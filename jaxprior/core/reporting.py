@@ -480,6 +480,8 @@ def figure_problems(fig: Any) -> list[str]:
         if not (lines or collections or bars or images or notes):
             problems.append(f"{name!r}: draws nothing")
             continue
+        if not ax.axison:
+            continue  # no axes to label: a dendrogram beside a heat map, a panel saying why it has nothing to draw
         if not (ax.get_title() or suptitle):
             problems.append(f"panel {i + 1}: no title")
         ticks = lambda labels: any(t.get_text().strip() for t in labels)
@@ -490,11 +492,29 @@ def figure_problems(fig: Any) -> list[str]:
             problems.append(f"{name!r}: no y-axis label")
         drawn = lines + collections + ([bars[0]] if bars else [])
         legend = ax.get_legend()
+        figure_legends = list(getattr(fig, "legends", []))
+        if legend is None and figure_legends:  # one legend for every panel
+            legend = figure_legends[0]
         if len(drawn) > 1 or legend is not None:
-            entries = {t.get_text() for t in legend.get_texts()} if legend is not None else set()
-            labelled = {str(a.get_label()) for a in lines + collections + bars}
-            unnamed = [type(a).__name__ for a in drawn if str(a.get_label()).startswith("_")
-                       and not (isinstance(a, Rectangle) and any(not str(b.get_label()).startswith("_") for b in bars))]
+            entries = {t.get_text() for t in legend.get_texts()} if ax.get_legend() is not None else set()
+            containers = [str(c.get_label()) for c in ax.containers]  # ax.bar labels its container, not its bars
+            labelled = {str(a.get_label()) for a in lines + collections + bars} | set(containers)
+            bars_named = any(not label.startswith("_") for label in containers)
+            def colour(a):  # an unnamed piece in the colour of a named one is that one (a bar chart's segments)
+                from matplotlib.colors import to_hex
+
+                try:
+                    c = a.get_color() if isinstance(a, Line2D) else a.get_facecolor()
+                    c = c[0] if np.ndim(c) == 2 and len(c) else c
+                    return to_hex(c, keep_alpha=False)
+                except (ValueError, TypeError, IndexError):
+                    return None
+
+            named_colours = {colour(a) for a in lines + collections if not str(a.get_label()).startswith("_")}
+            unnamed = [type(a).__name__ for a in lines + collections + ([bars[0]] if bars else [])
+                       if str(a.get_label()).startswith("_")
+                       and not (isinstance(a, Rectangle) and bars_named)
+                       and not (colour(a) is not None and colour(a) in named_colours)]
             if unnamed:
                 problems.append(f"{name!r}: {len(unnamed)} drawn element(s) not named in a legend ({', '.join(unnamed)})")
             elif legend is None:

@@ -469,9 +469,16 @@ def plot_skill_trace(
     codes = sorted({(int(r["slice"]), int(r["code"])) for r in records})
     row_of = {c: i for i, (_, c) in enumerate(codes)}
     label_of = {int(r["code"]): str(r["code_name"]) for r in records}
+    named = set()
+    slice_label = ([str(x) for x in slice_names] if slice_names is not None and len(slice_names) >= n_slices
+                   else [str(i) for i in range(n_slices)])
     for s in segs:
-        row = row_of[int(s["code"])]
-        ax.broken_barh([(s["start"], s["length"])], (row - 0.4, 0.8), color=colors[int(s["slice"]) % len(colors)])
+        row, k = row_of[int(s["code"])], int(s["slice"])
+        label = None if k in named else f"codeword of slice {slice_label[k]}"
+        named.add(k)
+        ax.broken_barh([(s["start"], s["length"])], (row - 0.4, 0.8), color=colors[k % len(colors)], label=label)
+    if named:
+        ax.legend(loc="upper right", fontsize=6, ncol=min(len(named), 4))
     ax.set_yticks(range(len(codes)), [label_of[c] for _, c in codes])
     ax.set_ylim(-0.6, len(codes) - 0.4)
     ax.set_ylabel("codeword")
@@ -482,8 +489,9 @@ def plot_skill_trace(
         axes[1].stackplot(steps, weights.T, labels=names, colors=colors[: weights.shape[1]])
         axes[1].set_ylim(0.0, 1.0)
         axes[1].set_ylabel("composer w")
+        axes[1].set_title("composer weight of each slice", fontsize=9)
         axes[1].legend(loc="upper right", fontsize=7, ncol=min(weights.shape[1], 4))
-    axes[-1].set_xlabel("step")
+    axes[-1].set_xlabel("env step of the traced episode")
     return _save(fig, path)
 
 
@@ -512,7 +520,7 @@ def plot_usage(
         if keep.size <= 20:
             ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
     ax.set_ylim(0.0, 1.0)
-    ax.set_xlabel("step")
+    ax.set_xlabel("PPO update (counted over the whole curriculum)")
     ax.set_ylabel("fraction of selections")
     ax.set_title(title)
     return _save(fig, path)
@@ -548,21 +556,38 @@ def speedup_table(results: Mapping[str, Mapping[str, Any]], names: Sequence[str]
 
 def plot_speedup(rows: Sequence[Mapping[str, Any]], names: Sequence[str], methods: Sequence[str],
                  path: Union[str, os.PathLike]) -> pathlib.Path:
-    """Fig. 4.5 as bars: per behaviour, each baseline's epochs ÷ STRIDE's (:func:`speedup_table` ``rows``)."""
+    """Fig. 4.5 as bars: per behaviour, each baseline's epochs ÷ STRIDE's (:func:`speedup_table` ``rows``); a
+    ratio whose run hit the cap (``censored``) is hatched. With no ratio to draw (no baseline run, or none
+    measured) the figure says so in its title and its only panel instead of showing empty axes."""
     fig = figure(max(4, 1.2 * len(names)), 3.5, layout=None)
     ax = fig.add_subplot(1, 1, 1)
     others = [m for m in methods if m != "stride"]
     width = 0.8 / max(1, len(others))
+    drawn = False
     for k, m in enumerate(others):
-        vals = [r.get(f"speedup_vs_{m}") or np.nan for r in rows]
-        ax.bar(np.arange(len(names)) + k * width, vals, width, label=f"{m} ÷ stride")
-    ax.axhline(1.0, ls="--", c="k", lw=1)
-    ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2)
-    ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel("speed-up (epochs ratio)")
-    ax.set_title("Fig. 4.5: baseline epochs ÷ STRIDE epochs", fontsize=9)
-    if others:
-        ax.legend(fontsize=8)
+        vals = np.array([r.get(f"speedup_vs_{m}") or np.nan for r in rows], np.float64)
+        censored = np.array([bool(r.get(f"censored_vs_{m}")) for r in rows])
+        x = np.arange(len(names)) + k * width
+        ok = np.isfinite(vals)
+        if np.any(ok & ~censored):
+            ax.bar(x[ok & ~censored], vals[ok & ~censored], width, label=f"{m} ÷ stride", color=f"C{k}")
+        if np.any(ok & censored):
+            ax.bar(x[ok & censored], vals[ok & censored], width, color=f"C{k}", alpha=0.5, hatch="//",
+                   label=f"{m} ÷ stride, censored (a run hit the update cap)")
+        drawn = drawn or bool(np.any(ok))
+    if not drawn:
+        why = "no baseline was run" if not others else "no behaviour has a ratio (a method stopped before it)"
+        ax.text(0.5, 0.5, f"nothing to draw: {why}", ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        ax.set_title(f"Fig. 4.5: no speed-up to draw ({why})", fontsize=9)
+    else:
+        ax.axhline(1.0, ls="--", c="k", lw=1, label="1 = as fast as STRIDE")
+        ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2)
+        ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
+        ax.set_xlabel("behaviour (curriculum order)")
+        ax.set_ylabel("speed-up (baseline epochs ÷ STRIDE epochs)")
+        ax.set_title("Fig. 4.5: baseline epochs ÷ STRIDE epochs to the success threshold", fontsize=9)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     p = _path(path)
     fig.savefig(p, dpi=120)
@@ -576,15 +601,23 @@ def plot_forgetting(forgetting: Mapping[str, Sequence[Mapping[str, Any]]], names
     fig = figure(4.0 * len(forgetting), 3.2, layout=None)
     for k, m in enumerate(forgetting):
         ax = fig.add_subplot(1, len(forgetting), k + 1)
+        drawn = False
         for j, n in enumerate(names):
             pts = [(r["after_index"], r["style"]) for r in forgetting[m] if r["behaviour_index"] == j + 1]
             if pts:
                 x, y = zip(*pts)
                 ax.plot(x, y, marker="o", label=n)
+                drawn = True
         ax.set_title(f"{m}: style of earlier behaviours", fontsize=9)
         ax.set_xlabel("after training behaviour #")
         ax.set_ylabel("mean style reward")
-        ax.legend(fontsize=6)
+        if drawn:
+            ax.legend(fontsize=6)
+            from matplotlib.ticker import MaxNLocator
+
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        else:
+            ax.text(0.5, 0.5, "no earlier behaviour to evaluate", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     p = _path(path)
     fig.savefig(p, dpi=120)
@@ -618,28 +651,38 @@ def plot_training_curves(series: Mapping[tuple[str, str], Sequence[Mapping[str, 
                          methods: Sequence[str], keys: Sequence[str], thresholds: Mapping[str, float],
                          min_updates: int, path: Union[str, os.PathLike]) -> pathlib.Path:
     """One column per metric of ``keys``, one panel row per behaviour: ``series[(method, behaviour)]`` (rows with
-    ``step`` and the keys) per method, a dashed line at each positive ``thresholds[key]`` and a dotted one at
-    ``min_updates``; the style reward on a symlog axis."""
-    fig = figure(3.6 * len(keys), 2.6 * len(names), layout=None)
+    ``step``, ``env_steps`` where logged, and the keys) per method against env steps (PPO iterations when a row
+    lacks them), a dashed line at each positive ``thresholds[key]`` (the success test's) and a dotted one where
+    ``min_updates`` ends; the style reward on a symlog axis. One legend for the figure names every line."""
+    rows = [r for pts in series.values() for r in pts]
+    by_env = bool(rows) and all(np.isfinite(r.get("env_steps", np.nan)) for r in rows)
+    x_of = (lambda r: r["env_steps"]) if by_env else (lambda r: r["step"])
+    per_update = (rows[0]["env_steps"] / max(rows[0]["step"], 1)) if by_env else 1.0
+    fig = figure(3.6 * len(keys), 2.6 * len(names) + 0.6, layout=None)
     for bi, n in enumerate(names):
         for ki, k in enumerate(keys):
             ax = fig.add_subplot(len(names), len(keys), bi * len(keys) + ki + 1)
-            for m in methods:
+            for mi, m in enumerate(methods):
                 pts = series.get((m, n))
                 if pts:
-                    ax.plot([r["step"] for r in pts], [r[k] for r in pts], lw=1, label=m)
+                    ax.plot([x_of(r) for r in pts], [r[k] for r in pts], lw=1, label=m, color=f"C{mi}")
             if thresholds[k] > 0:
-                ax.axhline(thresholds[k], ls="--", c="k", lw=0.8)
-            ax.axvline(min_updates, ls=":", c="gray", lw=0.8)
+                ax.axhline(thresholds[k], ls="--", c="k", lw=0.8, label="success threshold")
+            ax.axvline(min_updates * per_update, ls=":", c="gray", lw=0.8,
+                       label=f"no success before update {min_updates}")
             if k == "amp/style_reward":
                 ax.set_yscale("symlog", linthresh=0.01)
                 ax.set_ylim(bottom=0.0)
-            ax.set_title(f"{n}: {k}", fontsize=8)
-            ax.set_xlabel("PPO iteration", fontsize=7)
+            ax.set_title(f"{n}: {k}" + (f" (threshold {thresholds[k]:g})" if thresholds[k] > 0 else ""), fontsize=8)
+            ax.set_xlabel("env steps" if by_env else "PPO iteration", fontsize=7)
+            ax.set_ylabel(k, fontsize=7)
             ax.tick_params(labelsize=6)
-            if bi == 0 and ki == 0:
-                ax.legend(fontsize=6)
-    fig.tight_layout()
+    handles = {}
+    for ax in fig.axes:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 5), fontsize=7)
+    fig.tight_layout(rect=(0, 0.6 / (2.6 * len(names) + 0.6), 1, 1))
     p = _path(path)
     fig.savefig(p, dpi=110)
     return p

@@ -125,7 +125,7 @@ def _stride_analyses(cfg: curriculum.CurriculumConfig, setup: curriculum.Curricu
 def training_curves(cfg: curriculum.CurriculumConfig, out_dir) -> list[dict]:
     """The success-test inputs per PPO iteration of every method and behaviour found under ``out_dir``
     (``<method>/<NN>_<behaviour>/metrics.jsonl``), written as ``curves.csv`` (long format: method,
-    behaviour, step and :data:`CURVE_KEYS`) and ``curves.png`` (:func:`jaxprior.stride.analysis.plot_training_curves`,
+    behaviour, step, env_steps and :data:`CURVE_KEYS`) and ``curves.png`` (:func:`jaxprior.stride.analysis.plot_training_curves`,
     with the thresholds of ``cfg`` drawn). Returns the rows."""
     out = pathlib.Path(out_dir)
     names = [canonical_behaviour(b) for b in cfg.behaviours]
@@ -137,6 +137,7 @@ def training_curves(cfg: curriculum.CurriculumConfig, out_dir) -> list[dict]:
                 continue
             for r in read_metrics(path):
                 rows.append({"method": m, "behaviour": n, "step": int(r["step"]),
+                             "env_steps": r.get("env_steps", float("nan")),
                              **{k: r.get(k, float("nan")) for k in CURVE_KEYS}})
                 series.setdefault((m, n), []).append(rows[-1])
     if not rows:
