@@ -148,3 +148,29 @@ def test_a_prior_of_a_slower_agent_rate_scores_and_refits_at_that_rate(prior_and
     assert info["frames_per_step"] == 5 and kl_reward.prior_frames_per_step(out / "prior.npz") == 5
     with pytest.raises(ValueError, match="at 5 frame.s. per step.*frames_per_step=1"):
         experiment.fit_priors(ds, RewardExperimentConfig(n_train_experts=5), out, show_progress=False)
+
+
+def test_score_writes_beside_the_prior_and_runs_again(prior_and_data, tmp_path, capsys, monkeypatch):
+    """Issue #33.6: without --plot the plot goes to feedback/ beside the prior, never into the dataset, and the
+    same score runs again (it replaces its own plot); the plot labels both axes and names every line and shade."""
+    import shutil
+
+    from matplotlib.figure import Figure
+
+    from jaxprior.core.reporting import figure_problems
+
+    ds, split, prior_path = prior_and_data
+    prior = tmp_path / "run" / "prior.npz"
+    prior.parent.mkdir()
+    shutil.copy(prior_path, prior)
+    session = ds[ds.novice_ids[0]].path
+    before = sorted(p.name for p in pathlib.Path(session).parent.iterdir())
+    saved = []
+    original = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: (saved.append(self), original(self, *a, **k))[1])
+    for _ in range(2):
+        assert main([str(session), "--prior", str(prior)]) == 0
+    png = tmp_path / "run" / "feedback" / (pathlib.Path(session).stem + ".feedback.png")
+    assert f"plot: {png}" in capsys.readouterr().out and png.stat().st_size > 0
+    assert sorted(p.name for p in pathlib.Path(session).parent.iterdir()) == before
+    assert figure_problems(saved[-1]) == [] and saved[-1].axes[0].get_ylabel()
