@@ -476,6 +476,6 @@ def test_help_config_fits_100_columns(command, capsys):
     text = capsys.readouterr().out
     lines = text.splitlines()
     assert max(len(line) for line in lines) <= 100, max(lines, key=len)
-    assert len(lines) > 20 and "meaning" in lines[2]
+    assert len(lines) > 20 and any(line.strip() == "meaning" for line in lines)
     joined = " ".join(line.strip() for line in lines)
     assert "PRNG seed" in joined or "seed" in joined
