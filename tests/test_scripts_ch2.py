@@ -1,23 +1,16 @@
 """Smoke tests of the chapter-2 scripts in ``scripts/ch2/`` on committed records (no training, no compile; run in-process)."""
 
-import importlib.util
 import json
 import pathlib
+
+from scripts.ch2 import config_diff
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 
 
-def _script(name: str):
-    """``scripts/ch2/<name>.py`` as a module (the scripts are files, not a package); run in-process."""
-    spec = importlib.util.spec_from_file_location(f"ch2_{name}", ROOT / "scripts" / "ch2" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _diff(capsys, *argv):
-    rc = _script("config_diff").main([str(a) for a in argv])
+    rc = config_diff.main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return rc, out, err
 
