@@ -1,12 +1,15 @@
-"""Env-steps per second of the MJX excavator at 1, 256 and 4096 parallel worlds.
+"""Env-steps per second of the excavator at 1, 256 and 4096 parallel worlds, on one physics engine.
 
 Each measurement jits one ``lax.scan`` of ``steps`` batched steps through
 :func:`jaxprior.core.env.vec_step` (time limit and auto-reset included, as a trainer runs it) with
 uniform random set-points drawn inside the scan, compiles it (compile time reported, excluded from the
 rate), runs it once to warm up, then times ``repeats`` calls with ``block_until_ready`` and reports the
-median.  ``physics_steps_per_s`` counts MJX steps (4 per env step at the default 240 Hz / 60 Hz).
+median.  ``physics_steps_per_s`` counts physics steps (4 per env step at the default 240 Hz / 60 Hz).
+``--physics`` picks the engine (``ExcavatorConfig.physics``; default ``mjx``, the engine of the committed
+``excavator_throughput_cpu2.json``); another engine's record is ``excavator_throughput_<engine>_<device>.json``.
+Both engines side by side: ``benchmarks/physics_engines.py``.
 
-Usage: ``python -m benchmarks.excavator_throughput [--worlds 1 256 4096] [--steps N] [--repeats 3]``.
+Usage: ``python -m benchmarks.excavator_throughput [--worlds 1 256 4096] [--steps N] [--repeats 3] [--physics mujoco]``.
 """
 
 from __future__ import annotations
@@ -19,11 +22,11 @@ import jax
 import jax.numpy as jnp
 
 
-def measure(num_worlds: int, steps: int, repeats: int, frames_per_step: int, seed: int = 0) -> dict:
+def measure(num_worlds: int, steps: int, repeats: int, frames_per_step: int, seed: int = 0, physics: str = "mjx") -> dict:
     from jaxprior.core.env import vec_reset, vec_step
     from jaxprior.envs.excavator import ExcavatorConfig, ExcavatorEnv
 
-    env = ExcavatorEnv(ExcavatorConfig(frames_per_step=frames_per_step))
+    env = ExcavatorEnv(ExcavatorConfig(frames_per_step=frames_per_step, physics=physics))
     vs = vec_reset(env, jax.random.PRNGKey(seed), num_worlds)
 
     def body(vs, key):
@@ -65,6 +68,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--frames-per-step", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--physics", default="mjx", choices=("mjx", "mujoco"), help="physics engine (ExcavatorConfig.physics)")
     return p
 
 
@@ -75,11 +79,11 @@ def run(argv=None) -> dict:
     figures = {}
     for n in args.worlds:
         steps = args.steps or max(8, min(128, 2**16 // n))
-        figures[str(n)] = measure(n, steps, args.repeats, args.frames_per_step, args.seed)
+        figures[str(n)] = measure(n, steps, args.repeats, args.frames_per_step, args.seed, args.physics)
         print(f"worlds={n}: {figures[str(n)]['env_steps_per_s']:.0f} env-steps/s", flush=True)
     from benchmarks.common import write_result
 
-    write_result("excavator_throughput", vars(args), figures)
+    write_result("excavator_throughput" if args.physics == "mjx" else f"excavator_throughput_{args.physics}", vars(args), figures)
     return figures
 
 
