@@ -13,12 +13,16 @@ help: ## show this help
 	@echo "jaxprior — make targets (each one sets up .venv first if needed):"
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-18s %s\n", $$1, $$2}'
 
-$(STAMP): pyproject.toml constraints.txt
+$(STAMP): pyproject.toml constraints.txt requirements-jaxenvs.txt
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "jaxprior needs Python >= 3.11, found " + sys.version.split()[0]'
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	@# uv (from PyPI) installs in ~15 s where pip takes ~2 min; pip is the fallback when uv cannot be had
 	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt uv && $(VENV)/bin/uv pip install -q --python $(PY) \
 	  -c constraints.txt -e '.[dev]' || $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev]'
+	@# the JAX-native pixel games (jaxprior/envs/minatar.py): gymnax declares gymnasium<1.4, the project needs 1.4.0
+	@# (gymnax imports gymnasium only for its space conversions), so it is installed without its declared deps
+	$(VENV)/bin/uv pip install -q --python $(PY) --no-deps -r requirements-jaxenvs.txt || \
+	  $(PY) -m pip install -q --disable-pip-version-check --no-deps -r requirements-jaxenvs.txt
 	@touch $@
 
 setup: $(STAMP) ## create .venv and install jaxprior (editable) with its `jaxprior` command

@@ -145,4 +145,79 @@ def demo() -> DartConfig:
                                eval_chunk=200, checkpoint_every=5)
 
 
-PRESETS = {"cpu": cpu, "paper": paper, "demo": demo}
+# ------------------------------------------------------------------------------------------- JAX pixel games
+
+
+def tokenizer_minatar(**overrides) -> TokenizerConfig:
+    """The tokenizer for 10 x 10 x c MinAtar frames: one 2x down-sampling (5 x 5 grid, K = 25 tokens of a
+    2 x 2 x c patch each), 32 / 64 channels, one res block per level, no attention, N = 64, d = 32, lr 1e-3.
+
+    Deviations from Table 3.6 (64x64 RGB, 4 down-samplings to K = 16, N = 512, d = 512, attention at 8 / 16,
+    lr 1e-4): sized for 10 x 10 binary frames (whose object channels replace RGB; image_size and channels are
+    copied from the game by ``DartConfig.resolved``); no perceptual loss (``perceptual_weight=0``: its feature
+    net reads RGB texture, and the frames are binary object masks); L2 reconstruction (the binary pixels'
+    reconstruction is then a per-pixel regression to {-1, 1}); the larger step because CPU runs give it few
+    updates."""
+    values = dict(image_size=10, channels=4, base_channels=32, channel_mult=(1, 2), num_down=1, num_res_blocks=1,
+                  attn_resolutions=(), norm_groups=8, codebook_size=64, embed_dim=32, perceptual_weight=0.0,
+                  reconstruction="l2", learning_rate=1e-3, batch_size=64)
+    values.update(overrides)
+    return TokenizerConfig(**values)
+
+
+def minatar() -> DartConfig:
+    """MinAtar (10x10xc frames, JAX-native, the whole loop compiled): 100 epochs x 1,000 steps = 100k env steps.
+
+    Components (parameter counts on MinAtar-Breakout, 3 actions, from ``tests/test_minatar.py``): tokenizer
+    :func:`tokenizer_minatar` (K = 25, N = 64, d = 32; 690,884 parameters with the codebook); GPT world model
+    128-d, 3 layers, 4 heads, 8 steps of context (8 x 26 = 208 positions), dropout 0.1, lr 3e-4 (691,909);
+    policy 128-d, 2 layers, 4 heads, dropout 0.1, H = 10, burn-in 4, batch 32, lr 3e-4, γ = 0.99 (409,092). Schedule: 4 emulators, 250
+    steps each per epoch (1,000 env steps), the components start after epochs 1 / 2 / 5 with 100 / 100 / 50
+    updates per epoch; ``world_model.decode=parallel``; test: 16 episodes at temperature 0.5 (time limit the
+    game's own, 1,000 steps; Freeway 2,500).
+
+    Deviations from Tables 3.5-3.8 and the IRIS schedule, all for the frame size and a CPU-sized budget:
+    Table 3.6 tokenizer (see :func:`tokenizer_minatar`); Table 3.7 GPT 256-d / 10 layers / 4 heads / 20 steps ->
+    128-d / 3 / 4 / 8 steps, lr 1e-4 -> 3e-4, batch 64 -> 32; Table 3.8 policy 512-d / 6 layers / 8 heads /
+    dropout 0.2 -> 128-d / 2 / 4 / 0.1, H = 20 -> 10, burn-in 20 -> 4, batch 64 -> 32, lr 1e-4 -> 3e-4,
+    γ = 0.995 -> 0.99 (MinAtar episodes are short; IRIS' Atari γ over 4-frame steps); Table 3.5's IRIS
+    schedule (1 env, 200 steps / epoch, 200 updates of each component per epoch, starts 5 / 25 / 50) ->
+    4 envs x 250 steps, 100 / 100 / 50 updates, starts 1 / 2 / 5 (the ratio of updates to env steps is 1/10 of
+    IRIS' and the world model trains with 1/2 of its batch); parallel observation prediction (Cohen et al.
+    2024) instead of the thesis' token-by-token imagination (``world_model.decode=sequential`` restores it;
+    25 tokens a frame make it 26 GPT calls per imagined step). No sticky-action change: MinAtar's 0.1."""
+    return DartConfig(
+        game="MinAtar-Breakout",
+        num_envs=4,
+        tokenizer=tokenizer_minatar(),
+        world_model=world_model_paper(PLACEHOLDER_ACTIONS, context_steps=8, embed_dim=128, num_layers=3, num_heads=4,
+                                      batch_size=32, learning_rate=3e-4, horizon=10, decode="parallel"),
+        policy=policy_paper(PLACEHOLDER_ACTIONS, embed_dim=128, num_layers=2, num_heads=4, dropout=0.1, horizon=10,
+                            burn_in=4, batch_size=32, learning_rate=3e-4, gamma=0.99),
+        epochs=100, collect_steps=250, collect_epochs=100,
+        tokenizer_start=1, world_model_start=2, actor_critic_start=5,
+        tokenizer_steps=100, world_model_steps=100, actor_critic_steps=50,
+        eval_episodes=16, eval_max_frames=2_500, eval_chunk=500, checkpoint_every=10,
+    )
+
+
+def minatar_tiny() -> DartConfig:
+    """The learning test's size (``tests/test_dart_learning.py``): PixelCatch (8x8x2, ours; K = 16 tokens), the
+    minatar tokenizer at N = 32 / 16 channels, a 32-d 2-layer GPT and policy, 16 epochs x 64 env steps with the
+    components from epochs 1 / 2 / 4 (20 / 30 / 15 updates per epoch), parallel decode, 64 test episodes; the
+    same deviations as :func:`minatar`, smaller still, and γ = 0.9 for the 7-step catch episodes."""
+    return DartConfig(
+        game="PixelCatch",
+        num_envs=8,
+        tokenizer=tokenizer_minatar(base_channels=16, codebook_size=32, embed_dim=16, norm_groups=4, batch_size=32,
+                                    learning_rate=2e-3),
+        world_model=world_model_tiny(PLACEHOLDER_ACTIONS, context_steps=4, batch_size=16, decode="parallel"),
+        policy=policy_tiny(PLACEHOLDER_ACTIONS, batch_size=32, horizon=7, burn_in=1, gamma=0.9, epsilon=0.0),
+        epochs=16, collect_steps=8, collect_epochs=16,
+        tokenizer_start=1, world_model_start=2, actor_critic_start=4,
+        tokenizer_steps=20, world_model_steps=30, actor_critic_steps=15,
+        eval_episodes=64, eval_max_frames=8, eval_chunk=8, checkpoint_every=8, tensorboard=False,
+    )
+
+
+PRESETS = {"cpu": cpu, "paper": paper, "demo": demo, "minatar": minatar, "minatar-tiny": minatar_tiny}

@@ -77,12 +77,24 @@ from jaxprior.dart import world_model as wm
 from jaxprior.dart.policy import DartPolicy, ImaginedRollout, PolicyConfig
 from jaxprior.dart.tokenizer import Tokenizer, TokenizerConfig
 from jaxprior.envs.atari import AtariConfig, AtariEnv, AtariState
+from jaxprior.envs import minatar
 from jaxprior.envs.crafter import CrafterConfig, CrafterEnv
 from jaxprior.eval.atari_scores import GAMES as ATARI_100K_GAMES
 from jaxprior.eval.crafter_score import ACHIEVEMENTS, crafter_score
 
-#: Games :class:`DartConfig` accepts: the 26 Atari 100k games and Crafter (Hafner 2021; thesis §3.4).
-GAMES: tuple[str, ...] = tuple(ATARI_100K_GAMES) + ("Crafter",)
+#: JAX-native pixel games (:mod:`jaxprior.envs.minatar`): stepped inside the compiled programs, no host callback.
+JAX_GAMES: tuple[str, ...] = tuple(minatar.GAMES)
+
+#: Games :class:`DartConfig` accepts: the 26 Atari 100k games and Crafter (Hafner 2021; thesis §3.4), and the
+#: JAX-native MinAtar games (Young & Tian 2019) and our PixelCatch (:data:`JAX_GAMES`).
+GAMES: tuple[str, ...] = tuple(ATARI_100K_GAMES) + ("Crafter",) + JAX_GAMES
+
+
+def frame_shape(game: str) -> tuple[int, int, int]:
+    """The (H, W, C) uint8 frame the replay stores and the tokenizer reads for ``game``."""
+    if game in JAX_GAMES:
+        return tuple(minatar.make(game).frame_shape)
+    return (64, 64, 3)
 
 __all__ = ["DartConfig", "DartAgent", "TrainState", "CollectCarry", "PLACEHOLDER_ACTIONS"]
 
@@ -102,8 +114,9 @@ class DartConfig:
     ``policy.epsilon``, ``policy.memory`` and ``policy.obs_mask_ratio``.
     """
 
-    game: str = field("Pong", doc="Atari 100k game (ALE name), or Crafter (host-batched crafter 1.8.3, 17 actions).",
-                      choices=GAMES)
+    game: str = field("Pong", doc="Atari 100k game (ALE name), Crafter (host-batched crafter 1.8.3, 17 actions), "
+                      "or a JAX-native pixel game: MinAtar-Breakout/-Asterix/-Freeway/-SpaceInvaders (gymnax 1.1.0, "
+                      "10x10xc frames) or PixelCatch (ours); see jaxprior/envs/minatar.py.", choices=GAMES)
     crafter_area: int = field(64, doc="Crafter only: side of the world in cells (Hafner: 64; smaller for tests).",
                               low=16, high=256)
     crafter_length: int = field(10_000, doc="Crafter only: step limit of an episode, training and test (Hafner: "
@@ -156,7 +169,15 @@ class DartConfig:
 
     def __post_init__(self):
         cfglib.validate(self)
-        if self.tokenizer.image_size != 64 or self.tokenizer.channels != 3:
+        if self.game in JAX_GAMES:  # the frame side / channels are copied from the game in resolved()
+            h = frame_shape(self.game)[0]
+            if h % (2 ** self.tokenizer.num_down):
+                raise cfglib.ConfigError(f"DartConfig: {self.game}'s {h}x{h} frames need a tokenizer.num_down with "
+                                         f"2^num_down dividing {h}, got num_down={self.tokenizer.num_down}")
+            if self.tokenizer.perceptual_weight > 0:
+                raise cfglib.ConfigError(f"DartConfig: {self.game}'s frames are binary object channels, not RGB; "
+                                         f"expected tokenizer.perceptual_weight=0, got {self.tokenizer.perceptual_weight}")
+        elif self.tokenizer.image_size != 64 or self.tokenizer.channels != 3:
             raise cfglib.ConfigError(
                 f"DartConfig: the tokenizer must read the 64x64 RGB Atari frames, got image_size="
                 f"{self.tokenizer.image_size}, channels={self.tokenizer.channels}")
@@ -164,15 +185,29 @@ class DartConfig:
     def resolved(self, num_actions: int) -> "DartConfig":
         """This config with K, N, d and the action count copied into the world-model and policy configs."""
         t = self.tokenizer
+        if self.game in JAX_GAMES:  # the game's frame (H, W, C) is the tokenizer's input
+            h, _, c = frame_shape(self.game)
+            t = dataclasses.replace(t, image_size=h, channels=c)
         w = dataclasses.replace(self.world_model, num_actions=num_actions, tokens_per_frame=t.tokens_per_frame,
                                 vocab_size=t.codebook_size)
         p = dataclasses.replace(self.policy, num_actions=num_actions, vocab_size=t.codebook_size,
                                 tokens_per_obs=t.tokens_per_frame, codebook_dim=t.embed_dim)
-        out = dataclasses.replace(self, world_model=w, policy=p)
+        out = dataclasses.replace(self, tokenizer=t, world_model=w, policy=p)
         if out.world_model.context_steps < 2:
             raise cfglib.ConfigError(f"DartConfig: world_model.context_steps must be >= 2 (a context frame and an "
                                      f"imagined step), got {out.world_model.context_steps}")
         return out
+
+    def episode_length(self, *, test: bool = False) -> int:
+        """JAX games: the step limit of a training (or test) episode, a truncation: the game's own limit
+        (:func:`jaxprior.envs.minatar.episode_length`), capped by ``eval_max_frames`` in test mode."""
+        n = minatar.episode_length(self.game)
+        return min(n, self.eval_max_frames) if test else n
+
+    @property
+    def jax_native(self) -> bool:
+        """Whether the game is stepped inside the compiled programs (:data:`JAX_GAMES`)."""
+        return self.game in JAX_GAMES
 
     @property
     def capacity(self) -> int:
@@ -187,6 +222,11 @@ class DartConfig:
     def make_env(self, *, test: bool = False, num_envs: int | None = None, seed: int | None = None):
         """The run's env: an :class:`AtariEnv` (training or test mode), or for ``game="Crafter"`` a
         :class:`CrafterEnv` (no life loss, no-ops or frame skip: train and test differ only in the seed)."""
+        if self.game in JAX_GAMES:
+            from jaxprior.dart.jax_env import JaxPixelBatch
+
+            return JaxPixelBatch(minatar.make(self.game), num_envs or self.num_envs, self.episode_length(test=test),
+                                 seed=self.seed if seed is None else seed)
         if self.game == "Crafter":
             return CrafterEnv(CrafterConfig(num_envs=num_envs or self.num_envs, area=self.crafter_area,
                                             length=self.crafter_length, seed=self.seed if seed is None else seed))
@@ -201,7 +241,7 @@ class TrainState:
     world_model: Any
     policy: Any
     replay: rb.ReplayState
-    env: AtariState
+    env: Any  # AtariState / CrafterEnv's state (host emulators) or JaxBatchState (JAX games)
     mem: jax.Array
     key: jax.Array
     epoch: jax.Array
@@ -210,7 +250,7 @@ class TrainState:
 
 @struct.dataclass
 class CollectCarry:
-    env: AtariState
+    env: Any
     mem: jax.Array
     key: jax.Array
 
@@ -268,6 +308,8 @@ class DartAgent:
         self._add = on_mesh(self._add_impl)
         self._eval_reset = None
         self._attention_map = None  # jitted, built by attention_map on first use
+        # JAX games: whole epochs (collection + the three training phases + imagination) as one program
+        self._run_epochs = on_mesh(self._epochs_impl, static_argnums=(1,)) if cfg.jax_native else None
 
     @property
     def eval_env(self) -> AtariEnv:
@@ -286,7 +328,7 @@ class DartAgent:
         tok = self.tokenizer.init_train(k_tok)
         codebook = tok.codebook.codes if cfg.policy.token_embedding == "codebook" else None
         return (tok, wm.create_train_state(k_wm, cfg.world_model), self.policy.init_train_state(k_pol, codebook),
-                rb.init(cfg.num_envs, cfg.capacity))
+                rb.init(cfg.num_envs, cfg.capacity, frame_shape(cfg.game)))
 
     def init(self, key: jax.Array) -> TrainState:
         """Fresh parameters, an empty replay and freshly reset emulators (seeded from ``key``)."""
@@ -302,6 +344,8 @@ class DartAgent:
         (e.g. a restored checkpoint, whose arrays come back on one device)."""
         if self.mesh is None:
             return state
+        if self.config.jax_native:  # no host emulators: the worlds are replicated like the rest
+            return jax.device_put(state, self._replicated)
         host = {"env": state.env, "mem": state.mem}
         rest = state.replace(env=None, mem=None)
         rest = jax.device_put(rest, self._replicated)
@@ -311,8 +355,11 @@ class DartAgent:
     def abstract_state(self) -> TrainState:
         """Shapes/dtypes of :meth:`init`'s state without resetting the emulators (a restore target)."""
         tok, wms, pol, rep = jax.eval_shape(self._build, jax.random.PRNGKey(0))
-        env = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), self.env.result_shapes)
-        return TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=AtariState(**env),
+        if self.config.jax_native:
+            env = self.env.abstract_state()
+        else:
+            env = AtariState(**jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype), self.env.result_shapes))
+        return TrainState(tokenizer=tok, world_model=wms, policy=pol, replay=rep, env=env,
                           mem=jax.ShapeDtypeStruct((self.config.num_envs, self.config.policy.embed_dim), jnp.float32),
                           key=jax.ShapeDtypeStruct((2,), jnp.uint32), epoch=jax.ShapeDtypeStruct((), jnp.int32),
                           env_steps=jax.ShapeDtypeStruct((), jnp.int32))
@@ -514,6 +561,120 @@ class DartAgent:
         return state.replace(tokenizer=tok, world_model=wms, policy=pol, key=key,
                              epoch=jnp.asarray(epoch, jnp.int32)), metrics
 
+    # ------------------------------------------------------------------ whole epochs in one program (JAX games)
+
+    #: The phases of an epoch: (name, the config key of its start epoch, of its step count, its loss metric).
+    PHASES = (("tokenizer", "tokenizer_start", "tokenizer_steps", "total"),
+              ("world_model", "world_model_start", "world_model_steps", "loss"),
+              ("actor_critic", "actor_critic_start", "actor_critic_steps", "loss"))
+
+    def _phase_fns(self, replay):
+        """Each phase's ``(state, key) -> (state, metrics)`` on ``replay`` (tokens encoded on the fly)."""
+        return {"tokenizer": lambda tok, wms, pol, k: (self._tokenizer_step(tok, replay, k), 0),
+                "world_model": lambda tok, wms, pol, k: (self._world_model_step(wms, tok, replay, k), 1),
+                "actor_critic": lambda tok, wms, pol, k: (self._actor_critic_step(pol, wms.params, tok, replay, k), 2)}
+
+    def _epochs_impl(self, state: TrainState, n: int):
+        """``n`` whole epochs as one ``lax.scan``: per epoch the collection (while ``epoch <= collect_epochs``),
+        then the tokenizer, world-model and actor-critic updates, each phase under ``lax.cond`` on
+        ``epoch > its start`` and its steps one ``lax.scan``; the key is split per update in the order of
+        :meth:`train_epoch`. Returns the state and per-epoch metrics (leading axis ``n``): every phase's mean
+        metrics and first loss with an ``<phase>/active`` flag, and the collection sums."""
+        cfg = self.config
+        steps_per_epoch = cfg.collect_steps * cfg.num_envs
+
+        def collect(st):
+            key, k_col = jax.random.split(st.key)
+            carry, traj = self._collect(st.tokenizer, st.policy.params, CollectCarry(st.env, st.mem, k_col))
+            ends = traj["terminated"] | traj["truncated"]
+            m = {"episodes": ends.sum().astype(jnp.float32), "reward_sum": traj["reward"].sum().astype(jnp.float32),
+                 "return_sum": jnp.where(ends, traj["episode_return"], 0.0).sum().astype(jnp.float32)}
+            return st.replace(replay=self._add_impl(st.replay, traj), env=carry.env, mem=carry.mem, key=key,
+                              env_steps=st.env_steps + steps_per_epoch), m
+
+        def no_collect(st):
+            return st, {"episodes": jnp.zeros((), jnp.float32), "reward_sum": jnp.zeros((), jnp.float32),
+                        "return_sum": jnp.zeros((), jnp.float32)}
+
+        def epoch_body(st: TrainState, _):
+            epoch = st.epoch + 1
+            st, cm = jax.lax.cond(epoch <= cfg.collect_epochs, collect, no_collect, st)
+            out = {f"collect/{k}": v for k, v in cm.items()}
+            out["collect/active"] = (epoch <= cfg.collect_epochs).astype(jnp.float32)
+            models = [st.tokenizer, st.world_model, st.policy]
+            key = st.key
+            fns = self._phase_fns(st.replay)
+            for name, start_key, steps_key, loss_key in self.PHASES:
+                steps = getattr(cfg, steps_key)
+                if steps == 0:
+                    continue
+                fn = fns[name]
+
+                def run(args, fn=fn, steps=steps):
+                    ms, key = args
+
+                    def body(c, _):
+                        ms, key = c
+                        key, k = jax.random.split(key)
+                        (new, m), slot = fn(*ms, k)
+                        ms = list(ms)
+                        ms[slot] = new
+                        return (ms, key), m
+
+                    (ms, key), hist = jax.lax.scan(body, (list(ms), key), None, length=steps)
+                    return ms, key, hist
+
+                hist_shape = jax.eval_shape(lambda a: run(a)[2], (models, key))
+                skip = lambda args, hs=hist_shape: (list(args[0]), args[1],
+                                                     jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), hs))
+                active = epoch > getattr(cfg, start_key)
+                models, key, hist = jax.lax.cond(active, run, skip, (models, key))
+                for k2, v in hist.items():
+                    out[f"{name}/{k2}"] = jnp.mean(v.astype(jnp.float32), axis=0)
+                out[f"{name}/first_{loss_key}"] = hist[loss_key][0].astype(jnp.float32)
+                out[f"{name}/active"] = active.astype(jnp.float32)
+            tok, wms, pol = models
+            if cfg.policy.token_embedding == "codebook":
+                fresh = self.policy.set_codebook(pol.params, tok.codebook.codes)
+                keep = epoch > cfg.tokenizer_start
+                pol = pol.replace(params=jax.tree.map(lambda a, b: jnp.where(keep, a, b), fresh, pol.params))
+            out["env_steps"] = st.env_steps.astype(jnp.float32)
+            return st.replace(tokenizer=tok, world_model=wms, policy=pol, key=key, epoch=epoch), out
+
+        return jax.lax.scan(epoch_body, state, None, length=n)
+
+    def run_epochs(self, state: TrainState, n: int) -> tuple[TrainState, list[dict]]:
+        """JAX games only: ``n`` epochs (collection and training) in one compiled program (no host callback,
+        no host round trip between the phases). Returns the state and one metrics row per epoch with the keys
+        :meth:`collect_epoch` + :meth:`train_epoch` give (phases that did not train that epoch left out).
+
+        Differences from the per-epoch path (:meth:`collect_epoch` then :meth:`train_epoch`), both named: tokens
+        are always encoded on the fly from the sampled frames (IRIS' way; ``token_cache`` applies to the per-epoch
+        path only), and the two paths' results agree up to float rounding, not bit for bit (XLA fuses the
+        programs differently)."""
+        if self._run_epochs is None:
+            raise ValueError(f"DartAgent.run_epochs: needs a JAX-native game ({', '.join(JAX_GAMES)}), "
+                             f"got {self.config.game!r}")
+        state, hist = self._run_epochs(state, int(n))
+        hist = jax.device_get(hist)
+        rows = []
+        for i in range(int(n)):
+            row: dict[str, float] = {}
+            if hist["collect/active"][i] > 0:
+                eps = float(hist["collect/episodes"][i])
+                row["collect/episodes"] = eps
+                row["collect/reward_sum"] = float(hist["collect/reward_sum"][i])
+                if eps > 0:
+                    row["collect/return"] = float(hist["collect/return_sum"][i]) / eps
+            for name, *_ in self.PHASES:
+                if hist.get(f"{name}/active", [0.0] * n)[i] > 0:
+                    for k, v in hist.items():
+                        if k.startswith(name + "/") and k != f"{name}/active":
+                            row[k] = float(v[i])
+            row["env_steps"] = float(hist["env_steps"][i])
+            rows.append(row)
+        return state, rows
+
     # ------------------------------------------------------------------ evaluation
 
     def _eval_scan(self, tok_state, pol_params, carry: CollectCarry, done: jax.Array, score: jax.Array,
@@ -597,9 +758,13 @@ class DartAgent:
         """The training emulators' complete host state as a uint8 array (pickled :meth:`AtariBatch.snapshot`)."""
         import pickle
 
+        if self.config.jax_native:  # the worlds are arrays of the train state: nothing lives on the host
+            return np.zeros((0,), np.uint8)
         return np.frombuffer(pickle.dumps(self.env.batch.snapshot()), np.uint8).copy()
 
     def restore_host(self, blob: np.ndarray) -> None:
         import pickle
 
+        if self.config.jax_native:
+            return
         self.env.batch.restore(pickle.loads(np.asarray(blob, np.uint8).tobytes()))

@@ -147,7 +147,28 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
     def rows(start, metrics, n):
         """The epoch's one logged row, its columns in the order ``advance`` made them (the driver's
         ``jax.device_get`` returns the metrics dict with sorted keys)."""
+        if cfg.jax_native:
+            return [(start + 1 + i, row) for i, row in enumerate(pending)]
         return [(start + 1, {k: float(np.asarray(metrics[k])[0]) for k in order})]
+
+    pending: list[dict] = []  # JAX games: the rows of the chunk advance_compiled just ran
+
+    def advance_compiled(state, n):
+        """JAX games: ``n`` epochs in one compiled program (:meth:`DartAgent.run_epochs`); the evaluation of
+        ``eval_every`` runs after the chunk that holds such an epoch (its row gets ``eval/return``)."""
+        first = int(state.epoch) + 1
+        t0 = time.perf_counter()
+        state, epoch_rows = agent.run_epochs(state, n)
+        dt = (time.perf_counter() - t0) / n
+        for row in epoch_rows:
+            row["time/epoch_s"] = dt
+        last = first + n - 1
+        if cfg.eval_every and last != cfg.epochs and any(e % cfg.eval_every == 0 for e in range(first, last + 1)):
+            scores = agent.evaluate(state, jax.random.fold_in(eval_key, last))
+            epoch_rows[-1]["eval/return"] = float(scores.mean())
+        pending[:] = epoch_rows
+        keys = sorted({k for r in epoch_rows for k in r})  # for the driver's NaN/Inf guard (absent keys: 0)
+        return state, {k: np.asarray([r.get(k, 0.0) for r in epoch_rows], np.float64) for k in keys}
 
     try:
         if meta is not None:
@@ -160,9 +181,13 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
         bar = progress(cfg.epochs, desc=f"DART {cfg.game}", unit="epoch", initial=start,
                        disable=None if show_progress else True)
         try:
-            result = drive(state, advance=advance, done=start, total=cfg.epochs, chunk=1, checkpointer=ckpt,
+            # JAX games: one compiled program per checkpoint interval of epochs; host games: one epoch per chunk
+            compiled = cfg.jax_native
+            result = drive(state, advance=advance_compiled if compiled else advance, done=start, total=cfg.epochs,
+                           chunk=cfg.checkpoint_every if compiled else 1, checkpointer=ckpt,
                            save=lambda c, epoch, s: _save(c, agent, s, epoch), logger=logger, rows=rows,
-                           checkpoint_every=cfg.checkpoint_every, bar=bar, postfix=_LOSS_KEYS, what="DART epoch")
+                           checkpoint_every=1 if compiled else cfg.checkpoint_every, bar=bar, postfix=_LOSS_KEYS,
+                           what="DART epoch")
         finally:
             bar.close()
             logger.close()
@@ -189,6 +214,8 @@ def evaluation_protocol(cfg: DartConfig) -> str:
     was cut (``capped_<N>_frames``); Crafter runs say ``crafter_<N>_steps``. Written to ``eval.csv``."""
     if cfg.game == "Crafter":
         return f"crafter_{cfg.crafter_length}_steps"
+    if cfg.jax_native:
+        return f"{cfg.game}_{cfg.episode_length(test=True)}_steps"
     return "atari100k" if cfg.eval_max_frames >= ATARI_100K_EVAL_FRAMES else f"capped_{cfg.eval_max_frames}_frames"
 
 
