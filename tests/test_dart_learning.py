@@ -21,6 +21,9 @@ from experiments import dart as presets
 from jaxprior.dart import experiment, jax_env
 from jaxprior.envs import minatar
 
+#: The run, not its compilation, dominates: keep XLA's optimisation passes (tests/conftest.py).
+XLA_OPTIMISED = True
+
 #: Margin over the random policy's mean return (returns are +1 / -1 per episode: 0.5 = 25 points more catches).
 MARGIN = 0.5
 

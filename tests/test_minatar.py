@@ -58,12 +58,13 @@ def test_sticky_actions_repeat_the_previous_action():
     env9 = minatar.MinAtarEnv("MinAtar-Breakout", sticky_actions=0.9)
 
     def last_actions(env):
-        s = env.reset(jax.random.PRNGKey(1))
-        seen = []
-        for a in [1, 2, 1, 2, 1, 2, 1, 2]:
-            s = env.step(s, jnp.asarray(a))
-            seen.append(int(s.inner.last_action))
-        return seen
+        def body(s, a):
+            s = env.step(s, a)
+            return s, s.inner.last_action
+
+        _, seen = jax.jit(lambda s: jax.lax.scan(body, s, jnp.asarray([1, 2, 1, 2, 1, 2, 1, 2])))(
+            env.reset(jax.random.PRNGKey(1)))
+        return [int(a) for a in seen]
 
     assert last_actions(env0) == [1, 2, 1, 2, 1, 2, 1, 2]
     assert last_actions(env9) != [1, 2, 1, 2, 1, 2, 1, 2]  # most steps repeat the one before
