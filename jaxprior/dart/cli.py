@@ -34,7 +34,9 @@ VERBS: dict[str, str] = {
 def _parser(presets: commands.Presets):
     parser, sub = commands.verb_parser(PROG, "DART (thesis ch. 3) on Atari 100k and Crafter.", VERBS)
     t = sub.add_parser("train", help=VERBS["train"], description=VERBS["train"])
-    t.add_argument("--game", default=None, help="Atari 100k game (ALE name) or Crafter; default: the preset's")
+    t.add_argument("--game", default=None, help="Atari 100k game (ALE name), Crafter, or a JAX-native game "
+                   "(MinAtar-Breakout|-Asterix|-Freeway|-SpaceInvaders, PixelCatch: --preset minatar); "
+                   "default: the preset's")
     commands.add_run_args(t, presets)
     a = sub.add_parser("attention", help=VERBS["attention"], description=VERBS["attention"])
     a.add_argument("checkpoint_dir", help="run directory or its checkpoints/ directory")
