@@ -43,7 +43,7 @@ train-ppo: $(STAMP) ## core PPO on Brax inverted_pendulum (PRESET=cpu|gpu, ARGS=
 train-reward: $(STAMP) ## thesis ch. 2: dataset -> priors -> 4 reward settings -> Table 2.6 in runs/reward/ (PRESET=cpu|medium|paper-literal|paper)
 	$(JP) reward train --preset $(or $(PRESET),cpu) --run-dir runs/reward $(ARGS)
 
-train-dart: $(STAMP) ## thesis ch. 3 DART on Atari 100k or Crafter: tokenizer, world model, imagination in runs/dart-GAME/ (GAME=Pong|...|Crafter, PRESET=cpu|paper)
+train-dart: $(STAMP) ## thesis ch. 3 DART on Atari 100k, Crafter or MinAtar: tokenizer, world model, imagination in runs/dart-GAME/ (GAME=Pong|...|Crafter|MinAtar-Breakout, PRESET=cpu|paper|minatar)
 	$(JP) dart train --preset $(or $(PRESET),cpu) --game $(or $(GAME),Pong) --run-dir runs/dart-$(or $(GAME),Pong) $(ARGS)
 
 train-stride: $(STAMP) ## thesis ch. 4 STRIDE: curriculum + baselines + analyses in runs/stride/ (PRESET=cpu|paper, ORDER=1|2)

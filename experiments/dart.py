@@ -15,7 +15,12 @@
 * ``demo``: ``make demo``'s smallest honest size (the cpu preset cut to 5 epochs of 200 steps, one test game capped
   at 800 frames, so its score is flagged as capped): it shows that every phase runs, not that anything is learnt.
 
-Both take ``--game Crafter`` (Hafner 2021's 64x64 Crafter through the same host-batched env interface):
+* ``minatar`` / ``minatar-tiny``: JAX-native pixel games (MinAtar through gymnax, our PixelCatch;
+  ``jaxprior/envs/minatar.py``), whose epochs compile into one program (``DartAgent.run_epochs``): 100k env
+  steps on MinAtar-Breakout, and the learning-test size on PixelCatch. Their deviations from Tables 3.5-3.8 are
+  listed in the factories' docstrings.
+
+``cpu`` and ``paper`` take ``--game Crafter`` (Hafner 2021's 64x64 Crafter through the same host-batched env interface):
 episodes are capped at ``crafter_length`` steps (paper: Hafner's 10,000; cpu: 500), and the report adds
 the Crafter score of the test episodes (Eq. 1 of Hafner 2021) to their mean return.
 
