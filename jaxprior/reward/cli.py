@@ -13,6 +13,7 @@ import argparse
 import inspect
 import json
 import pathlib
+import textwrap
 from typing import Any, Callable, Mapping, Sequence
 
 from jaxprior.core import commands
@@ -47,7 +48,8 @@ def _score_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="a session CSV in the jaxprior dataset format")
     p.add_argument("--prior", default="runs/reward/prior.npz",
                    help="frozen expert prior (from `reward fit-priors` or `make train-reward`)")
-    p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
+    p.add_argument("--plot", default=None, help="PNG to write (an existing one only with --force; default: "
+                   "feedback/SESSION.feedback.png beside the prior, never in the dataset, replaced on a rerun)")
     p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
     p.add_argument("--force", action="store_true", help="overwrite the plot if it already exists")
 
@@ -65,8 +67,16 @@ def _help_config(args: argparse.Namespace, presets: Mapping[str, Callable[[], An
     """``--help-config``: the preset's docstring (what it keeps from the thesis and where it deviates), then
     every key with its value and doc."""
     if getattr(args, "help_config", False):
-        doc = inspect.getdoc(presets[args.preset]) or ""
-        print(f"preset {args.preset}: {doc}\n")
+        items: list[str] = []  # the docstring's paragraphs and "- " bullets, each rewrapped to 100 columns
+        for line in (inspect.getdoc(presets[args.preset]) or "").splitlines():
+            if not line.strip() or line.startswith("- ") or not items or not items[-1]:
+                items.append(line.strip())
+            else:
+                items[-1] += " " + line.strip()
+        print(f"preset {args.preset}:")
+        for item in items:
+            print("\n".join(textwrap.wrap(item, 100, subsequent_indent="  " if item.startswith("- ") else "")))
+        print()
     return commands.help_config(args, cfg)
 
 
@@ -187,8 +197,15 @@ def score(args: argparse.Namespace) -> int:
     for what, path in (("a session CSV file", args.session), ("a prior .npz file", args.prior)):
         if pathlib.Path(path).is_dir():
             raise commands.UsageError(f"{path} is a directory; expected {what}")
-    png = pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png")
-    commands.refuse_overwrite([png], args.force, "--plot")
+    from jaxprior.reward.score_tool import default_plot_path
+
+    # The default plot is the score's own output beside the prior (never among the dataset's sessions), so a rerun
+    # replaces it; a plot path the user named is overwritten only with --force.
+    png = pathlib.Path(args.plot) if args.plot else default_plot_path(args.session, args.prior)
+    if args.plot:
+        commands.refuse_overwrite([png], args.force, "--plot")
+    else:
+        commands.check_out_dir("the feedback directory", png.parent)
     from jaxprior.reward.dataset import load_session
 
     load_session(args.session)  # a bad session file is named before a missing prior
@@ -204,6 +221,7 @@ def score(args: argparse.Namespace) -> int:
         if isinstance(e, commands.INPUT_ERRORS):
             raise
         raise commands.UsageError(str(e)) from None
+    png.parent.mkdir(parents=True, exist_ok=True)
     png = plot_feedback(fb, png)
     rate = "" if fb["frames_per_step"] == 1 else f" of {fb['frames_per_step']} frames (the prior's agent rate)"
     print(f"session {fb['session']}: {fb['steps']} steps{rate}, learned score {fb['learned_score']:.1f} "

@@ -16,7 +16,8 @@
    infractions (mean ± s.d. over seeds) next to the expert ranges measured on our dataset;
    ``table_2_6_ci.csv``: the same with 95 % t-intervals; ``fig_2_12.png``: goal error, dynamic reward and safety
    reward over training (mean and range over seeds); ``report.md``, with the thesis' direction of Table 2.6
-   tested setting by setting (:func:`direction_checks`).
+   tested setting by setting (:func:`direction_checks`), and every config key of the run (``config.*`` and the
+   PPO env's ``env.*``, also in ``summary.json``; :func:`config_table`). ``separation.json`` records its config too.
 
 The final-policy numbers of Table 2.6 come from an evaluation episode per world of the trained policy
 (:class:`Evaluator`; its mode, or its sampled actions with ``eval_policy=sample``): the Table 2.1 running averages at the end of the episode (they are averages
@@ -69,7 +70,8 @@ class RewardExperimentConfig:
     operators: int = field(40, doc="Simulated operator sessions in the dataset (thesis: 40 students).", low=2)
     dataset_seed: int = field(0, doc="Seed of the operator population.")
     calibration: str = field("thesis", doc="Operator population and excavator engine: thesis = calibrated to the "
-                             "expert column of Table 2.6 (reward/operators.py), uncalibrated = the earlier one.",
+                             "expert column of Table 2.6 (reward/operators.py), uncalibrated = the uncalibrated population and engine of "
+                             "reward/operators.py.",
                              choices=("thesis", "uncalibrated"))
     n_train_experts: int = field(5, doc="Expert sessions used to train the priors (thesis: 5; the rest are held out).", low=1)
     prior_epochs: int = field(100, doc="Training epochs of both priors (thesis: 1000).", low=1)
@@ -86,18 +88,16 @@ class RewardExperimentConfig:
     goal_bonus: float = field(0.0, doc="Reward on the step that ends a PPO episode at the goal (ExcavatorConfig."
                               "goal_bonus; 0 = the thesis). 1/(1 - gamma) makes the goal absorbing: under our "
                               "normalised R_G, ending at the goal otherwise forfeits the rest of the episode's "
-                              "reward (docs/results/ch2_task_budget_20261218b.md).", low=0.0)
+                              "reward.", low=0.0)
     goal_bonus_priors: bool = field(False, doc="Make the goal absorbing for the enabled prior terms too: the step that "
                                     "ends at the goal also pays goal_bonus x (w_D + w_S) (RewardPriorHook.goal_value; "
                                     "needs goal_bonus > 0). Without it, finishing forfeits the R_D, R_S an idle "
-                                    "excavator keeps earning. At the medium budget it changed nothing measurable: the "
-                                    "prior settings hardly reach the goal in training (docs/results/"
-                                    "ch2_absorbing_20261218.md).")
+                                    "excavator keeps earning.")
     prior_weights: str = field("one", doc="w_D = w_S in R = R_G + w_D R_D + w_S R_S. one = Eq. 2.6 as printed. "
                                "start_distance = 1/||G - B_0|| (0.100 for the thesis' task): our R_G is Eq. 2.7 divided "
                                "by the start-goal distance (ExcavatorConfig.task_reward), which weakens the task term "
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
-                               "(a deviation in form, not in effect; docs/results/ch2_absorbing_20261218.md).",
+                               "(a deviation in form, not in effect).",
                                choices=("one", "start_distance"))
     task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
                              "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "
@@ -118,7 +118,8 @@ class RewardExperimentConfig:
                              "start); sample = sampled actions, as in training (the thesis does not say which).",
                              choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
-                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it. On the CPU only one device "
+                             "is accepted: the excavator PPO hung on 2 virtual CPU devices (check_devices).", low=0)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -278,24 +279,37 @@ def direction_checks(finals: dict, ranges: dict, range_name: str = "expert range
 
 
 def plot_fig_2_12(curves: dict, path: pathlib.Path) -> None:
+    """Fig. 2.12 (ours): per panel, one line per reward setting (the mean over its seeds) against env steps; a
+    band (min-max over seeds) only where a setting has several seeds. The title names the settings and seeds
+    actually drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("prior/goal_distance", "goal error (m, lower is better)"), ("prior/dynamic_reward", "dynamic reward R_D"),
-              ("prior/safety_reward", "safety reward R_S")]
+    panels = [("prior/goal_distance", "goal error", "distance to the goal (m, lower is better)"),
+              ("prior/dynamic_reward", "dynamic reward R_D", "R_D per step (batch mean)"),
+              ("prior/safety_reward", "safety reward R_S", "R_S per step (batch mean)")]
+    seeds = sorted({len(runs) for runs in curves.values()})
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for ax, (key, title) in zip(axes, panels):
+    for ax, (key, title, ylabel) in zip(axes, panels):
         for setting, runs in curves.items():
             steps = np.asarray(runs[0]["env_steps"])
             ys = np.stack([np.asarray(r[key]) for r in runs])
-            ax.plot(steps, ys.mean(0), label=setting)
-            ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.2)
+            (line,) = ax.plot(steps, ys.mean(0), label=setting if len(runs) == 1 else f"{setting} (mean)")
+            if len(runs) > 1:
+                ax.fill_between(steps, ys.min(0), ys.max(0), alpha=0.2, color=line.get_color(),
+                                label=f"{setting}: range over {len(runs)} seeds")
         ax.set_title(title)
         ax.set_xlabel("env steps")
-    axes[0].legend()
-    fig.suptitle("Fig. 2.12 (ours): training with the four reward settings; band = range over seeds")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
+    n = len(curves)
+    of_seeds = (f"{seeds[0]} seed{'s' if seeds[0] > 1 else ''} each" if len(seeds) == 1
+                else f"{min(seeds)}-{max(seeds)} seeds")
+    band = "; band = min-max over seeds" if max(seeds) > 1 else ""
+    fig.suptitle(f"Fig. 2.12 (ours): training with {n} reward setting{'s' if n > 1 else ''} "
+                 f"({', '.join(curves)}), {of_seeds}{band}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -433,6 +447,19 @@ def prior_hook(prior, cfg: RewardExperimentConfig, env, setting: str) -> RewardP
                            goal_value=cfg.goal_bonus if cfg.goal_bonus_priors else 0.0)
 
 
+def check_devices(cfg: RewardExperimentConfig) -> None:
+    """Refuses ``num_devices`` other than one device on the CPU (a one-line ``ValueError``): the MJX excavator
+    PPO over 2 virtual CPU devices hung (0 % CPU for 14 min, docs/multi_device.md), most likely XLA's CPU
+    thread-pool deadlock between the devices' concurrent batched LAPACK calls (docs/STATUS.md); the C engine
+    (``physics=mujoco``) over several devices is untested. On GPUs the key works as in every trainer."""
+    if jax.default_backend() != "cpu":
+        return
+    if cfg.num_devices > 1 or (cfg.num_devices == 0 and jax.device_count() > 1):
+        raise ValueError(f"num_devices = {cfg.num_devices}: expected 1 on the CPU (the reward chapter's excavator PPO "
+                         "hung on 2 CPU devices, an XLA CPU thread-pool deadlock suspected; docs/multi_device.md); "
+                         "several devices only on GPUs")
+
+
 def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: bool = False, show_progress: bool = True,
         env_config=None, resume_step: int | None = None) -> dict:
     """The whole chapter; returns the summary that ``report.md`` is written from.
@@ -450,6 +477,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
 
     # the engine is recorded resolved (auto -> mjx | mujoco), so a resume under another engine is refused
     cfg = dataclasses.replace(cfg, physics=cphysics.resolve(cfg.physics, "reward run"))
+    check_devices(cfg)
     check_population(pathlib.Path(out_dir) / "dataset", cfg)  # before open_experiment writes anything
     parallel.check_batch(parallel.mesh_for(cfg.num_devices), "ppo.num_envs", cfg.ppo.num_envs)  # and this
     out = open_experiment(out_dir, cfg, resume=resume)
@@ -517,7 +545,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
     checks = direction_checks(finals, ranges) + direction_checks(finals, iqr, "expert IQR", infractions=False)
     plot_fig_2_12(curves, out / "fig_2_12.png")
     timings["total_s"] = time.perf_counter() - t0
-    summary = {"config": to_dict(cfg), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
+    summary = {"config": to_dict(cfg), "env": to_dict(env.config), "dataset": {"sessions": len(dataset.ids), "experts": len(dataset.expert_ids)},
                "prior": prior_info, "finals": finals, "expert_ranges": ranges, "expert_iqr": iqr, "prior_weight": weight, "direction_checks": checks, "timings": timings,
                "device": jax.devices()[0].device_kind}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
@@ -593,8 +621,8 @@ def fit_priors(dataset, cfg: RewardExperimentConfig, out: pathlib.Path, *, show_
     heldout = {sid: {"expert": bool(dataset.index[sid].expert), "table_2_2_score": float(dataset.index[sid].score),
                      "steps": int(dataset.index[sid].steps), "learned": sep["predicted"][sid]}
                for sid in split.evaluation}
-    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout}, indent=1,
-                                                    default=float) + "\n")
+    (out / "separation.json").write_text(json.dumps({**prior_info["separation"], "sessions": heldout,
+                                                     "config": to_dict(cfg)}, indent=1, default=float) + "\n")
     plot_separation(heldout, sep, out / "separation_roc.png", out / "separation_scatter.png")
     (out / "prior.json").write_text(json.dumps(prior_info, indent=2, default=float) + "\n")
     kl_reward.save_prior(prior_path, prior, calibration=made_with, frames_per_step=cfg.frames_per_step)  # last: a prior.npz means every file above is complete
@@ -625,7 +653,7 @@ def plot_separation(sessions: dict, sep: dict, roc_path: pathlib.Path, scatter_p
         ci = sep.get(f"roc_auc{suffix}_ci")
         extra = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
         ax.step(fpr, tpr, where="post", label=f"{kind}: AUC {sep[f'roc_auc{suffix}']:.2f}{extra}")
-    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8, label="chance (AUC 0.5)")
     ax.set_xlabel("false-positive rate (novices)")
     ax.set_ylabel("true-positive rate (experts)")
     ax.set_title(f"held-out: {sep['n_expert']} experts, {sep['n_novice']} novices", fontsize=9)
@@ -638,7 +666,7 @@ def plot_separation(sessions: dict, sep: dict, roc_path: pathlib.Path, scatter_p
     yv = np.array([sessions[i]["learned"]["combined"] for i in ids])
     ax.scatter(x[~labels], yv[~labels], s=12, c="tab:red", label="novice")
     ax.scatter(x[labels], yv[labels], s=12, c="tab:blue", label="expert")
-    ax.axvline(-25, color="k", lw=0.6, ls="--")
+    ax.axvline(-25, color="k", lw=0.6, ls="--", label="expert threshold (score > -25)")
     ax.set_xlabel("Table 2.2 score")
     ax.set_ylabel(f"learned score ({sep['aggregate']})")
     ax.set_title(f"Spearman {sep['spearman']:.2f}", fontsize=9)
@@ -696,5 +724,17 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
            if direction else "")
         + "\n## Fig. 2.12\n\n![fig 2.12](fig_2_12.png)\n"
+        + config_table(s)
     )
     (out / "report.md").write_text(text)
+
+
+def config_table(summary: dict) -> str:
+    """The ``## Config`` section of ``report.md``: every key the run was made with, one row each (the
+    experiment's ``config.*`` and the PPO env's ``env.*``, from ``summary.json``), so that a report can be
+    compared key by key with a preset (``scripts/ch2/config_diff.py``)."""
+    from jaxprior.core.checkpoint import flatten_config
+
+    flat = flatten_config({k: summary[k] for k in ("config", "env") if k in summary})
+    rows = "".join(f"| `{key}` | `{json.dumps(value)}` |\n" for key, value in flat.items())
+    return "\n## Config\n\nEvery key of this run (`summary.json`: `config`, `env`).\n\n| key | value |\n|---|---|\n" + rows
