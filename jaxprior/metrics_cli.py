@@ -28,10 +28,20 @@ def _fmt(v: float | None, width: int = 10, digits: int = 1) -> str:
     return f"{v:{width}.{digits}f}"
 
 
+#: The mark on every figure computed from scores that are not Atari 100k scores (``--allow-capped``).
+CAPPED = "  [capped: not a benchmark score]"
+
+
 def _print_report(summary: dict[str, Any], compare: bool, published: dict[str, dict[str, float]],
-                  poi: dict[str, tuple[float, float, float]], out=None) -> None:
+                  poi: dict[str, tuple[float, float, float]] | None, out=None,
+                  capped_games: Sequence[str] = ()) -> None:
+    """The report; with scores off the protocol (``capped_games`` names their games), every per-game row of
+    such a game and every aggregate carries :data:`CAPPED`, and ``poi`` is ``None``: no probability of
+    improvement against published scores is printed, since a capped score is not comparable with them."""
     out = sys.stdout if out is None else out
     games = summary["games"]
+    capped = {g.lower() for g in capped_games}
+    mark_all = CAPPED if capped else ""
     pct = int(round(100 * summary["level"]))
     print(
         f"Atari 100k metrics of {summary['source']}: {summary['n_games']} games x {summary['n_runs']} runs; "
@@ -46,15 +56,16 @@ def _print_report(summary: dict[str, Any], compare: bool, published: dict[str, d
         line = f"{g:16s}{summary['per_game_raw'][g]:11.1f}{summary['per_game'][g]:10.3f}"
         if compare:
             line += "  |" + "".join(_fmt(PUBLISHED[m][g], 11) for m in METHODS)
-        print(line, file=out)
+        print(line + (CAPPED if g.lower() in capped else ""), file=out)
     print("", file=out)
     print(f"{'aggregate (HNS)':16s}{'ours':>10s}   {pct}% CI", file=out)
     for k in AGGREGATES:
         lo, hi = summary["ci"][k]
         if k == "superhuman":
-            print(f"{'#superhuman':16s}{summary[k]:10d}   [{lo:.0f}, {hi:.0f}] of {summary['n_games']}", file=out)
+            print(f"{'#superhuman':16s}{summary[k]:10d}   [{lo:.0f}, {hi:.0f}] of {summary['n_games']}{mark_all}",
+                  file=out)
         else:
-            print(f"{k:16s}{summary[k]:10.3f}   [{lo:.3f}, {hi:.3f}]", file=out)
+            print(f"{k:16s}{summary[k]:10.3f}   [{lo:.3f}, {hi:.3f}]{mark_all}", file=out)
     if not compare:
         return
     print("", file=out)
@@ -72,6 +83,10 @@ def _print_report(summary: dict[str, Any], compare: bool, published: dict[str, d
             cells.append(f"{s} [{p}]".rjust(22))
         print(f"{m:12s}" + "".join(cells), file=out)
     print("", file=out)
+    if poi is None:
+        print("probability of improvement P(ours > method): not computed: scores from capped test episodes are "
+              "not comparable with the published ones", file=out)
+        return
     print("probability of improvement P(ours > method), published columns as single-run matrices:", file=out)
     for m in METHODS:
         p, lo, hi = poi[m]
@@ -135,14 +150,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     games = summary["games"]
     ours = human_normalized(table.matrix(), games)
     published = {m: aggregates(published_matrix(m, games)) for m in METHODS}
-    poi = {
+    capped = bool(table.off_protocol)
+    poi = None if capped else {
         m: probability_of_improvement_ci(ours, published_matrix(m, games), reps=args.reps, seed=args.seed)
         for m in METHODS
     }
-    if table.off_protocol:
+    if capped:
         print(f"WARNING: {len(table.off_protocol)} of these scores were not evaluated under the Atari 100k protocol "
-              f"(e.g. {table.off_protocol[0][1]}): not comparable with published results.")
-    _print_report(summary, args.compare, published, poi)
+              f"(e.g. {table.off_protocol[0][1]}): not comparable with published results; every figure below is "
+              "marked, and no probability of improvement is computed.")
+    _print_report(summary, args.compare, published, poi, capped_games=table.off_protocol_games)
 
     if args.out is not None:
         out_dir = pathlib.Path(args.out)
@@ -151,24 +168,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         profiles = {"ours": (prof, lo, hi)}
         for m in METHODS:
             profiles[f"{m} (1 run)"] = (performance_profile(published_matrix(m, games), taus),)
+        mark = "CAPPED test episodes, not benchmark scores: " if capped else ""
         written = [
             plots.plot_performance_profiles(taus, profiles, out_dir / "performance_profile.png",
-                                            title=f"Atari 100k performance profile ({len(games)} games)"),
-            plots.plot_probability_of_improvement({f"ours > {m}": poi[m] for m in METHODS},
-                                                  out_dir / "probability_of_improvement.png",
-                                                  title="P(ours > method); published columns as single runs"),
+                                            title=f"{mark}Atari 100k performance profile ({len(games)} games)"),
         ]
+        if poi is not None:  # with capped scores there is no probability of improvement to draw
+            written.append(plots.plot_probability_of_improvement(
+                {f"ours > {m}": poi[m] for m in METHODS}, out_dir / "probability_of_improvement.png",
+                title="P(ours > method); published columns as single runs"))
         agg = {"ours": {k: (summary[k], *summary["ci"][k]) for k in AGGREGATES if k != "superhuman"}}
         for m in METHODS:
             agg[m] = {k: (published[m][k],) for k in AGGREGATES if k != "superhuman"}
-        title = "Human-normalised aggregates (ours: 95% CI; published: from the per-game means of Table 3.1)"
+        title = f"{mark}Human-normalised aggregates (ours: 95% CI; published: from the per-game means of Table 3.1)"
         written.append(plots.plot_aggregate_intervals(agg, out_dir / "aggregates.png", title=title))
         print("wrote " + ", ".join(str(p) for p in written))
 
     if args.json:
         result = dict(summary)
+        result["capped"] = capped
         if args.compare:
             result["published"] = published
-            result["probability_of_improvement"] = {m: {"p": p, "ci": [lo, hi]} for m, (p, lo, hi) in poi.items()}
+            result["probability_of_improvement"] = (None if poi is None else
+                                                    {m: {"p": p, "ci": [lo, hi]} for m, (p, lo, hi) in poi.items()})
         print(json.dumps(result))
     return 0

@@ -340,3 +340,44 @@ def test_capped_scores_are_refused_unless_allowed_and_then_flagged(tmp_path, cap
     out = capsys.readouterr().out
     assert "WARNING" in out
     assert __import__("json").loads(out.strip().splitlines()[-1])["off_protocol"][0].endswith("capped_2000_frames")
+
+
+def test_the_readme_metrics_line_runs_on_the_shipped_example(capsys, monkeypatch):
+    """Issue #33.5: the README's `metrics atari` line names a scores file that exists in the repository and
+    runs as written (a few seconds: one game, three runs)."""
+    import pathlib
+    import shlex
+
+    from jaxprior.cli import main
+
+    root = pathlib.Path(__file__).resolve().parent.parent
+    line = next(l for l in (root / "README.md").read_text().splitlines() if "jaxprior metrics atari" in l)
+    words = shlex.split(line.split("#")[0])
+    assert words[0].endswith("jaxprior") and (root / words[3]).is_file(), words
+    monkeypatch.chdir(root)
+    assert main(words[1:] + ["--reps", "50", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["games"] == ["Boxing"] and result["n_runs"] == 3 and result["capped"] is False
+
+
+def test_capped_scores_print_no_probability_of_improvement(tmp_path, capsys):
+    """Issue #33.5: with --allow-capped every aggregate and every capped game's row is marked, and no
+    P(ours > method) is printed (it read as a result: P(ours > SPR) = 1.000 from capped episodes)."""
+    from jaxprior.metrics_cli import CAPPED, main
+
+    csv = tmp_path / "eval.csv"
+    csv.write_text("game,seed,score,protocol\nPong,0,21.0,capped_800_frames\nBoxing,0,50.0,atari100k\n")
+    out_dir = tmp_path / "plots"
+    assert main(["atari", str(csv), "--reps", "20", "--allow-capped", "--compare", "--out", str(out_dir), "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert not any(l.strip().startswith("P(ours >") for l in lines), lines
+    assert any("probability of improvement" in l and "not computed" in l for l in lines)
+    pong = next(l for l in lines if l.startswith("Pong"))
+    boxing = next(l for l in lines if l.startswith("Boxing"))
+    assert pong.endswith(CAPPED) and not boxing.endswith(CAPPED)
+    for key in ("mean ", "median ", "iqm ", "optimality_gap ", "#superhuman "):
+        assert next(l for l in lines if l.startswith(key)).endswith(CAPPED), key
+    result = json.loads(lines[-1])
+    assert result["capped"] is True and result["probability_of_improvement"] is None
+    assert not (out_dir / "probability_of_improvement.png").exists()
+    assert (out_dir / "aggregates.png").exists()

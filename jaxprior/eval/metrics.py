@@ -92,6 +92,8 @@ class ScoreTable:
     source: str = "<scores>"
     #: ``(where, protocol)`` of every row whose ``protocol`` column is not :data:`PROTOCOL` (capped episodes)
     off_protocol: tuple = ()
+    #: the games (ALE names as written in the file) of those rows
+    off_protocol_games: tuple = ()
 
     def runs_per_game(self) -> dict[str, int]:
         return {g: len(self.seeds[g]) for g in self.games}
@@ -195,6 +197,7 @@ def _read_scores_csv(path: pathlib.Path) -> ScoreTable:
         index = {col: names.index(col) for col in REQUIRED_COLUMNS}
         protocol_col = names.index("protocol") if names.count("protocol") == 1 else None
         off: list = []
+        off_games: list = []
 
         def rows():
             for row in reader:
@@ -207,10 +210,11 @@ def _read_scores_csv(path: pathlib.Path) -> ScoreTable:
                     )
                 if protocol_col is not None and row[protocol_col].strip() != PROTOCOL:
                     off.append((f"{path}:{line}", row[protocol_col].strip()))
+                    off_games.append(row[index["game"]].strip())
                 yield (f"{path}:{line}", row[index["game"]], row[index["seed"]], row[index["score"]])
 
         table = _parse_rows(rows(), str(path))
-        return dataclasses.replace(table, off_protocol=tuple(off))
+        return dataclasses.replace(table, off_protocol=tuple(off), off_protocol_games=tuple(dict.fromkeys(off_games)))
 
 
 def table_from_frame(frame: Any, source: str = "<DataFrame>") -> ScoreTable:
