@@ -133,7 +133,7 @@ def test_fig_2_12_plot(tmp_path, monkeypatch):
     keys = ("prior/goal_distance", "prior/dynamic_reward", "prior/safety_reward")
     for ax, key in zip(fig.axes, keys):  # one panel per quantity: the mean over seeds of each setting, and its range
         (task, dynamic) = ax.get_lines()
-        assert (task.get_label(), dynamic.get_label()) == ("task", "dynamic")
+        assert (task.get_label(), dynamic.get_label()) == ("task (mean)", "dynamic")  # one seed: no mean, no band
         ys = np.array([r[key] for r in runs])
         np.testing.assert_allclose(task.get_ydata(), ys.mean(0))
         np.testing.assert_allclose(dynamic.get_ydata(), ys[0])
