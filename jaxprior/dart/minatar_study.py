@@ -1,5 +1,7 @@
 """DART vs uniform random vs our PPO on JAX-native MinAtar games at the same env steps (issue #37, point 5).
 
+Not yet run end to end (``docs/results/ch3_minatar_20261225.md``).
+
 ``python -m jaxprior.dart.minatar_study --out DIR --games MinAtar-Breakout MinAtar-Asterix --seeds 0 1 2
 [--epochs N] [key=value ...]`` runs, per game and seed:
 
@@ -33,9 +35,8 @@ import numpy as np
 
 
 def ppo_config(game: str, env_steps: int):
-    """Our PPO for a MinAtar game (MinAtar-style settings of PureJaxRL's ``ppo_minatar``-like runs are not
-    copied; these are ours): 64 worlds x 128 steps, 4 epochs x 8 minibatches, lr 5e-4, γ = 0.99, λ = 0.95,
-    entropy 0.01, a (256, 256) ReLU MLP on the flat 0/1 frame."""
+    """Our PPO settings for a MinAtar game (untuned, chosen here): 64 worlds x 128 steps, 4 epochs x 8
+    minibatches, lr 5e-4, γ = 0.99, λ = 0.95, entropy 0.01, a (256, 256) ReLU MLP on the flat 0/1 frame."""
     from jaxprior.core.ppo import PPOConfig
     from jaxprior.envs import minatar
 
