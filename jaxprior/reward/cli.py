@@ -26,6 +26,7 @@ VERBS: dict[str, str] = {
     "train": "dataset -> expert priors -> PPO with the four reward settings -> Table 2.6, Fig. 2.12, report",
     "fit-priors": "fit the expert priors alone on a dataset -> prior.npz (for `score`), separation with CIs, ROC/scatter",
     "score": "trainee feedback for one recorded session: per-step reward terms, learned score, mistakes, plot",
+    "sweep": "many `train` runs from a JSON spec, one sub-run dir per cell, resumable; then the frontier report",
     "presets": "list the named presets of `reward train`",
 }
 
@@ -230,6 +231,30 @@ def score(args: argparse.Namespace) -> int:
     return 0
 
 
+def sweep(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
+    """``reward sweep SPEC --run-dir R [--list]``: :mod:`jaxprior.reward.sweep` (``--list`` runs nothing)."""
+    from jaxprior.reward import sweep as sw
+
+    try:
+        spec = sw.load_spec(args.spec)
+        if args.list:
+            print(sw.format_plan(sw.plan(sw.merge_recorded(pathlib.Path(args.run_dir), spec), args.run_dir, presets)))
+            return 0
+        result = sw.run_sweep(spec, args.run_dir, presets, show_progress=not args.no_progress)
+    except sw.SweepError as e:
+        raise commands.UsageError(str(e)) from None
+    print(f"sweep {args.run_dir}: {sum(c['state'] == 'done' for c in result['cells'])}/{len(result['cells'])} cells "
+          f"done; frontier: {result['frontier']}.md")
+    return 0
+
+
+def _sweep_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help='JSON spec: {"preset": P, "common": ["key=value", ...], "cells": {NAME: [...]}}')
+    p.add_argument("--run-dir", required=True, help="sweep directory: one sub-directory per cell, sweep.json")
+    p.add_argument("--list", action="store_true", help="print every cell with its state and run nothing")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
 def build_parser(presets: Mapping[str, Callable[[], Any]]) -> argparse.ArgumentParser:
     """The parser of every ``jaxprior reward`` verb."""
     parser, sub = commands.verb_parser(PROG, "Thesis chapter 2: reward prior from expert demonstrations.", VERBS)
@@ -238,6 +263,7 @@ def build_parser(presets: Mapping[str, Callable[[], Any]]) -> argparse.ArgumentP
                           default_preset="cpu", default_run_dir="runs/reward")
     _fit_priors_args(sub.add_parser("fit-priors", help=VERBS["fit-priors"], description=VERBS["fit-priors"]), presets)
     _score_args(sub.add_parser("score", help=VERBS["score"], description=VERBS["score"]))
+    _sweep_args(sub.add_parser("sweep", help=VERBS["sweep"], description=VERBS["sweep"]))
     sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
     return parser
 
@@ -255,6 +281,8 @@ def main(argv: Sequence[str], presets: Mapping[str, Callable[[], Any]]) -> int:
         return commands.run_verb(prog, lambda: train(args, presets))
     if args.verb == "fit-priors":
         return commands.run_verb(prog, lambda: fit_priors(args, presets))
+    if args.verb == "sweep":
+        return commands.run_verb(prog, lambda: sweep(args, presets))
     if args.verb == "score":
         return commands.run_verb(prog, lambda: score(args))
     return commands.run_verb(prog, lambda: commands.list_presets(presets))
