@@ -23,7 +23,7 @@ def reward(*argv):
 
 
 def test_verbs_presets_and_help_config(capsys):
-    assert set(cli.VERBS) == {"make-dataset", "train", "fit-priors", "score", "presets"}
+    assert set(cli.VERBS) == {"make-dataset", "train", "fit-priors", "score", "sweep", "presets"}
     assert reward("presets") == 0
     out = capsys.readouterr().out
     assert "cpu" in out and "paper" in out and "Whole pipeline" in out

@@ -98,3 +98,23 @@ def test_cli_list_and_bad_input(tmp_path, capsys):
     assert main(["sweep", str(path), "--run-dir", str(tmp_path / "R"), "--list"], PRESETS) == 2
     assert main(["sweep", str(tmp_path / "none.json"), "--run-dir", str(tmp_path / "R")], PRESETS) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 2  # one line each
+
+
+def test_numeric_prior_weight_and_the_resume_of_a_run_recorded_without_it(tmp_path):
+    """The weight sweep's key (experiment.prior_weight_value) and a run dir whose config.json predates it."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from jaxprior.core.config import to_dict
+    from jaxprior.reward import experiment
+
+    env = SimpleNamespace(start_goal_distance=10.0)
+    cfg = PRESETS["cpu"]()
+    assert experiment.prior_weight(cfg, env) == 1.0
+    assert experiment.prior_weight(dataclasses.replace(cfg, prior_weights="start_distance"), env) == pytest.approx(0.1)
+    assert experiment.prior_weight(dataclasses.replace(cfg, prior_weight_value=0.03), env) == pytest.approx(0.03)
+    old = {k: v for k, v in to_dict(cfg).items() if k != "prior_weight_value"}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    experiment.open_experiment(tmp_path, cfg, resume=True)  # the absent key reads as 0 (from prior_weights)
+    with pytest.raises(Exception, match="prior_weight_value"):
+        experiment.open_experiment(tmp_path, dataclasses.replace(cfg, prior_weight_value=0.3), resume=True)

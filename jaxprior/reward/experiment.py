@@ -99,6 +99,9 @@ class RewardExperimentConfig:
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
                                "(a deviation in form, not in effect).",
                                choices=("one", "start_distance"))
+    prior_weight_value: float = field(0.0, doc="w_D = w_S as a number, in place of prior_weights (issue #35's weight "
+                                      "sweep: 0.03, 0.1, 0.3, 1); 0 = take them from prior_weights. Any value but 1 "
+                                      "is a deviation from Eq. 2.6 (w_D = w_S = 1).", low=0.0)
     task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
                              "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "
                              "constant), thesis = (1 - d)/d0, literal = 1 - d in metres, Eq. 2.7 as printed.",
@@ -385,6 +388,7 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
     if resume and (out / RUN_CONFIG).exists():
         saved = json.loads((out / RUN_CONFIG).read_text())
         saved.setdefault("physics", "mjx")  # every run before the C engine (2026-12-25) ran on MJX
+        saved.setdefault("prior_weight_value", 0.0)  # runs before the key took their weight from prior_weights
         if saved["physics"] != config.get("physics", saved["physics"]):
             raise RunDirError(f"cannot resume {out}: it ran on physics={saved['physics']}, this call would run on "
                               f"physics={config['physics']}; pass physics={saved['physics']}")
@@ -435,7 +439,10 @@ def _dataset_env_config(cfg: RewardExperimentConfig):
 
 
 def prior_weight(cfg: RewardExperimentConfig, env) -> float:
-    """w_D = w_S of ``cfg.prior_weights`` on the PPO ``env``: 1, or 1/``env.start_goal_distance``."""
+    """w_D = w_S on the PPO ``env``: ``cfg.prior_weight_value`` when set, else that of ``cfg.prior_weights``: 1, or
+    1/``env.start_goal_distance``."""
+    if cfg.prior_weight_value:
+        return float(cfg.prior_weight_value)
     return 1.0 if cfg.prior_weights == "one" else 1.0 / env.start_goal_distance
 
 
@@ -718,7 +725,7 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
         f"Each final policy: one episode in each of {cfg.eval_envs} worlds, acting by its "
         + ("sampled actions (eval_policy=sample)" if cfg.eval_policy == "sample" else "mode (eval_policy=mode)")
         + f"; the agent acts every {cfg.frames_per_step} frame(s) of 60 Hz for {cfg.ppo.episode_length} steps at most; "
-        + f"prior weights w_D = w_S = {s.get('prior_weight', 1.0):.4g} ({cfg.prior_weights}).\n\n"
+        + f"prior weights w_D = w_S = {s.get('prior_weight', 1.0):.4g} ({'prior_weight_value' if cfg.prior_weight_value else cfg.prior_weights}).\n\n"
         + (out / "table_2_6.md").read_text()
         + ("\n## The thesis' direction (setting − Task, mean over seeds, 95 % Welch interval)\n\n"
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction

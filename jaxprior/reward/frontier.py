@@ -19,7 +19,9 @@ goal distance, or success rate), and a prior setting's fit is compared with Task
 
 from __future__ import annotations
 
+import csv
 import json
+import os
 import pathlib
 from collections.abc import Sequence
 
@@ -206,6 +208,12 @@ def dedupe(records: Sequence[dict]) -> tuple[list[dict], list[tuple[str, str]]]:
     return kept, dropped
 
 
+def _relative(path: str) -> str:
+    """``path`` relative to the working directory when it lies under it (a committed file's repository path)."""
+    rel = os.path.relpath(path)
+    return path if rel.startswith("..") else rel
+
+
 def _fmt_fit(fit) -> str:
     return "—" if fit is None else f"{fit[0]:.2f} {fit[1]:+.2f}·x"
 
@@ -225,8 +233,12 @@ def write_report(records: Sequence[dict], prefix, *, title: str, notes: str = ""
     out = lambda ext: prefix.parent / f"{prefix.name}.{ext}"  # noqa: E731  (a prefix may hold dots)
     cols = ["label", "setting", "seed", "budget", "success_rate", "final_goal_distance", "total_infractions",
             *VALUE_KEYS.values(), *list(QUANTITIES)[1:], "source"]
-    out("csv").write_text(",".join(cols) + "\n" + "".join(
-        ",".join(str(r.get(c, "")) for c in cols) + "\n" for r in records))
+    with open(out("csv"), "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(cols)
+        for r in records:
+            writer.writerow([_relative(r[c]) if c == "source" else ("" if r.get(c) is None else r.get(c))
+                             for c in cols])
     tables = {m: frontier_table(records, task_measure=m, n=n, seed=seed) for m in TASK_MEASURES}
     result = {"n_policies": {s: sum(r["setting"] == s for r in records) for s in sorted({r["setting"] for r in records})},
               "resamples": n, "comparisons": tables}
