@@ -1,7 +1,8 @@
 """``jaxprior <command> ...``: the command line the Makefile and users call.
 
 This module only dispatches: ``jaxprior <chapter> VERB ...`` hands the rest of the command line, with the
-chapter's named presets from ``experiments/``, to ``jaxprior.<chapter>.cli.main(argv, presets)``. Every chapter
+chapter's named presets from ``experiments/``, to ``jaxprior.<package>.cli.main(argv, presets)``; the chapters are
+the one registry ``experiments.CHAPTERS``. Every chapter
 reads configs with one grammar (:mod:`jaxprior.core.commands`): ``--preset NAME``, overrides as ``key=value``
 words (positional or after ``--set``), ``--help-config``, ``--run-dir``, ``--resume``.
 
@@ -18,25 +19,23 @@ import pathlib
 import sys
 from typing import Optional, Sequence
 
-#: command -> (module with ``VERBS`` and ``main(argv, presets)``, preset table in experiments/, one-line help)
-CHAPTERS = {
-    "ppo": ("jaxprior.brax_ppo.cli", "ppo", "the core compiled PPO on Brax environments"),
-    "reward": ("jaxprior.reward.cli", "reward", "thesis ch. 2: reward priors from expert demonstrations (excavator)"),
-    "dart": ("jaxprior.dart.cli", "dart", "thesis ch. 3: DART token world model on Atari 100k and Crafter"),
-    "stride": ("jaxprior.stride.cli", "stride", "thesis ch. 4: STRIDE growing skill codebook (humanoid)"),
-}
+from experiments import CHAPTERS
 
 
-def _chapter(command: str):
-    module, _, _ = CHAPTERS[command]
-    return importlib.import_module(module)
+def chapter_cli(command: str):
+    """The chapter's ``cli`` module (``VERBS`` and ``main(argv, presets)``)."""
+    return importlib.import_module(CHAPTERS[command].cli_module)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jaxprior.core import commands
+
     lines = []
-    for command, (_, _, text) in CHAPTERS.items():
-        lines.append(f"  {command:8s} {text}")
-        for verb, help_ in _chapter(command).VERBS.items():
+    for command, chapter in CHAPTERS.items():
+        lines.append(f"  {command:8s} {chapter.help}")
+        module = chapter_cli(command)
+        commands.register_runs(f"jaxprior {command}", module.runs_of)  # so a resume can name another command's run
+        for verb, help_ in module.VERBS.items():
             lines.append(f"      {verb:16s} {help_}")
     lines.append(f"  {'metrics':8s} `jaxprior metrics atari SCORES.csv [--json] [--compare]`: Atari 100k metrics")
     lines.append(f"  {'demo':8s} every part end to end at its smallest honest size (report in --out)")
@@ -122,7 +121,7 @@ def _dispatch(argv: list[str]) -> int:
     if args.command in CHAPTERS:
         import experiments
 
-        return _chapter(args.command).main(args.rest, experiments.presets(CHAPTERS[args.command][1]))
+        return chapter_cli(args.command).main(args.rest, experiments.presets(args.command))
     if args.command == "metrics":
         from jaxprior.core import commands
         from jaxprior.eval.metrics import main as metrics_main

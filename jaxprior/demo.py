@@ -41,7 +41,7 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     cfg = experiments.get("ppo", "cpu")
     run_dir = out / "ppo"
     shutil.rmtree(run_dir, ignore_errors=True)
-    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), show_progress=show_progress)
+    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=cfg, show_progress=show_progress)
     summary.pop("state")
     png = plot_metrics(run_dir / "metrics.jsonl", ["episode_return", "value_loss", "entropy"], out / "ppo_learning_curve.png",
                        title=f"PPO on Brax {cfg.env} (preset cpu)", x="env_steps")

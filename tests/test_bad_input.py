@@ -64,11 +64,9 @@ class Case:
 
 def _prog(argv: Sequence[str]) -> str:
     """The verb's name that opens its error line: ``jaxprior ppo train``, ``jaxprior metrics``."""
-    import importlib
+    from jaxprior.cli import chapter_cli
 
-    from jaxprior.cli import CHAPTERS
-
-    if argv[0] not in CHAPTERS or argv[1] not in importlib.import_module(CHAPTERS[argv[0]][0]).VERBS:
+    if argv[0] not in experiments.CHAPTERS or argv[1] not in chapter_cli(argv[0]).VERBS:
         return f"jaxprior {argv[0]}"
     return f"jaxprior {argv[0]} {argv[1]}"
 
@@ -597,13 +595,11 @@ CASES += [
 
 def test_every_verb_has_cases(tmp_path):
     """The table covers every verb that ``jaxprior --help`` lists (``presets`` takes no input)."""
-    import importlib
-
-    from jaxprior.cli import CHAPTERS
+    from jaxprior.cli import chapter_cli
 
     covered = {tuple(_prog([str(a) for a in c.argv(tmp_path)]).split()[1:]) for c in CASES}
-    for command, (module, _, _) in CHAPTERS.items():
-        for verb in importlib.import_module(module).VERBS:
+    for command in experiments.CHAPTERS:
+        for verb in chapter_cli(command).VERBS:
             if verb != "presets":
                 assert (command, verb) in covered, (command, verb)
     assert ("metrics",) in covered and ("demo",) in covered

@@ -23,11 +23,9 @@ from jaxprior.core.checkpoint import (
     CheckpointError,
     CheckpointNotFoundError,
     Checkpointer,
-    ConfigMismatchError,
     CorruptCheckpointError,
     IncompatibleStateError,
     InvalidCheckpointInputError,
-    check_config,
 )
 
 
@@ -410,49 +408,6 @@ def test_interrupted_save_never_becomes_latest(tmp_path, state, monkeypatch):
         assert sorted(os.listdir(tmp_path)) == ["1", "2", "3"]
         restored, _ = again.restore(state)
         assert_bit_exact(restored, state)
-
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    hidden: int = 64
-    layers: int = 2
-    lr: float = 3e-4
-    total_steps: int = 1000
-    sizes: tuple = (64, 64)
-
-
-def test_check_config_names_each_differing_key():
-    metadata = {"config": dataclasses.asdict(Config()), "checkpoint_path": "/runs/a/100"}
-    metadata = json.loads(json.dumps(metadata))
-    check_config(metadata, Config(total_steps=5000))  # run length may change (ignored by default)
-    check_config(metadata, dataclasses.asdict(Config(lr=3e-4)))  # dict or dataclass; tuple == list
-    with pytest.raises(ConfigMismatchError) as info:
-        check_config(metadata, Config(hidden=128, sizes=(64, 32), total_steps=7))
-    message = str(info.value)
-    assert "/runs/a/100" in message and "2 key(s) differ" in message
-    assert "hidden: saved 64, requested 128" in message
-    assert "sizes: saved [64, 64], requested [64, 32]" in message
-    assert "total_steps" not in message
-    with pytest.raises(ConfigMismatchError, match=r"total_steps: saved 1000, requested 7"):
-        check_config(metadata, Config(total_steps=7), ignore=())
-    nested = {"config": {"model": {"layers": 2, "heads": 4}, "ppo": {"total_steps": 10}}}
-    check_config(nested, {"model": {"layers": 2, "heads": 4}, "ppo": {"total_steps": 99}})
-    with pytest.raises(ConfigMismatchError) as info:
-        check_config(nested, {"model": {"layers": 3}, "ppo": {"total_steps": 10}, "extra": True})
-    message = str(info.value)
-    assert "model.layers: saved 2, requested 3" in message
-    assert "model.heads: saved 4, requested <absent>" in message
-    assert "extra: saved <absent>, requested True" in message
-    with pytest.raises(CheckpointError, match="holds no 'config'"):
-        check_config({"step": 3}, Config())
-
-
-def test_check_config_with_restored_metadata(saved):
-    with Checkpointer(saved) as ckpt:
-        metadata = ckpt.restore_metadata()
-    check_config(metadata, {"hidden": 8})
-    with pytest.raises(ConfigMismatchError, match=f"(?s){saved / '5'}.*hidden: saved 8, requested 16"):
-        check_config(metadata, {"hidden": 16})
 
 
 _SHARDED_SCRIPT = textwrap.dedent(

@@ -123,11 +123,11 @@ def test_dart_random_baseline_is_wired(capsys):
 def test_chapter_help_lists_every_verb_with_one_line(command, capsys):
     import importlib
 
-    from jaxprior.cli import CHAPTERS
+    from jaxprior.cli import chapter_cli
 
     assert main([command, "--help"]) == 0
     out = capsys.readouterr().out
-    verbs = importlib.import_module(CHAPTERS[command][0]).VERBS
+    verbs = chapter_cli(command).VERBS
     assert "presets" in verbs
     for verb, text in verbs.items():
         assert f"{verb} " in out and text[:40] in " ".join(out.split()), (verb, out)

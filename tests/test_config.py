@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from typing import Literal, Optional
 
 import pytest
 
 from jaxprior.core.config import (
     ConfigError,
+    ConfigMismatchError,
+    compatible,
+    differences,
+    resume_rules,
     describe,
     field,
     fields_without_doc,
@@ -463,3 +468,57 @@ def test_fields_without_doc():
     assert fields_without_doc(PPOConfig()) == []
     assert fields_without_doc(Undocumented) == ["b", "c", "inner"]  # Deep's own field is documented
     assert fields_without_doc(Outer) == ["inner.x", "maybe.x"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Resuming: compatible(saved, requested)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    lr: float = field(3e-4, doc="step size")
+    sizes: tuple[int, ...] = field((64, 64), doc="widths")
+    total_steps: int = field(1000, doc="the run's length")
+    log_every: int = field(10, doc="log cadence", inert=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    seed: int = field(0, doc="seed")
+    trainer: Trainer = field(factory=Trainer, doc="the trainer")
+    RESUME_BUDGET: typing.ClassVar[dict] = {"trainer.total_steps": "steps_done"}
+
+
+def test_resume_rules_are_read_from_the_classes():
+    assert resume_rules(Experiment()) == (frozenset({"trainer.log_every"}), {"trainer.total_steps": "steps_done"})
+    assert resume_rules(Experiment) == resume_rules(Experiment())
+    # a mapping of configs (a chapter's sub-run): each value's rules under its key; plain values have none
+    assert resume_rules({"setting": "task", "exp": Experiment()}) == (
+        frozenset({"exp.trainer.log_every"}), {"exp.trainer.total_steps": "steps_done"})
+    assert resume_rules(Trainer()) == (frozenset({"log_every"}), {})  # a budget is the whole run's, not the trainer's
+
+
+def test_compatible_names_each_differing_key_outside_the_budget_and_inert_keys():
+    saved = json.loads(json.dumps(to_dict(Experiment())))
+    compatible(saved, Experiment(trainer=Trainer(total_steps=5000, log_every=1)))  # budget and inert keys may change
+    compatible(saved, Experiment(trainer=Trainer(sizes=(64, 64))))  # a tuple equals the saved list
+    with pytest.raises(ConfigMismatchError) as info:
+        compatible(saved, Experiment(seed=3, trainer=Trainer(sizes=(64, 32), total_steps=7)), where="/runs/a/100")
+    message = str(info.value)
+    assert message.startswith("/runs/a/100 differs in 2 key(s): ")
+    assert "seed: saved 0, requested 3" in message and "trainer.sizes: saved [64, 64], requested [64, 32]" in message
+    assert "total_steps" not in message and len(info.value.lines) == 2
+    # the budget is a key of Experiment, not of Trainer alone: there it must match
+    assert differences(to_dict(Trainer()), Trainer(total_steps=7)) == ["total_steps: saved 1000, requested 7"]
+    # keys on one side only; 3 == 3.0 is the same value, True == 1 is not
+    assert differences({"seed": 0.0, "trainer": to_dict(Trainer()), "old": 1}, Experiment()) == [
+        "old: saved 1, requested <absent>"]
+    assert differences({"flag": 1}, {"flag": True}) == ["flag: saved 1, requested True"]
+
+
+def test_compatible_caps_the_listed_keys():
+    saved = {f"k{i:02d}": i for i in range(14)}
+    with pytest.raises(ConfigMismatchError) as info:
+        compatible(saved, {})
+    assert "differs in 14 key(s)" in str(info.value) and str(info.value).endswith("; ... and 4 more")

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from jaxprior.core.checkpoint import CheckpointError, Checkpointer
+from jaxprior.core.config import field
 from jaxprior.core.reporting import read_metrics
 from jaxprior.core.ppo import Hook, PPOConfig, make_train
 from jaxprior.core.driver import NonFiniteError, RunDirError, run_ppo
@@ -18,6 +20,36 @@ CFG = PPOConfig(num_envs=8, rollout_length=8, num_minibatches=2, update_epochs=2
                 total_env_steps=8 * 8 * 12, updates_per_chunk=3, eval_envs=4)
 
 
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """A run config whose PPO budget may grow on resume, as ``jaxprior ppo train``'s."""
+
+    seed: int = field(0, doc="seed")
+    ppo: PPOConfig = field(factory=lambda: CFG, doc="PPO")
+    RESUME_BUDGET: ClassVar[dict] = {"ppo.total_env_steps": "env_steps"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Length:
+    total: int = field(6, doc="iterations to run", low=0)
+    log_every: int = field(1, doc="a cadence that changes nothing trained", low=1, inert=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class Counter:
+    """The counter loop's config; ``run.total`` is not a budget here (a resume may not change it)."""
+
+    a: int = field(1, doc="a key a resume may not change")
+    run: Length = field(factory=Length, doc="the run's length")
+
+
+@dataclasses.dataclass(frozen=True)
+class GrowingCounter(Counter):
+    """The same config with ``run.total`` a budget counted by the checkpoint metadata's ``done``."""
+
+    RESUME_BUDGET: ClassVar[dict] = {"run.total": "done"}
+
+
 def _params(state):
     return [np.asarray(x) for x in jax.tree.leaves(state.params)]
 
@@ -25,14 +57,12 @@ def _params(state):
 @pytest.mark.default_codegen  # bit-identical under XLA's default CPU code generator (tests/conftest.py)
 def test_interrupted_and_extended_run_is_bit_identical_to_the_longer_run(tmp_path):
     ppo = make_train(CFG, PointEnv())
-    budget = {"ppo.total_env_steps": "env_steps"}
-    cfg_dict = {"ppo": {"num_envs": 8, "total_env_steps": CFG.total_env_steps}, "seed": 0}
+    cfg_dict = Run()
     full = run_ppo(ppo, run_dir=tmp_path / "full", seed=0, config_dict=cfg_dict, show_progress=False)
     # A shorter budget of 9 updates, interrupted after 7 (not a multiple of updates_per_chunk: mid-chunk) ...
     short = dataclasses.replace(CFG, total_env_steps=8 * 8 * 9)
-    short_dict = {"ppo": {"num_envs": 8, "total_env_steps": short.total_env_steps}, "seed": 0}
-    part = run_ppo(make_train(short, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=short_dict,
-                   show_progress=False, stop_after_updates=7, budget=budget)
+    part = run_ppo(make_train(short, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=Run(ppo=short),
+                   show_progress=False, stop_after_updates=7)
     assert part["updates"] == 7 and "eval" not in part
     with Checkpointer(tmp_path / "cut" / "checkpoints") as ckpt:
         wall_at_7 = ckpt.restore_metadata(7)["train_wall_s"]
@@ -40,10 +70,10 @@ def test_interrupted_and_extended_run_is_bit_identical_to_the_longer_run(tmp_pat
     # ... then resumed with the budget raised to 12 updates (a fresh PPO object, as in a new process): it goes on
     # from update 7 to 12 exactly as the run that had the larger budget from the start.
     with pytest.raises(RunDirError, match=r"ppo.total_env_steps = 320: the run has already done 448 .*>= 448"):
-        run_ppo(ppo, run_dir=tmp_path / "cut", seed=0, config_dict={**cfg_dict, "ppo": {"num_envs": 8, "total_env_steps": 320}},
-                resume=True, show_progress=False, budget=budget)
+        run_ppo(ppo, run_dir=tmp_path / "cut", seed=0, config_dict=Run(ppo=dataclasses.replace(CFG, total_env_steps=320)),
+                resume=True, show_progress=False)
     resumed = run_ppo(make_train(CFG, PointEnv()), run_dir=tmp_path / "cut", seed=0, config_dict=cfg_dict,
-                      resume=True, show_progress=False, budget=budget)
+                      resume=True, show_progress=False)
     assert resumed["updates"] == full["updates"] == 12 and resumed["updates_this_call"] == 5
     assert resumed["train_wall_s"] == pytest.approx(wall_at_7 + resumed["wall_s"])  # both calls' training time
     for a, b in zip(_params(full["state"]), _params(resumed["state"])):
@@ -157,21 +187,22 @@ def test_open_run_refuses_files_and_earlier_logs(tmp_path):
         open_run(tmp_path / "old", resume=True, config_dict={})
 
 
-def _counter_run(run_dir, *, total, resume=False, resume_step=None, config=None, budget=None, max_to_keep=3):
+def _counter_run(run_dir, *, total, resume=False, resume_step=None, a=1, log_every=1, budget=False, max_to_keep=3):
     """drive() over a counter state (no compilation) with checkpoints every chunk of 2; the metadata holds the
-    config and the count done, as run_ppo's does."""
+    config (:class:`GrowingCounter` with ``budget``, else :class:`Counter`) and the count done, as run_ppo's does."""
+    from jaxprior.core.config import to_dict
     from jaxprior.core.driver import drive, open_run
     from jaxprior.core.reporting import MetricsLogger
 
-    config = {"a": 1, "run": {"total": total}} if config is None else config
-    ckpt, meta = open_run(run_dir, resume=resume, resume_step=resume_step, config_dict=config, budget=budget,
-                          max_to_keep=max_to_keep)
+    config = (GrowingCounter if budget else Counter)(a=a, run=Length(total=total, log_every=log_every))
+    ckpt, meta = open_run(run_dir, resume=resume, resume_step=resume_step, config_dict=config, max_to_keep=max_to_keep)
     done = 0
     if meta is not None:
         state, _ = ckpt.restore({"x": np.zeros((), np.int32)}, step=meta["step"])
         done = int(state["x"])
     logger = MetricsLogger(run_dir, tensorboard=False, resume_step=done if meta is not None else None)
-    save = lambda c, i, s: c.save(i, {"x": np.asarray(s, np.int32)}, metadata={"config": config, "done": i})  # noqa: E731
+    save = lambda c, i, s: c.save(i, {"x": np.asarray(s, np.int32)}, metadata={"config": to_dict(config),  # noqa: E731
+                                                                                "done": i})
     try:
         return drive(done, advance=lambda s, n: (s + n, {"v": np.arange(s + 1, s + n + 1, dtype=float)}), done=done,
                      total=total, chunk=2, checkpointer=ckpt, save=save, logger=logger), ckpt.all_steps()
@@ -189,7 +220,7 @@ def test_resume_step_picks_a_checkpoint_the_corrupt_message_offers(tmp_path):
             f.write_bytes(b"\x00garbage")
     with pytest.raises(CorruptCheckpointError) as err:
         _counter_run(tmp_path, total=6, resume=True)
-    assert "resume from another step with --resume-step N (available: [2, 4, 6])" in str(err.value)
+    assert "resume from another step with --resume-step N (available: [2, 4])" in str(err.value)
     with pytest.raises(RunDirError) as err:
         _counter_run(tmp_path, total=6, resume_step=5)
     assert str(err.value) == (f"--resume-step 5: {tmp_path / 'checkpoints'} holds no checkpoint 5; expected one of "
@@ -212,17 +243,17 @@ def test_runs_holding_step_lists_every_runs_steps_when_none_holds_it(tmp_path):
 
 
 def test_budget_may_grow_on_resume_but_not_fall_below_what_was_done(tmp_path):
-    budget = {"run.total": "done"}
-    _counter_run(tmp_path, total=6, budget=budget)
-    with pytest.raises(RunDirError, match="run.total: saved 6, requested 8"):  # without budget= it is a mismatch
+    """The rule declared on the config class: its RESUME_BUDGET key may grow, an inert key may change, nothing else."""
+    _counter_run(tmp_path, total=6, budget=True)
+    with pytest.raises(RunDirError, match="run.total: saved 6, requested 8"):  # not a budget of Counter: a mismatch
         _counter_run(tmp_path, total=8, resume=True)
     with pytest.raises(RunDirError, match=r"run.total = 4: the run has already done 6 \(done of checkpoint 6\).*"
                                           r"expected run.total >= 6"):
-        _counter_run(tmp_path, total=4, resume=True, budget=budget)
+        _counter_run(tmp_path, total=4, resume=True, budget=True)
     with pytest.raises(RunDirError, match="a: saved 1, requested 2"):  # other keys are still refused
-        _counter_run(tmp_path, total=8, resume=True, budget=budget, config={"a": 2, "run": {"total": 8}})
-    result, steps = _counter_run(tmp_path, total=10, resume=True, budget=budget)
+        _counter_run(tmp_path, total=8, resume=True, budget=True, a=2)
+    result, steps = _counter_run(tmp_path, total=10, resume=True, budget=True, log_every=5)  # inert: may change
     assert result.done == 10 and steps == [6, 8, 10]
     assert [r["step"] for r in read_metrics(tmp_path / "metrics.jsonl")] == list(range(1, 11))  # appended
-    result, _ = _counter_run(tmp_path, total=10, resume=True, budget=budget)  # the same budget: nothing to do
+    result, _ = _counter_run(tmp_path, total=10, resume=True, budget=True)  # the same budget: nothing to do
     assert result.done == 10 and result.last == {}

@@ -14,26 +14,28 @@ VERBS = {
 }
 
 
-#: The budget key a resume may raise (a finished run continues to the new budget) and its checkpoint counter.
-#: Nothing compiled depends on it except ``ppo.anneal_lr``'s schedule, which then decays over the new budget
-#: (the step size rises again from where the old schedule had brought it).
-BUDGET = {"ppo.total_env_steps": "env_steps"}
+def runs_of(saved: Mapping[str, Any]) -> str | None:
+    """The verb whose run saved the config dict ``saved`` (``train``), or None (:func:`commands.register_runs`)."""
+    from jaxprior.brax_ppo.experiment import PPORunConfig
+
+    return "train" if commands.fits(PPORunConfig, saved) else None
 
 
 def train(args, presets: Mapping[str, Callable[[], Any]]) -> int:
     from jaxprior.brax_ppo.experiment import build_ppo
-    from jaxprior.core.config import to_dict
-    from jaxprior.core.driver import check_run, run_ppo
+    from jaxprior.core.driver import check_run, run_ppo, saved_config
     from jaxprior.core.reporting import plot_metrics
 
-    cfg = commands.load_config(args, presets)
+    resume = commands.resume_of(args)
+    saved = saved_config(args.run_dir, resume_step=resume["resume_step"]) if resume["resume"] and args.run_dir else None
+    cfg = commands.load_config(args, presets, saved=saved)  # a resume: the run's saved config, overrides on top
     if commands.help_config(args, cfg):
         return 0
     run_dir = pathlib.Path(commands.require_run_dir(args))
     # The run directory (and a damaged checkpoint to resume) is refused before the env and PPO are built and compiled.
-    check_run(run_dir, config_dict=to_dict(cfg), **commands.resume_of(args), budget=BUDGET, verify=True)
-    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), **commands.resume_of(args),
-                      budget=BUDGET, checkpoint_every=cfg.checkpoint_every, keep_checkpoints=cfg.keep_checkpoints,
+    check_run(run_dir, config_dict=cfg, **commands.resume_of(args), verify=True)
+    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=cfg, **commands.resume_of(args),
+                      checkpoint_every=cfg.checkpoint_every, keep_checkpoints=cfg.keep_checkpoints,
                       show_progress=not args.no_progress, desc=f"ppo {cfg.env}")
     summary.pop("state")
     plot_metrics(run_dir / "metrics.jsonl", ["episode_return", "value_loss", "entropy"], run_dir / "learning_curve.png",

@@ -8,7 +8,7 @@ Not a thesis chapter: the smallest complete application of :mod:`jaxprior.core.p
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import ClassVar, Literal
 
 from jaxprior.core import parallel
 from jaxprior.core.config import ConfigError, field
@@ -24,10 +24,15 @@ class PPORunConfig:
     backend: Literal["generalized", "mjx", "spring", "positional"] = field("generalized", doc="Brax physics backend.")
     seed: int = field(0, doc="PRNG seed of the whole run (init, env resets, sampling).")
     num_devices: int = field(1, doc="Devices to shard the worlds over (0 = all visible devices, 1 = one device; "
-                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
-    checkpoint_every: int = field(1, doc="Save a checkpoint every this many compiled chunks.", low=1)
-    keep_checkpoints: int = field(3, doc="Checkpoints kept on disk (oldest deleted first).", low=1)
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0, inert=True)
+    checkpoint_every: int = field(1, doc="Save a checkpoint every this many compiled chunks.", low=1, inert=True)
+    keep_checkpoints: int = field(3, doc="Checkpoints kept on disk (oldest deleted first).", low=1, inert=True)
     ppo: PPOConfig = field(factory=PPOConfig, doc="PPO hyper-parameters.")
+
+    #: The run's length, which a resume may raise (a finished run continues to the new budget), and its checkpoint
+    #: counter. Nothing compiled depends on it except ``ppo.anneal_lr``'s schedule, which then decays over the new
+    #: budget (the step size rises again from where the old schedule had brought it).
+    RESUME_BUDGET: ClassVar[dict] = {"ppo.total_env_steps": "env_steps"}
 
 
 def build_ppo(cfg: PPORunConfig, hooks=(), network=None):

@@ -5,8 +5,8 @@ chunks; between two chunks the host hands the complete state to :class:`Checkpoi
 be stopped and resumed without changing its result. "Complete" means every pytree leaf: network
 parameters, optimizer moments, PRNG keys (raw ``uint32`` or typed ``jax.random.key``), counters, the
 running observation statistics, the environment state and replay buffers. JSON metadata (the config,
-library versions, the step, free user info) travels with it so that :func:`check_config` can refuse to
-resume a run whose architecture differs from the one that wrote the checkpoint.
+library versions, the step, free user info) travels with it so that the run driver can refuse to resume a run
+under another config (:func:`jaxprior.core.config.compatible`).
 
 This module is infrastructure; it implements no thesis equation. Design choices, each for a reason:
 
@@ -60,11 +60,8 @@ __all__ = [
     "CheckpointNotFoundError",
     "IncompatibleStateError",
     "CorruptCheckpointError",
-    "ConfigMismatchError",
     "InvalidCheckpointInputError",
     "Checkpointer",
-    "check_config",
-    "DEFAULT_CONFIG_IGNORE",
     "RESERVED_METADATA_KEYS",
 ]
 
@@ -73,25 +70,6 @@ FORMAT = "jaxprior-checkpoint/1"
 
 RESERVED_METADATA_KEYS = ("step", "saved_at", "versions", "checkpoint_path")
 """Keys that :meth:`Checkpointer.save` fills in itself; user metadata may not use them."""
-
-DEFAULT_CONFIG_IGNORE = (
-    "total_steps",
-    "total_timesteps",
-    "log_every",
-    "eval_every",
-    "eval_episodes",
-    "checkpoint_every",
-    "checkpoint_dir",
-    "max_to_keep",
-    "run_name",
-    "log_dir",
-    "num_devices",
-)
-"""Config fields that may change between a run and its resumption (run length, logging/checkpoint cadence
-and paths, the device count of a data-parallel run); none of them changes the shape of the saved state or
-how it is trained. ``num_devices`` is listed because a checkpoint holds whole (global) arrays, restored
-into the layout of the resuming run's mesh. The seed is not: a resumed run takes its PRNG keys from the
-checkpoint, but its evaluations draw from the config's seed, so another seed would be another run."""
 
 _STATE_ITEM = "state"
 _INDEX_ITEM = "index"
@@ -122,10 +100,6 @@ class IncompatibleStateError(CheckpointError):
 
 class CorruptCheckpointError(CheckpointError):
     """Files of a saved checkpoint are missing, truncated or damaged."""
-
-
-class ConfigMismatchError(CheckpointError):
-    """The config stored with a checkpoint differs from the one of the run that wants to resume it."""
 
 
 class InvalidCheckpointInputError(CheckpointError, ValueError):
@@ -418,10 +392,14 @@ class Checkpointer:
         steps = self.all_steps()
         return steps[-1] if steps else None
 
-    def _other_steps_hint(self) -> str:
-        """The end of a corrupt-checkpoint message: which other steps exist and the option that picks one."""
-        return (f"resume from another step with --resume-step N (available: {self.all_steps()}), "
-                f"or delete {self._directory}")
+    def _other_steps_hint(self, damaged: int) -> str:
+        """The end of a corrupt-checkpoint message for step ``damaged``: the other steps and the option that picks
+        one, or, when it is the only one, that nothing is left to resume from."""
+        others = [s for s in self.all_steps() if s != damaged]
+        if not others:
+            return (f"it is the only checkpoint in {self._directory}, so there is nothing to resume from: start the "
+                    "run again in a new --run-dir (or delete that directory)")
+        return f"resume from another step with --resume-step N (available: {others}), or delete {self._directory}"
 
     def delete(self, step: int) -> None:
         """Deletes the complete checkpoint ``step`` (e.g. the steps after the one a run is resumed from, which
@@ -571,7 +549,7 @@ class Checkpointer:
         except Exception as err:
             raise CorruptCheckpointError(
                 f"checkpoint {path} is corrupted or incomplete: its {item!r} record cannot be read "
-                f"({_short(err)}); {self._other_steps_hint()}"
+                f"({_short(err)}); {self._other_steps_hint(step)}"
             ) from err
         if not isinstance(value, dict):
             raise CorruptCheckpointError(
@@ -665,7 +643,7 @@ class Checkpointer:
             except Exception as err:
                 raise CorruptCheckpointError(
                     f"checkpoint {path} is corrupted or incomplete: its arrays cannot be read "
-                    f"({_short(err)}); {self._other_steps_hint()}"
+                    f"({_short(err)}); {self._other_steps_hint(step)}"
                 ) from err
 
         damaged = []
@@ -693,7 +671,7 @@ class Checkpointer:
             raise CorruptCheckpointError(
                 f"checkpoint {path} is corrupted: {len(damaged)} leaf(s) are damaged\n"
                 f"{_list_problems(damaged)}\n"
-                f"{self._other_steps_hint()}"
+                f"{self._other_steps_hint(step)}"
             )
 
         return values
@@ -799,7 +777,7 @@ def _check_compatible(specs: list[_LeafSpec], saved: dict[str, dict[str, Any]], 
         f"checkpoint {path} does not match the target state ({len(missing)} leaf(s) missing from the "
         f"checkpoint, {len(extra)} not in the target, {len(changed)} with another shape or dtype):\n"
         f"{_list_problems(lines)}\n(a different architecture or config? compare metadata['config'] with "
-        "check_config)"
+        "jaxprior.core.config.compatible)"
     )
 
 
@@ -854,83 +832,3 @@ def _like_target(value: np.ndarray, entry: dict[str, Any], leaf: Any, where: pat
     if isinstance(leaf, np.generic):
         return value[()]
     return type(leaf)(value.item())
-
-
-# ----------------------------------------------------------------------------------------------------
-# Config check
-# ----------------------------------------------------------------------------------------------------
-
-_MISSING = object()
-
-
-def flatten_config(config: Any, prefix: str = "") -> dict[str, Any]:
-    """A nested config dict as ``{dotted.key: value}`` (an empty dict stays a value)."""
-    flat: dict[str, Any] = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and value:
-            flat.update(flatten_config(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
-
-
-def _config_as_dict(config: Any, what: str) -> dict[str, Any]:
-    if dataclasses.is_dataclass(config) and not isinstance(config, type):
-        config = dataclasses.asdict(config)
-    if not isinstance(config, Mapping):
-        raise InvalidCheckpointInputError(
-            f"check_config: {what} must be a dict or a dataclass, got {type(config).__name__}"
-        )
-    return _json_roundtrip(dict(config), what)
-
-
-def check_config(
-    metadata: Mapping[str, Any],
-    config_dict: Any,
-    *,
-    ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE,
-) -> None:
-    """Refuses to resume when the config saved in ``metadata['config']`` differs from ``config_dict``.
-
-    Both configs are compared as they read back from JSON (tuples equal lists), nested dicts key by key
-    (dotted names such as ``model.num_layers``). An entry of ``ignore`` skips a key when it equals the
-    dotted name or its last part (``"total_steps"`` skips ``ppo.total_steps`` too).
-
-    Args:
-      metadata: as returned by :meth:`Checkpointer.restore_metadata` / :meth:`Checkpointer.restore`.
-      config_dict: the config of the run that wants to resume (dict or dataclass instance).
-      ignore: keys allowed to differ; default :data:`DEFAULT_CONFIG_IGNORE`.
-
-    Raises:
-      ConfigMismatchError: naming each differing key with its saved and requested value.
-      CheckpointError: ``metadata`` has no ``config`` entry.
-    """
-    if isinstance(ignore, str):
-        ignore = (ignore,)
-    where = "<unknown path>"
-    if isinstance(metadata, Mapping):
-        where = metadata.get("checkpoint_path", where)
-    if not isinstance(metadata, Mapping) or "config" not in metadata:
-        raise CheckpointError(
-            f"checkpoint {where} holds no 'config' in its metadata; save it with "
-            "metadata={'config': ...} to let check_config compare configs"
-        )
-    saved = flatten_config(_config_as_dict(metadata["config"], "saved config"))
-    requested = flatten_config(_config_as_dict(config_dict, "requested config"))
-    ignored = set(ignore)
-    lines = []
-    for key in sorted(set(saved) | set(requested)):
-        if key in ignored or key.rsplit(".", 1)[-1] in ignored:
-            continue
-        old, new = saved.get(key, _MISSING), requested.get(key, _MISSING)
-        if old == new and isinstance(old, bool) == isinstance(new, bool):
-            continue  # 3 == 3.0 is the same config; True == 1 is not
-        old_text = "<absent>" if old is _MISSING else repr(old)
-        new_text = "<absent>" if new is _MISSING else repr(new)
-        lines.append(f"{key}: saved {old_text}, requested {new_text}")
-    if lines:
-        raise ConfigMismatchError(
-            f"checkpoint {where} was written with another config; {len(lines)} key(s) differ:\n"
-            f"{_list_problems(lines)}\nresume with the saved config, or start a new run directory"
-        )

@@ -11,7 +11,9 @@ config reads it the same way:
 * ``--run-dir``, ``--resume``, ``--resume-step N`` (resume from checkpoint ``N`` instead of the newest; implies
   ``--resume``), ``--no-progress``, ``--json``; :func:`resume_of` turns the two resume options into the
   ``resume=``/``resume_step=`` arguments of every chapter's run function (checked by
-  :func:`jaxprior.core.driver.open_run`).
+  :func:`jaxprior.core.driver.open_run`). A resume starts from the run's saved config, not from the preset, and
+  the resume line's ``key=value`` words apply on top (:func:`load_config`); a saved config of another command is
+  named in one line (:func:`register_runs`).
 
 :func:`run_verb` is the one error path: a bad input prints one line (``jaxprior <chapter> <verb>: what was
 wrong``) and returns 2 with no traceback; a diverged run returns 3 and a Ctrl-C 130, each with one line. A
@@ -63,10 +65,8 @@ def verb_parser(prog: str, description: str, verbs: Mapping[str, str]) -> tuple[
 
 def _example_override(presets: Presets, preset: str) -> str:
     """A ``key=value`` of this verb's own config (its first dotted numeric key at the default preset's value)."""
-    from jaxprior.core.checkpoint import flatten_config
-
     if preset in presets:
-        for key, value in flatten_config(cfglib.to_dict(presets[preset]())).items():
+        for key, value in cfglib.flatten(cfglib.to_dict(presets[preset]())).items():
             if "." in key and isinstance(value, (int, float)) and not isinstance(value, bool):
                 return f"{key}={value}"
     return "key=value"
@@ -77,7 +77,8 @@ def add_run_args(p: argparse.ArgumentParser, presets: Presets, *, default_preset
     """The arguments of a verb that runs a config: preset, overrides, run directory, resume, output switches."""
     names = ", ".join(sorted(presets))
     p.add_argument("--preset", default=default_preset, metavar="NAME",
-                   help=f"named preset from experiments/ ({names}; default {default_preset})")
+                   help=f"named preset from experiments/ ({names}; default {default_preset}); a --resume continues "
+                        "from the run's saved config instead, with the key=value words on top")
     if run_dir:
         p.add_argument("--run-dir", default=default_run_dir, help="output directory (metrics, checkpoints, report)" +
                        (f"; default {default_run_dir}" if default_run_dir else ""))
@@ -106,8 +107,15 @@ def resume_of(args: argparse.Namespace) -> dict:
     return {"resume": bool(getattr(args, "resume", False)) or step is not None, "resume_step": step}
 
 
-def load_config(args: argparse.Namespace, presets: Presets, extra: Sequence[str] = ()) -> Any:
+def load_config(args: argparse.Namespace, presets: Presets, extra: Sequence[str] = (),
+                saved: Optional[Mapping[str, Any]] = None) -> Any:
     """The preset named by ``args.preset`` with ``extra`` and the parsed overrides applied.
+
+    ``saved`` is the config a resumed run saved (e.g. :func:`jaxprior.core.driver.saved_config`; ``None`` for a new
+    run): the config then starts from it instead of the preset, so the resume line needs no override of the first
+    one (``seed=3``), and ``extra`` and the overrides apply on top; the run driver then refuses those that change
+    more than the config's budget and inert keys (:func:`jaxprior.core.config.compatible`). A ``saved`` config that
+    is not of the preset's class is another command's run: :class:`UsageError` names that command (:func:`run_of`).
 
     Raises :class:`~jaxprior.core.config.ConfigError` for an unknown preset or a bad override.
     """
@@ -119,7 +127,49 @@ def load_config(args: argparse.Namespace, presets: Presets, extra: Sequence[str]
         if not eq or not all(part.isidentifier() for part in key.strip().split(".")):
             raise cfglib.ConfigError(f"override {word!r}: expected key=value with a dotted key "
                                      "(--help-config lists the keys)")
-    return cfglib.override(presets[args.preset](), list(extra) + words)
+    base = presets[args.preset]()
+    if saved is not None:
+        try:
+            base = cfglib.from_dict(type(base), saved)
+        except cfglib.ConfigError:
+            other = run_of(saved)
+            which = f"a run of `{other}`" if other else f"a run whose config is not a {type(base).__name__}"
+            raise UsageError(f"--run-dir {getattr(args, 'run_dir', None)} holds {which}, another command; "
+                             "choose another --run-dir") from None
+    return cfglib.override(base, list(extra) + words)
+
+
+#: ``[(command, recognise)]``: ``recognise(saved_config) -> verb or None`` of every chapter (:func:`register_runs`).
+_RUN_KINDS: list[tuple[str, Callable[[Mapping[str, Any]], Optional[str]]]] = []
+
+
+def register_runs(command: str, recognise: Callable[[Mapping[str, Any]], Optional[str]]) -> None:
+    """Let :func:`run_of` name ``command``'s runs: ``recognise(saved config dict)`` returns the verb that saved it,
+    or ``None``. The top-level :mod:`jaxprior.cli` registers every chapter's ``runs_of`` (core imports no chapter)."""
+    if all(c != command for c, _ in _RUN_KINDS):
+        _RUN_KINDS.append((command, recognise))
+
+
+def run_of(saved: Mapping[str, Any]) -> Optional[str]:
+    """``"jaxprior ppo train"``: the command whose run saved the config ``saved``, or ``None`` when no registered
+    chapter recognises it."""
+    for command, recognise in _RUN_KINDS:
+        try:
+            verb = recognise(saved)
+        except Exception:  # noqa: BLE001 - a recogniser that cannot read the config does not recognise it
+            verb = None
+        if verb:
+            return f"{command} {verb}"
+    return None
+
+
+def fits(cls: type, saved: Any) -> bool:
+    """Whether the dict ``saved`` is a config of class ``cls`` (a helper for a chapter's ``runs_of``)."""
+    try:
+        cfglib.from_dict(cls, saved)
+    except (cfglib.ConfigError, TypeError, AttributeError):
+        return False
+    return True
 
 
 def help_config(args: argparse.Namespace, cfg: Any) -> bool:

@@ -59,6 +59,12 @@ __all__ = [
     "fields_without_doc",
     "save_json",
     "load_json",
+    "ConfigMismatchError",
+    "as_dict",
+    "flatten",
+    "resume_rules",
+    "differences",
+    "compatible",
 ]
 
 _META_KEY = "jaxprior"
@@ -85,6 +91,7 @@ def field(
     low: float | None = None,
     high: float | None = None,
     factory: Any = dataclasses.MISSING,
+    inert: bool = False,
 ) -> Any:
     """Declare a documented config field (a ``dataclasses.field`` with metadata).
 
@@ -94,6 +101,9 @@ def field(
       choices: allowed values (for string enums); a ``Literal[...]`` annotation gives them too.
       low, high: inclusive numeric bounds; for a tuple field they bound every element.
       factory: zero-argument callable building the default, e.g. a nested config class.
+      inert: the field never changes what a run trains (a logging or checkpoint cadence, how many checkpoints
+        are kept, a cache setting, the device count the same arrays are split over), so a resumed run may set
+        it differently (:func:`compatible`).
 
     Raises:
       TypeError: if ``doc`` is empty or both ``default`` and ``factory`` are given.
@@ -110,6 +120,7 @@ def field(
             "choices": tuple(choices) if choices is not None else None,
             "low": low,
             "high": high,
+            "inert": bool(inert),
         }
     }
     if factory is not dataclasses.MISSING:
@@ -233,26 +244,40 @@ def _all_keys(cls: type, prefix: str = "") -> list[str]:
     return out
 
 
+_LISTED_KEYS = 8  # keys of one level an unknown-key message lists before "... and N more"
+
+
+def _nearest_keys(name: str, path: str, root_cls: type) -> list[str]:
+    """The full dotted keys the unknown ``name`` (given at ``path``) most likely meant: the keys anywhere in the
+    config whose last component is ``name`` (``num_envs`` -> ``ppo.num_envs``; at most 3), else the one key whose
+    last component is the closest to it (``difflib`` ratio >= 0.6; a key next to ``path`` wins a tie, then the
+    shorter one)."""
+    keys = _all_keys(root_cls)
+    exact = sorted((k for k in keys if k.rsplit(".", 1)[-1] == name), key=lambda k: (len(k), k))
+    if exact:
+        return exact[:3]
+    scored = []
+    for k in keys:
+        parent, _, leaf = k.rpartition(".")
+        ratio = difflib.SequenceMatcher(None, name, leaf).ratio()
+        if ratio >= 0.6:
+            scored.append((-ratio, parent != path, len(k), k))
+    return [min(scored)[3]] if scored else []
+
+
 def _unknown_key_error(cls: type, name: str, path: str, root_cls: type) -> ConfigError:
-    """ConfigError for ``name`` not being a field of ``cls``, with allowed keys and a suggestion."""
+    """ConfigError for ``name`` not being a field of ``cls``: the nearest full key paths first, then (at most
+    :data:`_LISTED_KEYS` of) the keys allowed at that level."""
     allowed = [f.name for f in dataclasses.fields(cls)]
-    full = _join(path, name)
+    near = [repr(k) for k in _nearest_keys(name, path, root_cls)]
     hint = ""
-    close = difflib.get_close_matches(name, allowed, n=1, cutoff=0.6)
-    if close:
-        hint = f"; did you mean {_join(path, close[0])!r}?"
-    else:
-        # The key may belong to another nesting level (e.g. `learning_rate` instead of `ppo.learning_rate`).
-        keys = _all_keys(root_cls)
-        leaf = {k: k.rsplit(".", 1)[-1] for k in keys}
-        close = difflib.get_close_matches(name, list(set(leaf.values())), n=1, cutoff=0.6)
-        if close:
-            matches = [k for k, v in leaf.items() if v == close[0]]
-            hint = f"; did you mean {matches[0]!r}?"
-    return ConfigError(
-        f"unknown config key {name!r} at {full!r} in {cls.__name__}; allowed keys: "
-        f"{', '.join(allowed)}{hint}"
-    )
+    if near:
+        hint = "; did you mean " + (near[0] if len(near) == 1 else ", ".join(near[:-1]) + " or " + near[-1]) + "?"
+    shown = ", ".join(allowed[:_LISTED_KEYS])
+    if len(allowed) > _LISTED_KEYS:
+        shown += f", ... and {len(allowed) - _LISTED_KEYS} more: --help-config lists every key"
+    return ConfigError(f"unknown config key {name!r} at {_join(path, name)!r} in {cls.__name__}{hint} "
+                       f"(allowed there: {shown})")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -774,3 +799,113 @@ def fields_without_doc(cls: type) -> list[str]:
     walk(cls, "", (cls,))
     return missing
 
+
+
+# --------------------------------------------------------------------------------------------------
+# Resuming: which saved configs a run may continue under
+# --------------------------------------------------------------------------------------------------
+#
+# One rule, declared on the config classes themselves: a resumed run must have the saved config, except in
+#   * its *inert* fields (``field(..., inert=True)``: cadences, kept checkpoints, cache settings, the device
+#     count), which never change what is trained, and
+#   * its *budget* keys, the run's length, listed by the class that is a whole run in a class attribute
+#     ``RESUME_BUDGET = {"dotted.key": "counter"}``: the key may grow (a finished run is extended), and the
+#     run driver refuses it below the checkpoint metadata's ``counter`` (what was done).
+# Every chapter's resume (``jaxprior.core.driver.check_run``, the reward experiment's ``config.json``) asks
+# :func:`compatible`.
+
+
+class ConfigMismatchError(ConfigError):
+    """A saved config differs from the requested one outside the keys a resume may change; ``lines`` names each
+    differing key (``key: saved X, requested Y``)."""
+
+    def __init__(self, message: str, lines: Sequence[str] = ()):
+        super().__init__(message)
+        self.lines = list(lines)
+
+
+def as_dict(obj: Any) -> dict[str, Any]:
+    """A config instance, or a mapping whose values may be config instances, as a plain JSON-ready dict."""
+    if _is_config_instance(obj):
+        return to_dict(obj)
+    if not isinstance(obj, Mapping):
+        raise ConfigError(f"as_dict: expected a config instance or a mapping, got {type(obj).__name__}")
+    return {str(k): as_dict(v) if (_is_config_instance(v) or isinstance(v, Mapping)) else _plain(v)
+            for k, v in obj.items()}
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested dict as ``{dotted.key: value}`` (an empty dict stays a value)."""
+    flat: dict[str, Any] = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def resume_rules(obj: Any) -> tuple[frozenset[str], dict[str, str]]:
+    """``(inert keys, {budget key: counter})`` of a config instance or class, or of a mapping whose values may be
+    config instances (its plain values have no rule), as dotted keys of :func:`as_dict`'s dict."""
+    inert: set[str] = set()
+    budget: dict[str, str] = {}
+
+    def walk(value: Any, prefix: str) -> None:
+        if isinstance(value, Mapping):
+            for k, v in value.items():
+                walk(v, _join(prefix, str(k)))
+            return
+        cls = value if _is_config_class(value) else type(value) if _is_config_instance(value) else None
+        if cls is None:
+            return
+        for key, counter in dict(getattr(cls, "RESUME_BUDGET", {}) or {}).items():
+            budget[_join(prefix, key)] = counter
+        hints = _hints(cls)
+        for f in dataclasses.fields(cls):
+            key = _join(prefix, f.name)
+            inner, _ = _split_optional(hints[f.name])
+            if _meta(f).get("inert"):
+                inert.add(key)
+            elif _is_config_class(inner):
+                child = getattr(value, f.name) if _is_config_instance(value) else inner
+                walk(child if child is not None else inner, key)
+
+    walk(obj, "")
+    return frozenset(inert), budget
+
+
+_ABSENT = object()
+
+
+def _json_form(value: Any) -> Any:
+    return json.loads(json.dumps(value))
+
+
+def differences(saved: Mapping[str, Any], requested: Any) -> list[str]:
+    """``key: saved X, requested Y`` for every dotted key in which ``requested`` (a config instance, or a mapping
+    of them) differs from the ``saved`` dict, outside its inert and budget keys (:func:`resume_rules`). Values
+    compare as they read back from JSON (a tuple equals a list, ``3`` equals ``3.0``, ``True`` is not ``1``)."""
+    inert, budget = resume_rules(requested)
+    old = flatten(_json_form(dict(saved)))
+    new = flatten(_json_form(as_dict(requested)))
+    lines = []
+    for key in sorted(set(old) | set(new)):
+        if key in inert or key in budget or any(key.startswith(k + ".") for k in inert):
+            continue
+        a, b = old.get(key, _ABSENT), new.get(key, _ABSENT)
+        if a == b and isinstance(a, bool) == isinstance(b, bool):
+            continue
+        shown = ["<absent>" if v is _ABSENT else repr(v) for v in (a, b)]
+        lines.append(f"{key}: saved {shown[0]}, requested {shown[1]}")
+    return lines
+
+
+def compatible(saved: Mapping[str, Any], requested: Any, *, where: str = "the saved config") -> None:
+    """Refuse (:class:`ConfigMismatchError`, listing at most 10 keys) a ``requested`` config that a run saved
+    with ``saved`` may not continue under (:func:`differences`)."""
+    lines = differences(saved, requested)
+    if lines:
+        shown = "; ".join(lines[:10]) + (f"; ... and {len(lines) - 10} more" if len(lines) > 10 else "")
+        raise ConfigMismatchError(f"{where} differs in {len(lines)} key(s): {shown}", lines)

@@ -32,8 +32,8 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 import jax
 import numpy as np
 
-from jaxprior.core.checkpoint import (DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, ConfigMismatchError,
-                                      check_config, flatten_config)
+from jaxprior.core import config as cfglib
+from jaxprior.core.checkpoint import CheckpointError, Checkpointer
 from jaxprior.core.reporting import MetricsLogger, format_metrics, progress
 
 
@@ -66,30 +66,30 @@ def first_nonfinite(metrics: Mapping[str, Any]) -> Optional[tuple[int, dict[str,
     return i, {k: float(arrays[k][i][~np.isfinite(arrays[k][i])][0]) for k, b in bad.items() if b.size and b[0] == i}
 
 
-def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[str, Any],
-             ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE, max_to_keep: int = 3,
-             checkpoints: str = "checkpoints", resume_step: Optional[int] = None,
-             budget: Optional[Mapping[str, str]] = None) -> tuple[Checkpointer, Optional[dict]]:
+def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Any, max_to_keep: int = 3,
+             checkpoints: str = "checkpoints", resume_step: Optional[int] = None) -> tuple[Checkpointer, Optional[dict]]:
     """The checkpointer of ``run_dir/checkpoints`` and, when resuming, the metadata of the checkpoint to resume.
 
     Raises :class:`RunDirError` when ``run_dir`` is a file, when it holds checkpoints (or an earlier run's
     ``metrics.jsonl``, which a new run would mix with its own rows) and ``resume`` is false,
-    when ``resume`` is true and it holds none, and when the saved config differs from ``config_dict`` in a key
-    not in ``ignore`` (the message lists every differing key). Returns ``(checkpointer, None)`` for a fresh run.
+    when ``resume`` is true and it holds none, and when the saved config is not one ``config_dict`` may continue
+    (:func:`jaxprior.core.config.compatible`: the message lists the differing keys). ``config_dict`` is the run's
+    config: a config instance, or a mapping whose values may be config instances (their inert fields and budget
+    keys are the ones a resume may change). Returns ``(checkpointer, None)`` for a fresh run.
 
     ``resume_step`` (``--resume-step N``, implies ``resume``) resumes from checkpoint ``N`` instead of the newest
     (e.g. when the newest is damaged); a step that is not on disk raises :class:`RunDirError` listing those that
     are. Once every check has passed, the checkpoints after ``N`` are deleted (the resumed run writes them again;
     the metrics after ``N`` are dropped by :class:`~jaxprior.core.reporting.MetricsLogger` ``resume_step``).
 
-    ``budget`` maps config keys that set the run's length (``{"ppo.total_env_steps": "env_steps"}``) to the
-    checkpoint-metadata key of how much of it is done. Such a key may differ on resume, so a finished run can be
-    extended, but not fall below what was done: that raises :class:`RunDirError` naming both numbers.
+    A budget key of the config (its class's ``RESUME_BUDGET``, e.g. ``{"ppo.total_env_steps": "env_steps"}``: the
+    key and the checkpoint-metadata counter of how much of it is done) may differ on resume, so a finished run can
+    be extended, but not fall below what was done: that raises :class:`RunDirError` naming both numbers.
 
     Every check (:func:`check_run`) comes before anything is written: a refused call leaves ``run_dir`` as it was.
     """
-    metadata = check_run(run_dir, resume=resume, config_dict=config_dict, ignore=ignore, checkpoints=checkpoints,
-                         resume_step=resume_step, budget=budget)
+    metadata = check_run(run_dir, resume=resume, config_dict=config_dict, checkpoints=checkpoints,
+                         resume_step=resume_step)
     run_dir = pathlib.Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt = Checkpointer(run_dir / checkpoints, max_to_keep=max_to_keep)
@@ -100,10 +100,8 @@ def open_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[
     return ckpt, metadata
 
 
-def check_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping[str, Any],
-              ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE, checkpoints: str = "checkpoints",
-              resume_step: Optional[int] = None, budget: Optional[Mapping[str, str]] = None,
-              verify: bool = False) -> Optional[dict]:
+def check_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Any, checkpoints: str = "checkpoints",
+              resume_step: Optional[int] = None, verify: bool = False) -> Optional[dict]:
     """Every refusal of :func:`open_run` (same arguments), writing nothing: a verb can call it before it builds
     and compiles its trainer, so that a bad run directory is refused at once. Returns the metadata of the
     checkpoint a resume continues from, or ``None`` for a fresh run. With ``verify`` that checkpoint's arrays
@@ -131,18 +129,39 @@ def check_run(run_dir: str | pathlib.Path, *, resume: bool, config_dict: Mapping
         if resume_step is not None and resume_step not in steps:
             raise RunDirError(f"--resume-step {resume_step}: {ckpt.directory} holds no checkpoint {resume_step}; "
                               f"expected one of the available steps {steps}")
-        budget = dict(budget or {})
+        metadata = ckpt.restore_metadata(resume_step)
+        saved = metadata.get("config")
+        if not isinstance(saved, Mapping):
+            raise RunDirError(f"{ckpt.directory}: checkpoint {metadata['step']} holds no config in its metadata; "
+                              "expected a checkpoint written by a jaxprior run, or choose another --run-dir")
         try:
-            metadata = ckpt.restore_metadata(resume_step)
-            check_config(metadata, dict(config_dict), ignore=tuple(ignore) + tuple(budget))
-            _check_budget(metadata, config_dict, budget, ckpt.directory)
-        except ConfigMismatchError as err:
-            differences = str(err).replace("\nresume with the saved config, or start a new run directory", "")
-            raise RunDirError(f"cannot resume {ckpt.directory} under another config: {differences}\nresume with "
-                              "the run's own config, or choose another --run-dir") from None
+            cfglib.compatible(saved, config_dict, where=f"checkpoint {metadata['step']}'s config")
+        except cfglib.ConfigMismatchError as err:
+            raise RunDirError(f"cannot resume {ckpt.directory} under another config: {err}; resume with the run's "
+                              "own config (a key=value may change only its budget and inert keys), or choose "
+                              "another --run-dir") from None
+        _check_budget(metadata, config_dict, ckpt.directory)
         if verify:
             ckpt.verify(metadata["step"])
     return metadata
+
+
+def saved_config(run_dir: str | pathlib.Path, *, resume_step: Optional[int] = None,
+                 checkpoints: str = "checkpoints") -> Optional[dict]:
+    """The config saved with the checkpoint a resume of ``run_dir`` continues from (``resume_step``, else the newest),
+    or ``None`` where there is none to read (no such directory, checkpoint or step: :func:`check_run` then says
+    what is missing). A resume starts from it, with the resume line's overrides on top
+    (:func:`jaxprior.core.commands.load_config`). A damaged metadata file raises
+    :class:`~jaxprior.core.checkpoint.CorruptCheckpointError`."""
+    directory = pathlib.Path(run_dir) / checkpoints
+    if not directory.is_dir():
+        return None
+    with Checkpointer(directory, create=False) as ckpt:
+        steps = ckpt.all_steps()
+        if not steps or (resume_step is not None and resume_step not in steps):
+            return None
+        config = ckpt.restore_metadata(resume_step).get("config")
+    return config if isinstance(config, Mapping) else None
 
 
 def checkpoint_roots(run_dir: str | pathlib.Path) -> list[pathlib.Path]:
@@ -173,11 +192,10 @@ def verify_run_checkpoints(run_dir: str | pathlib.Path, *, resume_step: Optional
     return checked
 
 
-def _check_budget(metadata: Mapping[str, Any], config_dict: Mapping[str, Any], budget: Mapping[str, str],
-                  where: pathlib.Path) -> None:
+def _check_budget(metadata: Mapping[str, Any], config_dict: Any, where: pathlib.Path) -> None:
     """Refuse (:class:`RunDirError`) a budget key of ``config_dict`` below what the checkpoint has done."""
-    requested = flatten_config(dict(config_dict))
-    for key, done_key in budget.items():
+    requested = cfglib.flatten(cfglib.as_dict(config_dict))
+    for key, done_key in cfglib.resume_rules(config_dict)[1].items():
         if key not in requested or done_key not in metadata:
             continue
         value, done = requested[key], metadata[done_key]
@@ -319,7 +337,6 @@ def run_ppo(
     config_dict: Mapping[str, Any],
     resume: bool = False,
     resume_step: Optional[int] = None,
-    budget: Optional[Mapping[str, str]] = None,
     checkpoint_every: int = 1,
     keep_checkpoints: int = 3,
     show_progress: bool = True,
@@ -335,11 +352,11 @@ def run_ppo(
 
     Args:
       run_dir: where ``metrics.jsonl/csv``, ``tb/`` and ``checkpoints/`` go.
-      config_dict: the full experiment config (stored in every checkpoint; resume refuses a different one).
+      config_dict: the full experiment config, a config instance or a mapping of them (stored in every
+        checkpoint; resume refuses one it may not continue, :func:`open_run`).
       resume: continue from the newest checkpoint in ``run_dir/checkpoints`` (:class:`RunDirError` if there is
         none, or if the checkpoints exist and ``resume`` is false).
-      resume_step, budget: as in :func:`open_run` (resume from checkpoint ``N``; config keys that may grow on
-        resume, e.g. ``{"ppo.total_env_steps": "env_steps"}``).
+      resume_step: as in :func:`open_run` (resume from checkpoint ``N``).
       stop_after_updates: stop (after checkpointing) once this many iterations are done — a deliberate
         interruption, used to test that resume is exact.
       initial_state: start from this train state instead of ``ppo.init(PRNGKey(seed))`` (ignored on resume,
@@ -356,7 +373,7 @@ def run_ppo(
     c = ppo.config
     run_dir = pathlib.Path(run_dir)
     ckpt, metadata = open_run(run_dir, resume=resume, config_dict=config_dict, max_to_keep=keep_checkpoints,
-                              resume_step=resume_step, budget=budget)
+                              resume_step=resume_step)
     key = jax.random.PRNGKey(seed)
     if ppo.mesh is not None:
         from jaxprior.core import parallel
@@ -396,9 +413,10 @@ def run_ppo(
         # time since it started training.
         wall_before = float(metadata.get("train_wall_s", 0.0)) if metadata is not None else 0.0
         t_call = time.perf_counter()
+        saved_config = cfglib.as_dict(config_dict)
 
         def save(checkpointer, done, state):
-            checkpointer.save(done, state, metadata={"config": dict(config_dict), "update": done,
+            checkpointer.save(done, state, metadata={"config": saved_config, "update": done,
                                                       "env_steps": done * c.batch_size,
                                                       "train_wall_s": wall_before + time.perf_counter() - t_call})
 

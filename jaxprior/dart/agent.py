@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import jax
 import jax.numpy as jnp
@@ -131,28 +131,34 @@ class DartConfig:
                                        low=0.0)
     train_max_frames: int = field(108_000, doc="Frame cap of a training game (IRIS trains with 20,000).", low=1)
     noop_max: int = field(30, doc="No-op starts 1..noop_max after a game reset (train and test).", low=0)
-    eval_episodes: int = field(100, doc="Test episodes of the final evaluation (protocol: 100).", low=1)
+    eval_episodes: int = field(100, doc="Test episodes of the final evaluation (protocol: 100).", low=1, inert=True)
     eval_max_frames: int = field(108_000, doc="Frame cap of a test episode (protocol: 108,000).", low=1)
     eval_chunk: int = field(500, doc="Agent steps per compiled evaluation scan (host checks between chunks).",
                             low=1)
-    eval_every: int = field(0, doc="Also evaluate every this many epochs (0: only at the end).", low=0)
-    checkpoint_every: int = field(10, doc="Save a checkpoint every this many epochs (and after the last).", low=1)
-    max_to_keep: int = field(2, doc="Checkpoints kept on disk.", low=1)
-    tensorboard: bool = field(True, doc="Also write TensorBoard events under run_dir/tb.")
+    eval_every: int = field(0, doc="Also evaluate every this many epochs (0: only at the end).", low=0, inert=True)
+    checkpoint_every: int = field(10, doc="Save a checkpoint every this many epochs (and after the last).", low=1,
+                                  inert=True)
+    max_to_keep: int = field(2, doc="Checkpoints kept on disk.", low=1, inert=True)
+    tensorboard: bool = field(True, doc="Also write TensorBoard events under run_dir/tb.", inert=True)
     xla_fast_compile: bool = field(False, doc="On CPU, compile the agent's functions at XLA backend optimisation "
-                                              "level 0: ~2x faster compiles, slower steps (tests, smoke runs).")
+                                              "level 0: ~2x faster compiles, slower steps (tests, smoke runs).",
+                                   inert=True)
     token_cache: Literal["auto", "always", "never"] = field(
         "auto", doc="Encode the stored frames once per epoch after the tokenizer's steps and feed the world-model "
         "and actor-critic steps from that cache (module docstring): 'auto' in each epoch where that encodes "
         "fewer frames than the steps would, 'always', or 'never' (re-encode the sampled frames at every step, "
-        "as IRIS does).")
+        "as IRIS does).", inert=True)
     encode_batch: int = field(1024, doc="Frames encoded per compiled call when filling the token cache (split "
-                                        "over the emulator streams).", low=1)
+                                        "over the emulator streams).", low=1, inert=True)
     seed: int = field(0, doc="Seed of parameters, sampling, collection and evaluation.", low=0)
     num_devices: int = field(1, doc="Devices the tokenizer / world-model / actor-critic batches (and the imagination "
                              "batch) are split over, parameters replicated (0 = all visible devices of this host, "
                              "1 = one device; docs/multi_device.md); the three batch sizes must be multiples of it. "
-                             "Collection and evaluation stay on the first device.", low=0)
+                             "Collection and evaluation stay on the first device.", low=0, inert=True)
+
+    #: The run's length, which a resume may raise (a finished run continues to the new count), and its checkpoint
+    #: counter.
+    RESUME_BUDGET: ClassVar[dict] = {"epochs": "epoch"}
 
     def __post_init__(self):
         cfglib.validate(self)

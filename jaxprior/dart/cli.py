@@ -47,15 +47,24 @@ def _parser(presets: commands.Presets):
     return parser
 
 
+def runs_of(saved: Mapping[str, Any]) -> str | None:
+    """The verb whose run saved the config dict ``saved`` (``train``), or None (:func:`commands.register_runs`)."""
+    from jaxprior.dart.agent import DartConfig
+
+    return "train" if commands.fits(DartConfig, saved) else None
+
+
 def _train(args, presets: commands.Presets) -> int:
-    from jaxprior.core.driver import verify_run_checkpoints
+    from jaxprior.core.driver import saved_config, verify_run_checkpoints
     from jaxprior.dart import experiment
 
-    cfg = commands.load_config(args, presets, extra=[f"game={args.game}"] if args.game else [])
+    resume = commands.resume_of(args)
+    saved = saved_config(args.run_dir, resume_step=resume["resume_step"]) if resume["resume"] and args.run_dir else None
+    # a resume: the run's saved config with the overrides on top
+    cfg = commands.load_config(args, presets, extra=[f"game={args.game}"] if args.game else [], saved=saved)
     if commands.help_config(args, cfg):
         return 0
     run_dir = commands.require_run_dir(args)
-    resume = commands.resume_of(args)
     if resume["resume"]:  # a damaged checkpoint is refused before the agent is built and compiled
         verify_run_checkpoints(run_dir, resume_step=resume["resume_step"])
     summary = experiment.train(cfg, run_dir, **commands.resume_of(args), show_progress=not args.no_progress)
@@ -76,7 +85,7 @@ def _check_dart_checkpoint(path: str) -> None:
     from jaxprior.dart import experiment
     from jaxprior.dart.agent import DartConfig
 
-    with Checkpointer(experiment._checkpoint_dir(path), create=False) as ckpt:
+    with Checkpointer(experiment.checkpoints_of(path), create=False) as ckpt:
         meta = ckpt.restore_metadata()
     try:
         cfglib.from_dict(DartConfig, meta.get("config"))

@@ -38,26 +38,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxprior.core import config as cfglib
-from jaxprior.core.checkpoint import DEFAULT_CONFIG_IGNORE, CheckpointError, Checkpointer, check_config
+from jaxprior.core.checkpoint import Checkpointer
 from jaxprior.core.driver import drive, open_run
 from jaxprior.core.reporting import MetricsLogger, plot_metrics, progress, read_metrics
 from jaxprior.dart import replay as rb
 from jaxprior.dart.agent import DartAgent, DartConfig
 
-__all__ = ["train", "attention", "load_checkpoint", "default_attention_png", "RESUME_IGNORE", "AGENT_IGNORE"]
-
-#: Config keys that may change when resuming (besides DEFAULT_CONFIG_IGNORE): the run length, cadences and the
-#: token cache's settings (which change how tokens are computed, not which).
-RESUME_IGNORE = tuple(DEFAULT_CONFIG_IGNORE) + ("epochs", "eval_every", "tensorboard", "xla_fast_compile",
-                                                 "token_cache", "encode_batch")  # the cache: same tokens
-
-#: Keys in which a reused agent's config may differ from train()'s cfg (used by the loop only, not compiled in).
-AGENT_IGNORE = ("epochs", "eval_every", "tensorboard", "checkpoint_every", "max_to_keep")
+__all__ = ["train", "attention", "load_checkpoint", "checkpoints_of", "default_attention_png"]
 
 _LOSS_KEYS = ("tokenizer/total", "world_model/loss", "actor_critic/loss", "collect/return")
 
 
-def _checkpoint_dir(path: str | pathlib.Path) -> pathlib.Path:
+def checkpoints_of(path: str | pathlib.Path) -> pathlib.Path:
+    """The checkpoint directory of ``path``: a run directory's ``checkpoints/``, else ``path`` itself."""
     path = pathlib.Path(path)
     return path / "checkpoints" if (path / "checkpoints").is_dir() else path
 
@@ -79,12 +72,12 @@ def load_checkpoint(checkpoint_dir: str | pathlib.Path, agent: DartAgent | None 
 
     Returns ``(agent, state, metadata)``; the agent's host emulators are restored in place. Without ``agent`` one
     is built from the checkpoint's config (or ``config``, which must match it)."""
-    with Checkpointer(_checkpoint_dir(checkpoint_dir), create=False) as ckpt:
+    with Checkpointer(checkpoints_of(checkpoint_dir), create=False) as ckpt:
         meta = ckpt.restore_metadata()
         if agent is None:
             saved = cfglib.from_dict(DartConfig, meta["config"]) if config is None else config
             agent = DartAgent(saved)
-        check_config(meta, cfglib.to_dict(agent.config), ignore=RESUME_IGNORE)
+        cfglib.compatible(meta["config"], agent.config, where=f"the config of {meta['checkpoint_path']}")
         state, meta = _restore(ckpt, agent, meta)
     return agent, state, meta
 
@@ -99,10 +92,11 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
           show_progress: bool = True, resume_step: int | None = None) -> dict[str, Any]:
     """Run (or with ``resume`` continue) a DART training run; returns a summary dict (see the module docstring).
 
-    ``agent`` may be a :class:`DartAgent` built from a config that differs from ``cfg`` at most in the
-    :data:`AGENT_IGNORE` keys (the run length, cadences); its compiled functions are reused (e.g. in tests).
-    Raises :class:`~jaxprior.core.driver.RunDirError` for a run dir that holds a started run without ``resume``,
-    ``resume`` with no checkpoint, or a resume under another config (keys outside :data:`RESUME_IGNORE`), and
+    ``agent`` may be a :class:`DartAgent` built from a config that ``cfg`` may continue
+    (:func:`jaxprior.core.config.compatible`: it differs at most in the inert keys and the ``epochs`` budget); its
+    compiled functions are reused (e.g. in tests). Raises :class:`~jaxprior.core.driver.RunDirError` for a run dir
+    that holds a started run without ``resume``, ``resume`` with no checkpoint, or a resume under another config
+    (the same rule), and
     :class:`~jaxprior.core.driver.NonFiniteError` when a metric of an epoch is NaN/Inf (that epoch is not saved).
     ``resume_step`` resumes from that epoch's checkpoint instead of the newest (:func:`~jaxprior.core.driver.open_run`);
     ``epochs`` may grow on resume (the run continues to the new count) but not fall below the epochs done.
@@ -111,13 +105,13 @@ def train(cfg: DartConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
         agent = DartAgent(cfg)
     cfg = cfg.resolved(agent.num_actions)
     try:
-        check_config({"config": cfglib.to_dict(agent.config)}, cfglib.to_dict(cfg), ignore=AGENT_IGNORE)
-    except CheckpointError as e:
+        cfglib.compatible(cfglib.to_dict(agent.config), cfg, where="the agent's config")
+    except cfglib.ConfigMismatchError as e:
         raise ValueError(f"dart.train: the agent was built from another config than cfg: {e}") from None
     run_dir = pathlib.Path(run_dir)
     t_start = time.perf_counter()
-    ckpt, meta = open_run(run_dir, resume=resume, config_dict=cfglib.to_dict(agent.config), ignore=RESUME_IGNORE,
-                          max_to_keep=cfg.max_to_keep, resume_step=resume_step, budget={"epochs": "epoch"})
+    ckpt, meta = open_run(run_dir, resume=resume, config_dict=agent.config, max_to_keep=cfg.max_to_keep,
+                          resume_step=resume_step)
     eval_key = jax.random.PRNGKey(cfg.seed + 1_000_003)
     order: list[str] = []  # the last epoch's metric names in the order it produced them
 
@@ -250,7 +244,7 @@ def _write_report(run_dir: pathlib.Path, cfg: DartConfig, summary: dict) -> None
 def default_attention_png(checkpoint_dir: str | pathlib.Path) -> pathlib.Path:
     """Where :func:`attention` writes by default: ``attention.png`` in the run directory of ``checkpoint_dir``
     (a run dir or its ``checkpoints/``)."""
-    return _checkpoint_dir(checkpoint_dir).parent / "attention.png"
+    return checkpoints_of(checkpoint_dir).parent / "attention.png"
 
 
 def attention(checkpoint_dir: str | pathlib.Path, out_png: str | pathlib.Path | None = None, *, states: int = 20,

@@ -124,9 +124,33 @@ def make_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def runs_of(saved: Mapping[str, Any]) -> str | None:
+    """The verb whose run saved the config dict ``saved`` (``train``: its ``config.json`` or a PPO sub-run's
+    checkpoint), or None (:func:`commands.register_runs`)."""
+    from jaxprior.reward.experiment import RewardExperimentConfig
+
+    return "train" if set(saved) == {"setting", "ppo"} or commands.fits(RewardExperimentConfig, saved) else None
+
+
+def _saved(args: argparse.Namespace) -> dict | None:
+    """On ``--resume``, the run's ``config.json`` when it reads as a JSON object (:func:`_check_inputs` names what is
+    wrong with one that does not)."""
+    from jaxprior.reward.experiment import RUN_CONFIG
+
+    if not (commands.resume_of(args)["resume"] and args.run_dir):
+        return None
+    path = pathlib.Path(args.run_dir) / RUN_CONFIG
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return saved if isinstance(saved, dict) else None
+
+
 def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
-    """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``."""
-    cfg = commands.load_config(args, presets)
+    """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``, from
+    its saved ``config.json`` with the resume line's overrides on top."""
+    cfg = commands.load_config(args, presets, saved=_saved(args))
     if commands.help_config(args, cfg):
         return 0
     run_dir = commands.require_run_dir(args, reusable=("dataset",))  # a dataset there is the run's input

@@ -109,7 +109,7 @@ class RewardExperimentConfig:
                              "start); sample = sampled actions, as in training (the thesis does not say which).",
                              choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
-                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0)
+                             "docs/multi_device.md); ppo.num_envs must be a multiple of it.", low=0, inert=True)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -382,7 +382,7 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
     a resumed run's ``config.json`` must hold ``cfg``. Each violation, and a path that is a file, raises
     :class:`~jaxprior.core.driver.RunDirError`. Writes ``config.json`` and returns the directory.
     """
-    from jaxprior.core.checkpoint import ConfigMismatchError, check_config
+    from jaxprior.core.config import ConfigMismatchError, compatible
     from jaxprior.core.driver import RunDirError
 
     out = pathlib.Path(out_dir)
@@ -397,10 +397,10 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
     config = to_dict(cfg)
     if resume and (out / RUN_CONFIG).exists():
         try:
-            check_config({"config": json.loads((out / RUN_CONFIG).read_text()), "checkpoint_path": str(out / RUN_CONFIG)},
-                         config)
+            compatible(json.loads((out / RUN_CONFIG).read_text()), cfg, where=str(out / RUN_CONFIG))
         except ConfigMismatchError as err:
-            raise RunDirError(f"cannot resume {out} under another config: {err}") from None
+            raise RunDirError(f"cannot resume {out} under another config: {err}; resume with the run's own config "
+                              "(a key=value may change only its inert keys), or choose another --run-dir") from None
     out.mkdir(parents=True, exist_ok=True)
     (out / RUN_CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     return out
@@ -505,7 +505,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
                 if run_dir.exists():  # stopped before its first checkpoint: its rows would be logged again
                     shutil.rmtree(run_dir)
                 fresh = init(jax.random.PRNGKey(seed)).replace(hook_states=(hook.state_for(setting),))
-            summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": to_dict(cfg.ppo)},
+            summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": cfg.ppo},
                               resume=sub_resume, resume_step=resume_step if run_dir in at_step else None,
                               show_progress=show_progress, evaluate=False, initial_state=fresh,
                               desc=progress_label(setting, seed))

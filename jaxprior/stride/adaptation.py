@@ -181,14 +181,12 @@ def run_adaptation(
         raise FileExistsError(f"{out} already holds an adaptation run; pass resume=True (--resume) or another out dir")
     if resume and started.exists():
         old = json.loads(started.read_text())
-        # the device count may change on resume (checkpoints hold whole arrays; docs/multi_device.md)
-        same = lambda r: {**r, "curriculum": {k: v for k, v in r["curriculum"].items() if k != "num_devices"}}  # noqa: E731
-        if same(old) != same(record):
-            keys = sorted(k for k in set(old["curriculum"]) | set(record["curriculum"])
-                          if k != "num_devices" and old["curriculum"].get(k) != record["curriculum"].get(k))
+        # the one resume rule (its inert keys, e.g. the device count, may change: jaxprior.core.config.compatible)
+        lines = cfglib.differences(old["curriculum"], cfg)
+        if lines or (old["base"], old["targets"]) != (record["base"], record["targets"]):
             raise ValueError(f"{out}: cannot resume with another config than the run started with (differing "
-                             f"curriculum keys {keys}; base/targets then {old['base']}/{old['targets']}, now "
-                             f"{base}/{list(targets)}); use another out dir")
+                             f"curriculum keys: {'; '.join(lines[:10]) or 'none'}; base/targets then {old['base']}/"
+                             f"{old['targets']}, now {base}/{list(targets)}); use another out dir")
     setup = C.CurriculumSetup(cfg)  # one set of envs / compiled PPOs for the base and every branch
     out.mkdir(parents=True, exist_ok=True)
     started.write_text(json.dumps(record, indent=1) + "\n")

@@ -82,6 +82,38 @@ def _require_started(run_dir: pathlib.Path, a, started: bool) -> None:
         verify_run_checkpoints(run_dir, resume_step=resume["resume_step"])
 
 
+def runs_of(saved: Mapping[str, Any]) -> str | None:
+    """The verb whose run saved the config dict ``saved`` (a behaviour's training checkpoint of ``train`` or
+    ``adapt``: ``{"curriculum", "method", ...}``), or None (:func:`commands.register_runs`)."""
+    return "train (or adapt)" if {"curriculum", "method"} <= set(saved) else None
+
+
+def _saved_curriculum(a) -> dict | None:
+    """On ``--resume``, the curriculum config the run saved: ``adaptation_config.json``'s for ``adapt``, else the one
+    in its first behaviour's training checkpoint (``None`` where there is none to read)."""
+    from jaxprior.core.checkpoint import CheckpointError, Checkpointer
+    from jaxprior.core.driver import checkpoint_roots
+
+    if not (commands.resume_of(a)["resume"] and a.run_dir):
+        return None
+    root = pathlib.Path(a.run_dir)
+    if a.verb == "adapt":
+        try:
+            saved = json.loads((root / "adaptation_config.json").read_text(encoding="utf-8")).get("curriculum")
+        except (OSError, ValueError, AttributeError):
+            return None
+        return saved if isinstance(saved, dict) else None
+    for directory in checkpoint_roots(root):
+        try:
+            with Checkpointer(directory, create=False) as ckpt:
+                config = ckpt.restore_metadata().get("config")
+        except CheckpointError:
+            continue  # a damaged one is named by verify_run_checkpoints
+        if isinstance(config, dict) and isinstance(config.get("curriculum"), dict):
+            return config["curriculum"]
+    return None
+
+
 def _train(a, presets) -> int:
     from jaxprior.stride import experiment as E
 
@@ -89,7 +121,7 @@ def _train(a, presets) -> int:
     if a.order is not None and a.preset in presets:
         # As many behaviours of that order as the preset has; key=value overrides still apply on top.
         extra = [f"behaviours={','.join(E.ordered(presets[a.preset](), a.order).behaviours)}"]
-    cfg = commands.load_config(a, presets, extra)
+    cfg = commands.load_config(a, presets, extra, saved=_saved_curriculum(a))  # a resume: the saved config
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)
@@ -116,7 +148,7 @@ def _adapt(a, presets) -> int:
     from jaxprior.stride import adaptation as A
     from jaxprior.stride import experiment as E
 
-    cfg = A.adaptation_config(commands.load_config(a, presets), a.base, a.targets)
+    cfg = A.adaptation_config(commands.load_config(a, presets, saved=_saved_curriculum(a)), a.base, a.targets)
     if commands.help_config(a, cfg):
         return 0
     run_dir = commands.require_run_dir(a)

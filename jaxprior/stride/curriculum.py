@@ -178,10 +178,10 @@ class CurriculumConfig:
     eval_steps: int = field(200, doc="Env steps of each re-evaluation (deterministic policy, auto-reset).", low=1)
     trace_steps: int = field(200, doc="Steps of the skill trace written for the last behaviour (§4.6.3).", low=1)
     clip_seconds: float = field(2.0, doc="Length of each behaviour's reference clip, s (thesis: 1-3 s clips).", low=0.1)
-    keep_checkpoints: int = field(2, doc="Training checkpoints kept per behaviour run.", low=1)
+    keep_checkpoints: int = field(2, doc="Training checkpoints kept per behaviour run.", low=1, inert=True)
     num_devices: int = field(1, doc="Devices every behaviour's PPO + AMP worlds are split over (0 = all visible "
                              "devices, 1 = one device; docs/multi_device.md); ppo.num_envs must be a multiple of it.",
-                             low=0)
+                             low=0, inert=True)
     ppo: PPOConfig = field(factory=PPOConfig, doc="PPO hyper-parameters (total_env_steps is set from max_updates).")
     amp: AMPConfig = field(factory=AMPConfig, doc="AMP discriminator / style reward.")
     stride: StrideConfig = field(factory=_default_stride, doc="STRIDE network (frame/goal/action sizes come from the env).")
@@ -839,7 +839,7 @@ def run_curriculum(
     setup = setup or CurriculumSetup(cfg)
     root = _method_root(out_dir, method, resume)
     names = [M.canonical_behaviour(b) for b in cfg.behaviours]
-    config_dict = {"curriculum": cfglib.to_dict(cfg), "method": method}
+    config_dict = {"curriculum": cfg, "method": method}
     rec = _Record(method)
     # The bar counts the PPO iterations actually run; its total is the cap of every behaviour, so a curriculum
     # whose behaviours meet the threshold early ends below 100 % (the postfix says where each one did).
