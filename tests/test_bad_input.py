@@ -313,8 +313,9 @@ CASES += [
     Case("ppo-bad-choice", lambda r: [*_PPO, "--run-dir", r / "run", "backend=warp"], ["warp", "generalized", "mjx"]),
     Case("ppo-metrics-without-checkpoint", lambda r: [*_PPO, "--run-dir", r / "run", "--no-progress"],
          ["metrics.jsonl", "another --run-dir"], setup=lambda r: write(r / "run" / "metrics.jsonl", '{"step": 1}\n')),
-    Case("ppo-resume-other-config", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress"],
-         ["ppo.learning_rate", "another config"],
+    Case("ppo-resume-other-config", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress",
+                                               "ppo.learning_rate=0.25"],
+         ["ppo.learning_rate: saved 0.5, requested 0.25", "another config"],
          setup=lambda r: toy_run(r, config_of("ppo", "cpu", "ppo.learning_rate=0.5"))),
     Case("ppo-resume-other-seed", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress", "seed=1"],
          ["seed: saved 0, requested 1", "another config"], setup=lambda r: toy_run(r, config_of("ppo"))),
@@ -324,7 +325,7 @@ CASES += [
          setup=lambda r: save_checkpoint(r / "run" / "checkpoints", {"x": np.zeros(2)},
                                          {"config": config_of("ppo"), "env_steps": 999999})),
     Case("ppo-resume-dart-checkpoint", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress"],
-         ["another config", "epochs"],
+         ["holds a run of `jaxprior dart train`", "another command", "another --run-dir"],
          setup=lambda r: toy_run(r, config_of("dart", "cpu", "game=Pong"))),
     Case("ppo-resume-truncated-metadata", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress"],
          lambda r: [r / "run" / "checkpoints" / "5", "corrupted"],
@@ -333,7 +334,7 @@ CASES += [
          lambda r: [r / "run" / "checkpoints" / "5", "corrupted"],
          setup=lambda r: write(meta_file(toy_run(r, config_of("ppo")) / "checkpoints" / "5"), BINARY)),
     Case("ppo-resume-damaged-arrays", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress"],
-         lambda r: [r / "run" / "checkpoints" / "5", "corrupted", "--resume-step"],
+         lambda r: [r / "run" / "checkpoints" / "5", "corrupted", "the only checkpoint", "nothing to resume from"],
          setup=lambda r: damaged_run(r, config_of("ppo"))),
     Case("ppo-resume-checkpoints-is-a-file", lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress"],
          lambda r: [r / "run" / "checkpoints", "not a directory"],
@@ -358,7 +359,7 @@ def _damaged_started(name: str, r: pathlib.Path) -> None:
         toy_run(r / "run" / "stride", config_of("ppo"), name="01_run")
     if name == "stride-adapt":
         write(r / "run" / "adaptation_config.json", "{}\n")
-    damaged_run(r, config_of("ppo"), at=at)
+    damaged_run(r, config_of("dart", "cpu", "game=Pong") if name == "dart" else config_of("ppo"), at=at)
 
 
 for _name, (_at, _entry) in _DAMAGED.items():
@@ -369,8 +370,9 @@ for _name, (_at, _entry) in _DAMAGED.items():
 
 _REWARD = TRAIN_VERBS["reward"]
 CASES += [
-    Case("reward-resume-other-config", lambda r: [*_REWARD, "--run-dir", r / "run", "--resume", "--no-progress"],
-         ["prior_epochs", "another config"],
+    Case("reward-resume-other-config", lambda r: [*_REWARD, "--run-dir", r / "run", "--resume", "--no-progress",
+                                                  "prior_epochs=78"],
+         ["prior_epochs: saved 77, requested 78", "another config"],
          setup=lambda r: write(r / "run" / "config.json", json.dumps(config_of("reward", "cpu", "prior_epochs=77")))),
     Case("reward-resume-binary-config", lambda r: [*_REWARD, "--run-dir", r / "run", "--resume", "--no-progress"],
          lambda r: [r / "run" / "config.json"], setup=lambda r: write(r / "run" / "config.json", BINARY)),
@@ -592,6 +594,98 @@ CASES += [
     Case("stride-unknown-verb", lambda r: ["stride", "fly"], ["fly", "surgery"]),
 ]
 
+
+# ----------------------------------------------------------------------------------------------------
+# Resume from the saved config, another command's run, "did you mean" (issue #33, points 2 and 4)
+# ----------------------------------------------------------------------------------------------------
+
+CASES += [
+    # the resume starts from the saved seed=3, so only a conflicting key on the resume line is refused
+    Case("ppo-resume-conflicts-with-the-saved-seed",
+         lambda r: [*_PPO, "--run-dir", r / "run", "--resume", "--no-progress", "seed=1"],
+         ["seed: saved 3, requested 1", "another config"], setup=lambda r: toy_run(r, config_of("ppo", "cpu", "seed=3"))),
+    Case("dart-resume-of-a-ppo-run", lambda r: [*TRAIN_VERBS["dart"], "--run-dir", r / "run", "--resume", "--no-progress"],
+         ["holds a run of `jaxprior ppo train`", "another --run-dir"], setup=_ppo_started),
+    Case("ppo-key-without-its-prefix", lambda r: [*_PPO, "--run-dir", r / "run", "num_envs=32"],
+         ["'num_envs'", "did you mean 'ppo.num_envs'?"]),
+    Case("ppo-nested-key-typo", lambda r: [*_PPO, "--run-dir", r / "run", "ppo.num_env=32"],
+         ["'ppo.num_env'", "did you mean 'ppo.num_envs'?", "... and 19 more: --help-config lists every key"]),
+]
+
+
+def test_another_commands_run_and_a_nested_typo_are_short_lines(tmp_path, capsys, monkeypatch):
+    """The lines that listed 126 differing keys (1,480 characters) and every key of PPOConfig (519) are short."""
+    cases = {c.id: c for c in CASES}
+    for name, limit in (("dart-resume-of-a-ppo-run", 200), ("ppo-nested-key-typo", 320)):
+        line = run_case(cases[name], tmp_path / name, capsys, monkeypatch)
+        assert len(line) <= limit, (len(line), line)
+
+
+def test_resume_starts_from_the_saved_config(tmp_path, capsys):
+    """``--resume`` needs no override of the first run's (seed=3): its config is the saved one, with the resume line's
+    words on top (``--help-config`` shows the config the resume would run, without building anything)."""
+    run = toy_run(tmp_path, config_of("ppo", "cpu", "seed=3", "ppo.total_env_steps=20480"))
+    assert main(["ppo", "train", "--run-dir", str(run), "--resume", "--help-config", "ppo.total_env_steps=40960"]) == 0
+    rows = {line.split()[0]: line.split()[2] for line in capsys.readouterr().out.splitlines()[3:]
+            if line and not line.startswith(" ")}  # a key's row, not a wrapped doc line
+    assert rows["seed"] == "3" and rows["ppo.total_env_steps"] == "40960" and rows["ppo.num_envs"] == "64"
+
+
+def _damage_every_data_file(written: pathlib.Path, step: str, to: pathlib.Path, how: str) -> None:
+    """Move the checkpoint directory ``written`` to ``to`` with every array data file of step ``step`` either
+    ``flipped`` (8 bytes in its middle inverted) or ``truncated`` to half its length."""
+    for f in (written / step / "state").rglob("*"):
+        if f.is_file() and f.parent.name == "d":
+            data = bytearray(f.read_bytes())
+            if how == "flipped":
+                middle = len(data) // 2
+                data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])
+            else:
+                del data[len(data) // 2:]
+            f.write_bytes(bytes(data))
+    shutil.copytree(written, to)
+    shutil.rmtree(written)
+
+
+def test_damaged_checkpoints_through_the_console_script(tmp_path):
+    """Issue #33 point 3, as a user sees it: ``.venv/bin/jaxprior`` in a subprocess, on checkpoints with flipped
+    bytes and truncated array files (``ppo train --resume`` and ``stride surgery``). Stderr is exactly the one line
+    (no ``RuntimeError: Event loop is closed`` tracebacks from tensorstore's threads), exit 2, nothing changed, and
+    a resume whose only checkpoint is the damaged one is not told to pick it with ``--resume-step``. The four
+    processes run at once (about 40 s of wall time on the loaded 2-core machine)."""
+    import os
+    import subprocess
+    import sys
+
+    script = pathlib.Path(sys.executable).with_name("jaxprior")
+    runs = {}
+    for how in ("flipped", "truncated"):
+        root = tmp_path / f"ppo-{how}"
+        state = {f"layer{i}": np.arange(20_000, dtype=np.float32) + i for i in range(8)}
+        save_checkpoint(root / "written", state, {"config": config_of("ppo"), "env_steps": 5}, 5)
+        _damage_every_data_file(root / "written", "5", root / "run" / "checkpoints", how)
+        runs[f"ppo-{how}"] = (root, ["ppo", "train", "--run-dir", root / "run", "--resume", "--no-progress"],
+                              "jaxprior ppo train: ", [root / "run" / "checkpoints" / "5", "corrupted",
+                                                      "the only checkpoint"])
+        root = tmp_path / f"surgery-{how}"
+        _damage_every_data_file(policy_checkpoint(root, "written"), "0", root / "policy", how)
+        runs[f"surgery-{how}"] = (root, ["stride", "surgery", root / "policy", "--out", root / "new", "--rename", "0",
+                                         "walk"], "jaxprior stride surgery: ", [root / "policy" / "0", "corrupted"])
+    env = {**os.environ, "JAXPRIOR_COMPILE_CACHE": "off"}
+    before = {name: snapshot(root) for name, (root, *_) in runs.items()}
+    procs = {name: subprocess.Popen([str(script), *map(str, argv)], cwd=root, env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+             for name, (root, argv, _, _) in runs.items()}
+    for name, proc in procs.items():
+        _, err = proc.communicate(timeout=600)
+        root, _, prog, words = runs[name]
+        assert proc.returncode == 2, (name, err[-2000:])
+        lines = err.splitlines()
+        assert len(lines) == 1 and lines[0].startswith(prog), (name, len(lines), err[:3000])
+        for w in words:
+            assert str(w) in lines[0], (name, w, lines[0])
+        assert "--resume-step" not in lines[0], (name, lines[0])
+        assert snapshot(root) == before[name], name
 
 def test_every_verb_has_cases(tmp_path):
     """The table covers every verb that ``jaxprior --help`` lists (``presets`` takes no input)."""

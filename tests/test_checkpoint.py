@@ -460,3 +460,28 @@ def test_restore_onto_target_sharding_with_four_devices(tmp_path):
     assert out["same_sharding"] and out["same_values"]
     assert out["moved_sharding"] and out["moved_values"]
     assert out["default_device"]
+
+
+def test_the_closed_loop_filter_drops_only_asyncios_closed_loop_callbacks(monkeypatch):
+    """A damaged array leaves tensorstore callbacks scheduling onto orbax's closed event loop; their unraisable
+    ``RuntimeError('Event loop is closed')`` is dropped, any other unraisable exception still reaches the hook."""
+    import asyncio
+    import sys
+    import types
+
+    from jaxprior.core import checkpoint
+
+    passed = []
+    monkeypatch.setattr(sys, "unraisablehook", passed.append)
+    checkpoint._quiet_closed_loop_callbacks()
+    checkpoint._quiet_closed_loop_callbacks()  # installed once
+    loop = asyncio.new_event_loop()
+    loop.close()
+    try:
+        loop.call_soon_threadsafe(print)
+    except RuntimeError as err:
+        closed = types.SimpleNamespace(exc_value=err, exc_traceback=err.__traceback__)
+    other = RuntimeError("Event loop is closed")  # the same text, not raised by asyncio
+    sys.unraisablehook(closed)
+    sys.unraisablehook(types.SimpleNamespace(exc_value=other, exc_traceback=None))
+    assert [u.exc_value for u in passed] == [other]

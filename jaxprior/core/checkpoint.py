@@ -45,6 +45,7 @@ import pathlib
 import platform
 import re
 import shutil
+import sys
 import threading
 import zlib
 from collections.abc import Mapping, Sequence
@@ -277,6 +278,37 @@ def _find_non_json(value: Any, where: str) -> str | None:
     return None
 
 
+def _closed_loop_callback(unraisable: Any) -> bool:
+    """Whether an unraisable exception is asyncio's ``RuntimeError('Event loop is closed')`` from
+    ``call_soon_threadsafe``: tensorstore finishing a read that orbax had already given up on (a damaged array
+    failed first and orbax closed its event loop), which has nothing left to report."""
+    exc = getattr(unraisable, "exc_value", None)
+    if not (isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"):
+        return False
+    tb = getattr(unraisable, "exc_traceback", None)
+    frames = []
+    while tb is not None:
+        frames.append((pathlib.Path(tb.tb_frame.f_code.co_filename).name, tb.tb_frame.f_code.co_name))
+        tb = tb.tb_next
+    return ("base_events.py", "call_soon_threadsafe") in frames
+
+
+def _quiet_closed_loop_callbacks() -> None:
+    """Drop (only) the unraisable exceptions of :func:`_closed_loop_callback` from ``sys.unraisablehook``; every
+    other one goes to the hook that was there. Without this a damaged checkpoint's one-line error is buried in
+    hundreds of lines of those tracebacks, printed by tensorstore's threads after the read failed."""
+    previous = sys.unraisablehook
+    if getattr(previous, "jaxprior_closed_loop_filter", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if not _closed_loop_callback(unraisable):
+            previous(unraisable)
+
+    hook.jaxprior_closed_loop_filter = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+
+
 def _versions() -> dict[str, str]:
     from jaxprior.core.version import __version__ as jaxprior_version
 
@@ -397,8 +429,8 @@ class Checkpointer:
         one, or, when it is the only one, that nothing is left to resume from."""
         others = [s for s in self.all_steps() if s != damaged]
         if not others:
-            return (f"it is the only checkpoint in {self._directory}, so there is nothing to resume from: start the "
-                    "run again in a new --run-dir (or delete that directory)")
+            return (f"it is the only checkpoint in {self._directory}, so no other one can replace it (nothing to "
+                    "resume from: a run there must start again, in a new --run-dir)")
         return f"resume from another step with --resume-step N (available: {others}), or delete {self._directory}"
 
     def delete(self, step: int) -> None:
@@ -543,6 +575,7 @@ class Checkpointer:
 
     def _read_json_item(self, step: int, item: str) -> Any:
         path = self.step_path(step)
+        _quiet_closed_loop_callbacks()
         try:
             restored = self._manager.restore(step, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))
             value = restored[item]
@@ -621,6 +654,7 @@ class Checkpointer:
     def _read_arrays(self, step: int, wanted: list[dict[str, Any]]) -> list[np.ndarray]:
         """The host arrays of the index entries ``wanted`` of ``step``, each checked against its CRC-32."""
         path = self.step_path(step)
+        _quiet_closed_loop_callbacks()  # a damaged array leaves tensorstore callbacks on a closed loop
         stored = [entry for entry in wanted if math.prod(entry["stored_shape"]) > 0]
         arrays: dict[str, np.ndarray] = {}
         if stored:
