@@ -485,3 +485,50 @@ def test_the_closed_loop_filter_drops_only_asyncios_closed_loop_callbacks(monkey
     sys.unraisablehook(closed)
     sys.unraisablehook(types.SimpleNamespace(exc_value=other, exc_traceback=None))
     assert [u.exc_value for u in passed] == [other]
+
+
+def test_a_checkpoint_file_round_trips_and_refuses_damage_with_the_checkpoint_errors(tmp_path):
+    """``save_file`` / ``load_file``: one checkpoint in one .npz (the reward prior's format), the same index, CRC-32
+    and error classes as a Checkpointer step; a file of the earlier prior layout is still read, with its checks."""
+    import zlib
+
+    from jaxprior.core.checkpoint import load_file, save_file
+
+    tree = {"net": {"kernel": np.arange(12, dtype=np.float32).reshape(3, 4), "empty": np.zeros((0, 2))},
+            "count": np.int32(7)}
+    path = save_file(tmp_path / "p.npz", tree, {"kind": "test"})
+    loaded, meta = load_file(path)
+    assert meta["kind"] == "test" and "versions" in meta and not (tmp_path / "p.npz.tmp").exists()
+    np.testing.assert_array_equal(loaded["net"]["kernel"], tree["net"]["kernel"])
+    assert loaded["net"]["empty"].shape == (0, 2) and loaded["count"] == 7 and loaded["count"].dtype == np.int32
+    with pytest.raises(CheckpointNotFoundError, match="no checkpoint file"):
+        load_file(tmp_path / "missing.npz")
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CorruptCheckpointError, match=f"checkpoint file {tmp_path / 'cut.npz'} is corrupted"):
+        load_file(tmp_path / "cut.npz")
+    # an array whose stored bytes changed (the zip's own CRC rewritten too): caught by the index's CRC-32
+    kernel = np.arange(12, dtype=np.float32).reshape(3, 4)
+    index = json.loads(np.load(path)["__index__"].tobytes())
+    with open(tmp_path / "edited.npz", "wb") as f:
+        np.savez(f, __index__=np.frombuffer(json.dumps(index).encode(), np.uint8),
+                 __meta__=np.load(path)["__meta__"], **{"a:net.kernel": kernel + 1, "a:count": np.int32(7)})
+    with pytest.raises(CorruptCheckpointError, match="net/kernel: bytes differ from the checksum"):
+        load_file(tmp_path / "edited.npz")
+    np.savez(tmp_path / "foreign.npz", x=np.ones(2))
+    with pytest.raises(CorruptCheckpointError, match="not written by jaxprior"):
+        load_file(tmp_path / "foreign.npz")
+    # the earlier prior layout (every prior.npz written before this format): read, checked the same way
+    flat = {"net/kernel": kernel, "count": np.asarray(np.int32(7))}
+    arrays = {k: {"shape": list(v.shape), "dtype": v.dtype.name, "crc32": zlib.crc32(v.reshape(-1).view(np.uint8))}
+              for k, v in flat.items()}
+    header = json.dumps({"format": "jaxprior-reward-params/1", "arrays": arrays, "meta": {"kind": "old"}})
+    for name, stored in (("old.npz", kernel), ("old-damaged.npz", kernel * 2)):
+        with open(tmp_path / name, "wb") as f:
+            np.savez(f, __meta__=np.frombuffer(header.encode(), np.uint8), **{"a:net/kernel": stored,
+                                                                              "a:count": flat["count"]})
+    old, meta = load_file(tmp_path / "old.npz")
+    assert meta == {"kind": "old"} and old["count"] == 7
+    np.testing.assert_array_equal(old["net"]["kernel"], kernel)
+    with pytest.raises(CorruptCheckpointError, match="net/kernel: bytes differ from the checksum"):
+        load_file(tmp_path / "old-damaged.npz")

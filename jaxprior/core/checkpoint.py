@@ -63,6 +63,8 @@ __all__ = [
     "CorruptCheckpointError",
     "InvalidCheckpointInputError",
     "Checkpointer",
+    "save_file",
+    "load_file",
     "RESERVED_METADATA_KEYS",
 ]
 
@@ -498,30 +500,7 @@ class Checkpointer:
             )
         user = _json_roundtrip(dict(user), "metadata")
 
-        leaves, _ = _flatten(state, "state")
-        specs = [_spec_of(path, leaf, what="state", allow_abstract=False) for path, leaf in leaves]
-        host = _to_host(leaves, specs)
-        names = _storage_names([spec.path for spec in specs])
-        index_leaves = []
-        arrays: dict[str, np.ndarray] = {}
-        for spec, name, value, (_, leaf) in zip(specs, names, host, leaves):
-            entry = {
-                "path": spec.path,
-                "name": name,
-                "shape": list(spec.shape),
-                "dtype": spec.dtype,
-                "kind": spec.kind,
-                "weak": spec.weak,
-                "stored_shape": list(value.shape),
-                "stored_dtype": value.dtype.name,
-                "crc32": _crc32(value),
-            }
-            if spec.kind == "prng_key":
-                entry["impl"] = str(jax.random.key_impl(leaf))
-            index_leaves.append(entry)
-            if value.size > 0:
-                arrays[name] = value
-        index = {"format": FORMAT, "leaves": index_leaves}
+        index, arrays = _index_of(state)
         meta = {
             "step": step,
             "saved_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -606,39 +585,7 @@ class Checkpointer:
         return meta
 
     def _read_index(self, step: int) -> dict[str, dict[str, Any]]:
-        path = self.step_path(step)
-        index = self._read_json_item(step, _INDEX_ITEM)
-        if index.get("format") != FORMAT:
-            raise CorruptCheckpointError(
-                f"checkpoint {path} was not written by jaxprior's Checkpointer (format "
-                f"{index.get('format')!r}, expected {FORMAT!r})"
-            )
-        try:
-            entries = {}
-            for entry in index["leaves"]:
-                entry["shape"] = tuple(int(d) for d in entry["shape"])
-                entry["stored_shape"] = tuple(int(d) for d in entry["stored_shape"])
-                for key in ("path", "name", "dtype", "kind", "stored_dtype"):
-                    if not isinstance(entry[key], str):
-                        raise TypeError(f"{key} is not a string")
-                int(entry["crc32"])
-                np.dtype(entry["stored_dtype"])
-                if entry["kind"] == "array":
-                    if (entry["shape"], entry["dtype"]) != (entry["stored_shape"], entry["stored_dtype"]):
-                        raise ValueError(f"{entry['path']}: stored shape/dtype disagree with the leaf's")
-                elif entry["kind"] == "prng_key":
-                    if not isinstance(entry["impl"], str):
-                        raise TypeError(f"{entry['path']}: impl is not a string")
-                else:
-                    raise ValueError(f"{entry['path']}: unknown leaf kind {entry['kind']!r}")
-                if entry["path"] in entries:
-                    raise ValueError(f"leaf {entry['path']!r} is listed twice")
-                entries[entry["path"]] = entry
-        except (KeyError, TypeError, ValueError) as err:
-            raise CorruptCheckpointError(
-                f"checkpoint {path} is corrupted: its leaf index is malformed ({_short(err)})"
-            ) from err
-        return entries
+        return _parse_index(self._read_json_item(step, _INDEX_ITEM), self.step_path(step))
 
     def verify(self, step: int | None = None) -> dict[str, Any]:
         """Reads every array of checkpoint ``step`` (default: the latest) and checks it against the index
@@ -680,35 +627,7 @@ class Checkpointer:
                     f"({_short(err)}); {self._other_steps_hint(step)}"
                 ) from err
 
-        damaged = []
-        values = []
-        for entry in wanted:
-            shape, dtype = entry["stored_shape"], np.dtype(entry["stored_dtype"])
-            if math.prod(shape) == 0:
-                value = np.zeros(shape, dtype)
-            else:
-                value = arrays.get(entry["name"])
-                if value is None:
-                    damaged.append(f"{entry['path']}: missing from the array store")
-                    values.append(None)
-                    continue
-                value = np.asarray(value)
-            if value.shape != shape or value.dtype != dtype:
-                damaged.append(
-                    f"{entry['path']}: read {value.dtype.name}{list(value.shape)}, index says "
-                    f"{dtype.name}{list(shape)}"
-                )
-            elif _crc32(value) != int(entry["crc32"]):
-                damaged.append(f"{entry['path']}: bytes differ from the checksum recorded at save time")
-            values.append(value)
-        if damaged:
-            raise CorruptCheckpointError(
-                f"checkpoint {path} is corrupted: {len(damaged)} leaf(s) are damaged\n"
-                f"{_list_problems(damaged)}\n"
-                f"{self._other_steps_hint(step)}"
-            )
-
-        return values
+        return _checked_values(wanted, arrays, path, lambda: self._other_steps_hint(step))
 
     def restore(self, target: Any, *, step: int | None = None) -> tuple[Any, dict[str, Any]]:
         """Restores checkpoint ``step`` (default: the latest) into the structure of ``target``.
@@ -771,6 +690,206 @@ class Checkpointer:
             f"Checkpointer({str(self._directory)!r}, max_to_keep={self._max_to_keep}, "
             f"create={self._create})"
         )
+
+
+def _index_of(state: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The ``index`` of a state (``FORMAT`` and, per leaf, its path, storage name, shape, dtype, kind and the CRC-32
+    of its host bytes) and its host arrays by storage name (zero-size leaves are described only)."""
+    leaves, _ = _flatten(state, "state")
+    specs = [_spec_of(path, leaf, what="state", allow_abstract=False) for path, leaf in leaves]
+    host = _to_host(leaves, specs)
+    names = _storage_names([spec.path for spec in specs])
+    index_leaves = []
+    arrays: dict[str, np.ndarray] = {}
+    for spec, name, value, (_, leaf) in zip(specs, names, host, leaves):
+        entry = {
+            "path": spec.path,
+            "name": name,
+            "shape": list(spec.shape),
+            "dtype": spec.dtype,
+            "kind": spec.kind,
+            "weak": spec.weak,
+            "stored_shape": list(value.shape),
+            "stored_dtype": value.dtype.name,
+            "crc32": _crc32(value),
+        }
+        if spec.kind == "prng_key":
+            entry["impl"] = str(jax.random.key_impl(leaf))
+        index_leaves.append(entry)
+        if value.size > 0:
+            arrays[name] = value
+    return {"format": FORMAT, "leaves": index_leaves}, arrays
+
+
+def _parse_index(index: Any, path: pathlib.Path) -> dict[str, dict[str, Any]]:
+    """The checked entries of an ``index`` by leaf path; :class:`CorruptCheckpointError` naming ``path`` for
+    another format or a malformed entry."""
+    if not isinstance(index, Mapping) or index.get("format") != FORMAT:
+        found = index.get("format") if isinstance(index, Mapping) else type(index).__name__
+        raise CorruptCheckpointError(
+            f"checkpoint {path} was not written by jaxprior's Checkpointer (format {found!r}, expected {FORMAT!r})"
+        )
+    try:
+        entries = {}
+        for entry in index["leaves"]:
+            entry["shape"] = tuple(int(d) for d in entry["shape"])
+            entry["stored_shape"] = tuple(int(d) for d in entry["stored_shape"])
+            for key in ("path", "name", "dtype", "kind", "stored_dtype"):
+                if not isinstance(entry[key], str):
+                    raise TypeError(f"{key} is not a string")
+            int(entry["crc32"])
+            np.dtype(entry["stored_dtype"])
+            if entry["kind"] == "array":
+                if (entry["shape"], entry["dtype"]) != (entry["stored_shape"], entry["stored_dtype"]):
+                    raise ValueError(f"{entry['path']}: stored shape/dtype disagree with the leaf's")
+            elif entry["kind"] == "prng_key":
+                if not isinstance(entry["impl"], str):
+                    raise TypeError(f"{entry['path']}: impl is not a string")
+            else:
+                raise ValueError(f"{entry['path']}: unknown leaf kind {entry['kind']!r}")
+            if entry["path"] in entries:
+                raise ValueError(f"leaf {entry['path']!r} is listed twice")
+            entries[entry["path"]] = entry
+    except (KeyError, TypeError, ValueError) as err:
+        raise CorruptCheckpointError(
+            f"checkpoint {path} is corrupted: its leaf index is malformed ({_short(err)})"
+        ) from err
+    return entries
+
+
+def _checked_values(wanted: list[dict[str, Any]], arrays: Mapping[str, Any], path: pathlib.Path,
+                    hint: Any = None) -> list[np.ndarray]:
+    """The arrays of the index entries ``wanted`` (by storage name in ``arrays``), each checked against its shape,
+    dtype and CRC-32; :class:`CorruptCheckpointError` listing every damaged leaf, then ``hint()`` if given."""
+    damaged = []
+    values = []
+    for entry in wanted:
+        shape, dtype = tuple(entry["stored_shape"]), np.dtype(entry["stored_dtype"])
+        if math.prod(shape) == 0:
+            value = np.zeros(shape, dtype)
+        else:
+            value = arrays.get(entry["name"])
+            if value is None:
+                damaged.append(f"{entry['path']}: missing from the array store")
+                values.append(None)
+                continue
+            value = np.asarray(value)
+        if value.shape != shape or value.dtype != dtype:
+            damaged.append(
+                f"{entry['path']}: read {value.dtype.name}{list(value.shape)}, index says "
+                f"{dtype.name}{list(shape)}"
+            )
+        elif _crc32(value) != int(entry["crc32"]):
+            damaged.append(f"{entry['path']}: bytes differ from the checksum recorded at save time")
+        values.append(value)
+    if damaged:
+        raise CorruptCheckpointError(
+            f"checkpoint {path} is corrupted: {len(damaged)} leaf(s) are damaged\n"
+            f"{_list_problems(damaged)}" + (f"\n{hint()}" if hint is not None else "")
+        )
+    return values
+
+
+# ----------------------------------------------------------------------------------------------------
+# One checkpoint as one file
+# ----------------------------------------------------------------------------------------------------
+
+_FILE_INDEX = "__index__"
+_FILE_META = "__meta__"
+_FILE_ARRAY_PREFIX = "a:"
+#: The layout of the reward priors' ``prior.npz`` before it became a checkpoint file (2026-12-25): one ``__meta__``
+#: entry (``{"format", "arrays": {path: {shape, dtype, crc32}}, "meta"}``) and the arrays as ``a:<path>``. Such files
+#: are still read, with the same checks (the CRC-32 is the same, of the C-order bytes).
+_EARLIER_PRIOR_FORMAT = "jaxprior-reward-params/1"
+
+
+def save_file(path: str | pathlib.Path, tree: Mapping[str, Any], metadata: Mapping[str, Any] | None = None
+              ) -> pathlib.Path:
+    """Write ``tree`` (nested dicts of arrays) and JSON ``metadata`` as one checkpoint in one ``.npz`` file: the
+    ``index`` of a :class:`Checkpointer` step (leaf path, shape, dtype, CRC-32), its metadata (plus ``saved_at``
+    and ``versions``) and the arrays; for small frozen models kept as a single file (the reward priors'
+    ``prior.npz``). Atomic: written beside ``path`` and renamed. Read with :func:`load_file`."""
+    path = pathlib.Path(path)
+    if not isinstance(tree, Mapping):
+        raise InvalidCheckpointInputError(f"save_file({path}): expected nested dicts of arrays, got {type(tree).__name__}")
+    user = _json_roundtrip(dict(metadata or {}), "metadata")
+    reserved = sorted(set(user) & set(RESERVED_METADATA_KEYS))
+    if reserved:
+        raise InvalidCheckpointInputError(f"save_file: metadata keys {reserved} are reserved")
+    index, arrays = _index_of(tree)
+    meta = {"saved_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "versions": _versions(), **user}
+    as_bytes = lambda value: np.frombuffer(json.dumps(value).encode(), np.uint8)  # noqa: E731
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **{_FILE_INDEX: as_bytes(index), _FILE_META: as_bytes(meta)},
+                 **{_FILE_ARRAY_PREFIX + name: value for name, value in arrays.items()})
+    tmp.replace(path)
+    return path
+
+
+def load_file(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Read a file of :func:`save_file`: ``(tree as nested dicts of numpy arrays, metadata)``, every array checked
+    against the index (shape, dtype, CRC-32). Files of the reward priors' earlier layout are read too
+    (``_EARLIER_PRIOR_FORMAT``). Raises :class:`CheckpointNotFoundError` for a missing file and
+    :class:`CorruptCheckpointError` naming the path for a truncated, damaged or foreign one."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"no checkpoint file {path}" + (" (it is a directory)" if path.is_dir() else ""))
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            stored = {k: np.array(z[k]) for k in z.files}
+    except Exception as err:  # zipfile, zlib and numpy raise many types for a damaged file
+        why = "not an .npz file of arrays" if "pickle" in str(err) else _short(err)
+        raise CorruptCheckpointError(f"checkpoint file {path} is corrupted or unreadable ({why})") from err
+
+    def json_entry(key: str) -> Any:
+        try:
+            return json.loads(stored.pop(key).tobytes().decode())
+        except (UnicodeDecodeError, ValueError) as err:
+            raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: its {key} entry is not JSON "
+                                         f"({_short(err)})") from err
+
+    if _FILE_INDEX in stored:
+        index, meta = json_entry(_FILE_INDEX), json_entry(_FILE_META) if _FILE_META in stored else None
+    elif _FILE_META in stored:  # the earlier prior layout
+        header = json_entry(_FILE_META)
+        if not isinstance(header, Mapping) or header.get("format") != _EARLIER_PRIOR_FORMAT:
+            found = header.get("format") if isinstance(header, Mapping) else type(header).__name__
+            raise CorruptCheckpointError(f"checkpoint file {path} was not written by jaxprior (format {found!r}, "
+                                         f"expected {FORMAT!r})")
+        try:
+            leaves = [{"path": k, "name": k, "shape": v["shape"], "dtype": v["dtype"], "kind": "array",
+                       "stored_shape": v["shape"], "stored_dtype": v["dtype"], "crc32": v["crc32"]}
+                      for k, v in header["arrays"].items()]
+        except (KeyError, TypeError, AttributeError) as err:
+            raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: its index is malformed "
+                                         f"({_short(err)})") from err
+        index, meta = {"format": FORMAT, "leaves": leaves}, header.get("meta", {})
+    else:
+        raise CorruptCheckpointError(f"checkpoint file {path} was not written by jaxprior (no {_FILE_INDEX} entry)")
+    if not isinstance(meta, Mapping):
+        raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: its metadata is not a JSON object")
+    entries = _parse_index(index, path)
+    arrays = {k[len(_FILE_ARRAY_PREFIX):]: v for k, v in stored.items() if k.startswith(_FILE_ARRAY_PREFIX) and v.size}
+    listed = {e["name"] for e in entries.values() if math.prod(e["stored_shape"]) > 0}
+    if set(arrays) != listed:
+        odd = sorted(set(arrays) ^ listed)
+        raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: arrays {odd[:_MAX_LISTED]} are listed but "
+                                     "absent, or present but unlisted")
+    values = _checked_values(list(entries.values()), arrays, path)
+    tree: dict[str, Any] = {}
+    for entry, value in zip(entries.values(), values):
+        if entry["kind"] != "array":
+            raise CorruptCheckpointError(f"checkpoint file {path}: leaf {entry['path']!r} is a {entry['kind']}; a "
+                                         "checkpoint file holds arrays only")
+        node = tree
+        *parents, leaf = entry["path"].split("/")
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return tree, dict(meta)
 
 
 def _as_step(step: Any) -> int:

@@ -84,9 +84,7 @@ parameter; CPU presets use far fewer). One epoch is one compiled call: a ``lax.s
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import zlib
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -97,6 +95,7 @@ import numpy as np
 import optax
 
 from jaxprior.core import config as cfglib
+from jaxprior.core.checkpoint import CheckpointError, InvalidCheckpointInputError, load_file, save_file
 from jaxprior.core.config import field
 from jaxprior.envs.excavator import events
 from jaxprior.reward.dataset import DYNAMIC_FEATURES, Session
@@ -623,98 +622,27 @@ def train_infraction_vae(
 
 
 # ----------------------------------------------------------------------------------------------------
-# Saving and loading frozen params (one .npz file; JSON metadata inside)
+# Saving and loading frozen params: one checkpoint file (jaxprior.core.checkpoint.save_file)
 # ----------------------------------------------------------------------------------------------------
 
-_FORMAT = "jaxprior-reward-params/1"
-_META_KEY = "__meta__"
-
-
-class PriorFileError(ValueError):
-    """A prior file is missing, unreadable, corrupt or of the wrong layout; the message names the path."""
-
-
-def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, np.ndarray]:
-    flat: dict[str, np.ndarray] = {}
-    for k, v in tree.items():
-        if not isinstance(k, str) or "/" in k or not k:
-            raise ValueError(f"save_params: key {k!r} under {prefix or '<root>'!r} must be a non-empty string without '/'")
-        name = f"{prefix}/{k}" if prefix else k
-        if isinstance(v, Mapping):
-            flat.update(_flatten(v, name))
-        else:
-            flat[name] = np.asarray(jax.device_get(v))
-    return flat
-
-
-def _unflatten(flat: Mapping[str, np.ndarray]) -> dict[str, Any]:
-    tree: dict[str, Any] = {}
-    for name, value in flat.items():
-        node = tree
-        *parents, leaf = name.split("/")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    return tree
-
-
-def _crc(a: np.ndarray) -> int:
-    return zlib.crc32(np.ascontiguousarray(a).reshape(-1).view(np.uint8))
+#: The errors of a prior file are the checkpoint module's (one set of messages for every saved array file):
+#: :class:`~jaxprior.core.checkpoint.CheckpointNotFoundError` for a missing file,
+#: :class:`~jaxprior.core.checkpoint.CorruptCheckpointError` for a truncated or damaged one; a file that reads but
+#: is not the expected prior raises this base class.
+PriorFileError = CheckpointError
 
 
 def save_params(path: str | os.PathLike, params: Mapping[str, Any], meta: Mapping[str, Any] | None = None) -> Path:
-    """Writes a nested dict of arrays and JSON ``meta`` to one ``.npz`` file (atomically, via rename).
-
-    Every array's shape, dtype and CRC-32 are stored in the metadata and checked by :func:`load_params`.
-    """
-    path = Path(path)
-    flat = _flatten(params)
-    index = {k: {"shape": list(v.shape), "dtype": v.dtype.name, "crc32": _crc(v)} for k, v in flat.items()}
+    """Writes a nested dict of arrays and JSON ``meta`` as one checkpoint file (atomically, via rename): the format
+    of every saved array file of jaxprior (:func:`jaxprior.core.checkpoint.save_file`: each leaf's shape, dtype and
+    CRC-32 in its index, checked by :func:`load_params`)."""
     try:
-        meta_text = json.dumps({"format": _FORMAT, "arrays": index, "meta": dict(meta or {})})
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"save_params({path}): meta is not JSON-serialisable ({err})") from err
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **{_META_KEY: np.frombuffer(meta_text.encode(), np.uint8)}, **{f"a:{k}": v for k, v in flat.items()})
-    tmp.replace(path)
-    return path
+        return save_file(path, params, meta)
+    except InvalidCheckpointInputError as err:
+        raise ValueError(f"save_params({path}): {err}") from err
 
 
 def load_params(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Reads a file of :func:`save_params`: ``(params as nested dict of numpy arrays, meta)``.
-
-    Raises :class:`PriorFileError` naming the path if the file is missing, truncated, damaged
-    (zip or per-array CRC mismatch) or not written by :func:`save_params`.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise PriorFileError(f"{path}: prior file not found")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: np.array(z[k]) for k in z.files}
-    except Exception as err:  # zipfile/zlib/numpy raise many types for a damaged file
-        # numpy's own text for a non-array file (its allow_pickle advice) would mislead: a prior holds no objects
-        why = "not an .npz of arrays" if "pickle" in str(err) else f"{type(err).__name__}: {err}"
-        raise PriorFileError(f"{path}: corrupt or unreadable prior file ({why}); expected the prior.npz that "
-                             "`jaxprior reward fit-priors` or `reward train` writes") from err
-    if _META_KEY not in arrays:
-        raise PriorFileError(f"{path}: not a jaxprior prior file (no {_META_KEY} entry)")
-    try:
-        header = json.loads(arrays.pop(_META_KEY).tobytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise PriorFileError(f"{path}: corrupt metadata ({err})") from err
-    if not isinstance(header, dict) or header.get("format") != _FORMAT:
-        found = header.get("format") if isinstance(header, dict) else header
-        raise PriorFileError(f"{path}: unknown format {found!r}; expected {_FORMAT}")
-    flat = {k[2:]: v for k, v in arrays.items() if k.startswith("a:")}
-    index = header.get("arrays", {})
-    if set(index) != set(flat):
-        odd = sorted(set(index) ^ set(flat))
-        raise PriorFileError(f"{path}: arrays {odd} are listed but absent, or present but unlisted")
-    for k, spec in index.items():
-        a = flat[k]
-        if list(a.shape) != spec["shape"] or a.dtype.name != spec["dtype"] or _crc(a) != spec["crc32"]:
-            raise PriorFileError(f"{path}: array {k!r} does not match its stored shape/dtype/CRC-32 (damaged file)")
-    return _unflatten(flat), header.get("meta", {})
+    """Reads a file of :func:`save_params` (:func:`jaxprior.core.checkpoint.load_file`; a prior written before that
+    format, ``jaxprior-reward-params/1``, is still read): ``(params as nested dict of numpy arrays, meta)``."""
+    return load_file(path)
