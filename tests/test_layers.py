@@ -1,7 +1,7 @@
 """The layer rules of docs/ARCHITECTURE.md, read from every module's imports with ``ast``.
 
 core <- envs <- chapters (the packages of ``experiments.CHAPTERS``) <- experiments <- cli (jaxprior/cli.py,
-jaxprior/demo.py). ``eval`` is a leaf that imports nothing of jaxprior outside itself; chapters may use it.
+jaxprior/demo.py, jaxprior/metrics_cli.py). ``eval`` is a leaf that imports nothing of jaxprior outside itself; chapters may use it.
 Function-local imports count as much as module-level ones, and so does ``importlib.import_module("a.b")`` (or
 ``__import__``) of a literal string. ``benchmarks/`` and ``scripts/`` are tools: they may import any layer, but no
 private name. No module uses another module's private name, imported (``from a import _x``) or reached through an
@@ -45,7 +45,7 @@ def layer_of(module: str) -> str | None:
         return None
     if len(parts) == 1:
         return "root"
-    if parts[1] in ("cli", "demo"):
+    if parts[1] in ("cli", "demo", "metrics_cli"):
         return "cli"
     return parts[1]
 
