@@ -458,7 +458,7 @@ CASES += [
          setup=_valid_session_then(lambda r: write(r / "prior.npz", b""))),
     Case("score-prior-binary", lambda r: _score(r, _session(r)), lambda r: [r / "prior.npz", "corrupt"],
          setup=_valid_session_then(lambda r: write(r / "prior.npz", BINARY))),
-    Case("score-prior-wrong-kind", lambda r: _score(r, _session(r)), lambda r: [r / "prior.npz", "not a jaxprior prior"],
+    Case("score-prior-wrong-kind", lambda r: _score(r, _session(r)), lambda r: [r / "prior.npz", "was not written by jaxprior"],
          setup=_valid_session_then(lambda r: np.savez(r / "prior.npz", x=np.zeros(3)))),
     Case("score-plot-exists", lambda r: [*_SCORE, _session(r), "--prior", r / "prior.npz"],
          lambda r: [_session(r).with_suffix(".feedback.png"), "--force"],
