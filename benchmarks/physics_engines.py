@@ -6,7 +6,7 @@ Per engine (``physics=mujoco`` / ``physics=mjx``, jaxprior/envs/cphysics.py), on
   (thesis task, 60 Hz, 4 substeps) with uniform random actions, compiled as one ``lax.scan`` of ``--steps``
   batched steps; steady env-steps/s (compilation excluded, reported apart) at each ``--excavator-envs`` count;
 * **excavator training**: the compiled PPO iteration of ``jaxprior reward train`` with the Dynamic+Safety reward
-  hook (``benchmarks.reward_chapter._ppo_rate``: the learned priors of a 2-epoch fit on a fresh 16-operator
+  hook (``benchmarks.reward_chapter.ppo_rate``: the learned priors of a 2-epoch fit on a fresh 16-operator
   dataset, since the rate does not depend on how well they are fitted) at the ``cpu`` and ``medium`` presets'
   world counts;
 * **humanoid physics**: ``vec_step`` of :class:`~jaxprior.stride.task_env.HumanoidTaskEnv` (the ``cpu`` STRIDE
@@ -101,12 +101,12 @@ def excavator_physics(engine, envs_list, steps):
 
 def excavator_ppo(engine, presets, updates, prior):
     from experiments import get as get_preset
-    from benchmarks.reward_chapter import _ppo_rate
+    from benchmarks.reward_chapter import ppo_rate
 
     out = {}
     for name in presets:
         cfg = dataclasses.replace(get_preset("reward", name), physics=engine)
-        out[name] = _ppo_rate(prior, "dynamic_safety", cfg, cfg.ppo, updates, 0)
+        out[name] = ppo_rate(prior, "dynamic_safety", cfg, cfg.ppo, updates, 0)
         out[name]["num_envs"] = cfg.ppo.num_envs
         _log(f"excavator ppo {engine} {name}: {out[name]}")
     return out
@@ -152,7 +152,7 @@ def humanoid_physics(engine, envs_list, steps):
 
 
 def humanoid_ppo(engine, rows, updates):
-    from benchmarks.stride_humanoid import _time_ours
+    from benchmarks.stride_humanoid import time_ours
     from jaxprior.stride import curriculum as C
 
     out = {}
@@ -161,7 +161,7 @@ def humanoid_ppo(engine, rows, updates):
         setup = C.CurriculumSetup(cfg)
         ppo = setup.ppo("stride", 0, cfg.behaviours[0])
         chunk = ppo.config.updates_per_chunk
-        out[label] = _time_ours(f"humanoid {engine} {label}", ppo, jax.jit(ppo.init), max(2 * chunk, updates), 0)
+        out[label] = time_ours(f"humanoid {engine} {label}", ppo, jax.jit(ppo.init), max(2 * chunk, updates), 0)
         out[label]["num_envs"] = ppo.config.num_envs
         out[label]["batch_size"] = ppo.config.batch_size
         _log(f"humanoid ppo {engine} {label}: {out[label]['env_steps_per_s_steady']:.0f} env-steps/s steady")

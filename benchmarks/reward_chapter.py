@@ -31,7 +31,7 @@ import jax
 import numpy as np
 
 
-def _ppo_rate(prior, setting: str, cfg, ppo_cfg, updates: int, seed: int) -> dict:
+def ppo_rate(prior, setting: str, cfg, ppo_cfg, updates: int, seed: int) -> dict:
     from jaxprior.core.ppo import make_train
     from jaxprior.envs.excavator.env import ExcavatorEnv
     from jaxprior.reward.experiment import ppo_env_config, prior_hook
@@ -111,7 +111,7 @@ def run(argv=None) -> dict:
         print(f"priors: {figures['prior']}", flush=True)
     figures["ppo"] = {}
     for setting in ("none", "dynamic_safety"):
-        figures["ppo"][setting] = _ppo_rate(prior, setting, cfg, ppo_cfg, args.ppo_updates, args.seed)
+        figures["ppo"][setting] = ppo_rate(prior, setting, cfg, ppo_cfg, args.ppo_updates, args.seed)
         print(f"ppo {setting}: {figures['ppo'][setting]}", flush=True)
     runs = len(cfg.settings) * len(cfg.seeds)
     rate = figures["ppo"]["dynamic_safety"]["env_steps_per_s"]

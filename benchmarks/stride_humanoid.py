@@ -133,7 +133,7 @@ def bench_config(args, base):
                                max_updates=args.updates)
 
 
-def _time_ours(label: str, ppo, init_fn, num_updates: int, seed: int) -> dict:
+def time_ours(label: str, ppo, init_fn, num_updates: int, seed: int) -> dict:
     c = ppo.config
     n = c.updates_per_chunk
     _log(f"{label}: init + compile, then {num_updates} updates in chunks of {n} ({c.batch_size} env steps each)")
@@ -287,13 +287,13 @@ def run_throughput(args) -> tuple[dict, dict]:
     figures: dict = {"behaviour": name, "trainers": trainers}
     if "ours_amp" in trainers:
         ppo = setup.ppo("stride", 0, name)
-        figures["ours_amp"] = _time_ours("ours_amp (PPO + AMP, STRIDE k=1)", ppo, jax.jit(ppo.init), args.updates, args.seed)
+        figures["ours_amp"] = time_ours("ours_amp (PPO + AMP, STRIDE k=1)", ppo, jax.jit(ppo.init), args.updates, args.seed)
     if "ours_amp_mlp" in trainers:
         ppo = setup.ppo("amp_scratch", 0, name)
-        figures["ours_amp_mlp"] = _time_ours("ours_amp_mlp (PPO + AMP, MLP)", ppo, jax.jit(ppo.init), args.updates, args.seed)
+        figures["ours_amp_mlp"] = time_ours("ours_amp_mlp (PPO + AMP, MLP)", ppo, jax.jit(ppo.init), args.updates, args.seed)
     if "ours_plain" in trainers:
         ppo = make_train(setup.ppo_config, env)
-        figures["ours_plain"] = _time_ours("ours_plain (PPO, MLP, no AMP)", ppo, jax.jit(ppo.init), args.updates, args.seed)
+        figures["ours_plain"] = time_ours("ours_plain (PPO, MLP, no AMP)", ppo, jax.jit(ppo.init), args.updates, args.seed)
     if "brax" in trainers:
         figures["brax"] = run_brax(args, env_steps)
         b = figures["brax"]["env_steps_per_s_steady"]

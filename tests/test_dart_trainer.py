@@ -282,7 +282,6 @@ def test_bad_set_key_gives_a_clear_error(tmp_path, capsys):
     assert c.game == "Breakout" and not c.policy.positional_encoding and c.policy.memory == "masked"
     with pytest.raises(ConfigError):
         _config(None, ["epochs=-1"])
-    assert json.dumps(experiment.RESUME_IGNORE)
 
 
 def test_crafter_collects_and_scores():

@@ -161,7 +161,7 @@ def private_imports() -> list[str]:
                 module = _dotted(node.value, names)
                 if module is not None and module != mine:
                     out.append(f"{path.relative_to(ROOT)}:{node.lineno}: uses the private {module}.{node.attr}")
-    return out
+    return list(dict.fromkeys(out))  # one line per breach, even where a line uses the name twice
 
 
 def test_every_import_follows_the_layer_rules():

@@ -209,7 +209,8 @@ def _ptr(a: np.ndarray):
     return ctypes.c_void_p(a.ctypes.data)
 
 
-def _flat(x, dtype, nsim, *tail) -> np.ndarray:
+def flat_host(x, dtype, nsim, *tail) -> np.ndarray:
+    """``x`` as a C-contiguous host array of ``dtype`` and shape ``(nsim, *tail)`` (what the C step reads)."""
     return np.ascontiguousarray(np.asarray(x, dtype).reshape(nsim, *tail))
 
 
@@ -323,7 +324,7 @@ def frames_step(worlds: Worlds, data: CData, ctrl, n_frames: int, fields: tuple[
 
     def run(nsim, raw, qpos, qvel, u):
         h = worlds.handle(nsim)
-        state_in = _flat(raw, np.uint32, nsim, 2 * worlds.nstate).view(np.float64)
+        state_in = flat_host(raw, np.uint32, nsim, 2 * worlds.nstate).view(np.float64)
         out = {
             "raw": np.empty((nsim, 2 * worlds.nstate), np.uint32),
             "qpos": np.empty((nsim, worlds.nq), np.float32),
@@ -335,8 +336,8 @@ def frames_step(worlds: Worlds, data: CData, ctrl, n_frames: int, fields: tuple[
         ptrs = (ctypes.c_void_p * len(bufs))(*[b.ctypes.data for b in bufs])
         a = FramesArgs()
         a.n_frames = n_frames
-        keep = [state_in, _flat(qpos, np.float32, nsim, worlds.nq), _flat(qvel, np.float32, nsim, worlds.nv),
-                _flat(u, np.float32, nsim, worlds.nu)]
+        keep = [state_in, flat_host(qpos, np.float32, nsim, worlds.nq),
+                flat_host(qvel, np.float32, nsim, worlds.nv), flat_host(u, np.float32, nsim, worlds.nu)]
         a.state_in, a.qpos32, a.qvel32, a.ctrl = (_ptr(k) for k in keep)
         a.state_out = _ptr(out["raw"].view(np.float64))
         a.qpos_out, a.qvel_out, a.failed = _ptr(out["qpos"]), _ptr(out["qvel"]), _ptr(out["failed"])

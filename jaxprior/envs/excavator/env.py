@@ -526,10 +526,10 @@ class ExcavatorEnv:
 
         def run(nsim, raw, qpos, qvel, q_ref, v_ref, v_cmd, ongoing):
             h = w.handle(nsim)
-            ins = [cphysics._flat(raw, np.uint32, nsim, 2 * w.nstate).view(np.float64),
-                   cphysics._flat(qpos, np.float32, nsim, w.nq), cphysics._flat(qvel, np.float32, nsim, w.nv),
-                   cphysics._flat(q_ref, np.float32, nsim, 4), cphysics._flat(v_ref, np.float32, nsim, 4),
-                   cphysics._flat(v_cmd, np.float32, nsim, 4), cphysics._flat(ongoing, np.float32, nsim, n_obj + 2)]
+            ins = [cphysics.flat_host(raw, np.uint32, nsim, 2 * w.nstate).view(np.float64),
+                   cphysics.flat_host(qpos, np.float32, nsim, w.nq), cphysics.flat_host(qvel, np.float32, nsim, w.nv),
+                   cphysics.flat_host(q_ref, np.float32, nsim, 4), cphysics.flat_host(v_ref, np.float32, nsim, 4),
+                   cphysics.flat_host(v_cmd, np.float32, nsim, 4), cphysics.flat_host(ongoing, np.float32, nsim, n_obj + 2)]
             out = {k: np.empty((nsim, *v.shape), v.dtype) for k, v in shapes.items()}
             a = cphysics.ExcavatorArgs.from_buffer_copy(template)
             a.state_in, a.qpos32, a.qvel32, a.q_ref, a.v_ref, a.v_cmd, a.ongoing = (x.ctypes.data for x in ins)
