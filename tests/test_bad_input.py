@@ -123,6 +123,14 @@ def config_of(chapter: str, preset: str = "cpu", *overrides: str) -> dict:
     return cfglib.to_dict(cfglib.override(experiments.get(chapter, preset), list(overrides)))
 
 
+def reward_run_config(*overrides: str) -> dict:
+    """The ``config.json`` a ``reward train`` run writes: the cpu preset with its physics engine resolved
+    (:func:`jaxprior.envs.cphysics.resolve`, as :func:`jaxprior.reward.experiment.run` does)."""
+    from jaxprior.envs import cphysics
+
+    return config_of("reward", "cpu", *overrides, f"physics={cphysics.resolve('auto')}")
+
+
 def save_checkpoint(directory: pathlib.Path, state, metadata: dict, step: int = 5) -> pathlib.Path:
     with Checkpointer(directory) as ckpt:
         return ckpt.save(step, state, metadata=metadata)
@@ -373,7 +381,7 @@ CASES += [
     Case("reward-resume-other-config", lambda r: [*_REWARD, "--run-dir", r / "run", "--resume", "--no-progress",
                                                   "prior_epochs=78"],
          ["prior_epochs: saved 77, requested 78", "another config"],
-         setup=lambda r: write(r / "run" / "config.json", json.dumps(config_of("reward", "cpu", "prior_epochs=77")))),
+         setup=lambda r: write(r / "run" / "config.json", json.dumps(reward_run_config("prior_epochs=77")))),
     Case("reward-resume-binary-config", lambda r: [*_REWARD, "--run-dir", r / "run", "--resume", "--no-progress"],
          lambda r: [r / "run" / "config.json"], setup=lambda r: write(r / "run" / "config.json", BINARY)),
     Case("reward-resume-empty-config", lambda r: [*_REWARD, "--run-dir", r / "run", "--resume", "--no-progress"],
