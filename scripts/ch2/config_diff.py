@@ -69,7 +69,7 @@ def class_defaults() -> dict:
     """``{"config": ..., "env": ...}``: what a key a record lacks stood for before the key existed. Each
     chapter-2 key was added with the earlier behaviour as its default, except those of
     :data:`ADDED_WITH_A_NEW_DEFAULT`, which hold the earlier value instead."""
-    from jaxprior.core.checkpoint import flatten_config
+    from jaxprior.core.config import flatten as flatten_config
     from jaxprior.core.config import to_dict
     from jaxprior.envs.excavator.env import ExcavatorConfig
     from jaxprior.reward.experiment import RewardExperimentConfig
@@ -87,7 +87,7 @@ def config_diff(recorded: dict, preset: dict, defaults: dict | None = None) -> l
     side has :data:`ABSENT` there, or, given ``defaults`` (:func:`class_defaults`), a key the record lacks is
     read as its default and shown as ``"<value> (absent: default)"``. ``env.*`` keys are compared only when
     ``recorded`` holds ``env``."""
-    from jaxprior.core.checkpoint import flatten_config
+    from jaxprior.core.config import flatten as flatten_config
 
     sections = [k for k in ("config", "env") if k in recorded]
     rec = flatten_config({k: recorded[k] for k in sections})
