@@ -53,7 +53,8 @@ def train(cfg: curriculum.CurriculumConfig, run_dir, *, resume: bool = False, sh
     one shared :class:`~jaxprior.stride.curriculum.CurriculumSetup`), then the comparison and the analyses in
     ``run_dir``:
 
-    ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``reuse_matrix.csv/png`` (all
+    ``speedup.csv/png`` (Fig. 4.5), ``forgetting.csv/png``, and for STRIDE ``final_composer.csv`` (every
+    behaviour through the final policy over all slots, beside its own figure), ``reuse_matrix.csv/png`` (all
     slices) and ``reuse_matrix_earlier.csv/png`` (only earlier slices, Fig. 4.6's columns) with row Gini
     coefficients and clustering order in ``reuse.json``, ``skill_trace.csv/png`` (last behaviour),
     ``usage_slices.csv/png``; ``curves.csv/png`` (:func:`training_curves`); ``summary.json``; ``report.md``
@@ -93,12 +94,14 @@ def train(cfg: curriculum.CurriculumConfig, run_dir, *, resume: bool = False, sh
 
 def _stride_analyses(cfg: curriculum.CurriculumConfig, setup: curriculum.CurriculumSetup, stride_run: dict,
                      names: Sequence[str], out: pathlib.Path) -> dict:
-    """STRIDE's own outputs of :func:`train` (reuse matrices and ``reuse.json``, the skill trace of the last
+    """STRIDE's own outputs of :func:`train` (``final_composer.csv``, reuse matrices and ``reuse.json``, the skill trace of the last
     behaviour, codeword usage per slice); returns the summary entries they add."""
     found: dict = {
         "frozen_check": [r.get("frozen_check") for r in stride_run["behaviours"]],
         "active_slices": [r.get("active_slices") for r in stride_run["behaviours"]],
+        "final_composer": stride_run["final_composer"],
     }
+    analysis.write_records_csv(out / "final_composer.csv", stride_run["final_composer"])
     weights = [np.asarray(r["mean_weights"])[None] for r in stride_run["behaviours"]]
     reuse = analysis.reuse_summary(weights, names, setup.stride_config.max_behaviours, out)
     curriculum.write_json(out / "reuse.json", reuse)
@@ -125,7 +128,7 @@ def _stride_analyses(cfg: curriculum.CurriculumConfig, setup: curriculum.Curricu
 def training_curves(cfg: curriculum.CurriculumConfig, out_dir) -> list[dict]:
     """The success-test inputs per PPO iteration of every method and behaviour found under ``out_dir``
     (``<method>/<NN>_<behaviour>/metrics.jsonl``), written as ``curves.csv`` (long format: method,
-    behaviour, step and :data:`CURVE_KEYS`) and ``curves.png`` (:func:`jaxprior.stride.analysis.plot_training_curves`,
+    behaviour, step, env_steps and :data:`CURVE_KEYS`) and ``curves.png`` (:func:`jaxprior.stride.analysis.plot_training_curves`,
     with the thresholds of ``cfg`` drawn). Returns the rows."""
     out = pathlib.Path(out_dir)
     names = [canonical_behaviour(b) for b in cfg.behaviours]
@@ -137,6 +140,7 @@ def training_curves(cfg: curriculum.CurriculumConfig, out_dir) -> list[dict]:
                 continue
             for r in read_metrics(path):
                 rows.append({"method": m, "behaviour": n, "step": int(r["step"]),
+                             "env_steps": r.get("env_steps", float("nan")),
                              **{k: r.get(k, float("nan")) for k in CURVE_KEYS}})
                 series.setdefault((m, n), []).append(rows[-1])
     if not rows:
