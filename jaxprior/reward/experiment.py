@@ -734,8 +734,8 @@ def config_table(summary: dict) -> str:
     """The ``## Config`` section of ``report.md``: every key the run was made with, one row each (the
     experiment's ``config.*`` and the PPO env's ``env.*``, from ``summary.json``), so that a report can be
     compared key by key with a preset (``scripts/ch2/config_diff.py``)."""
-    from jaxprior.core.checkpoint import flatten_config
+    from jaxprior.core.config import flatten
 
-    flat = flatten_config({k: summary[k] for k in ("config", "env") if k in summary})
+    flat = flatten({k: summary[k] for k in ("config", "env") if k in summary})
     rows = "".join(f"| `{key}` | `{json.dumps(value)}` |\n" for key, value in flat.items())
     return "\n## Config\n\nEvery key of this run (`summary.json`: `config`, `env`).\n\n| key | value |\n|---|---|\n" + rows
