@@ -630,9 +630,10 @@ CASES += [
 def test_another_commands_run_and_a_nested_typo_are_short_lines(tmp_path, capsys, monkeypatch):
     """The lines that listed 126 differing keys (1,480 characters) and every key of PPOConfig (519) are short."""
     cases = {c.id: c for c in CASES}
-    for name, limit in (("dart-resume-of-a-ppo-run", 200), ("ppo-nested-key-typo", 320)):
+    for name, limit in (("dart-resume-of-a-ppo-run", 130), ("ppo-nested-key-typo", 320)):
         line = run_case(cases[name], tmp_path / name, capsys, monkeypatch)
-        assert len(line) <= limit, (len(line), line)
+        shown = line.replace(str(tmp_path / name / "run"), "DIR")  # the line's length without the tmp path
+        assert len(shown) <= limit, (len(shown), shown)
 
 
 def test_resume_starts_from_the_saved_config(tmp_path, capsys):
