@@ -347,3 +347,18 @@ def test_progress_off_a_terminal_prints_one_line_per_phase(monkeypatch):
     monkeypatch.setenv(NO_PROGRESS_ENV, "1")
     progress(3, desc="x", file=quiet).close()
     assert quiet.getvalue() == ""
+
+
+def test_tensorboard_scalars_against_env_steps(tmp_path):
+    """Issue #33.6: a run logged with ``tb_step_key="env_steps"`` (every PPO run of the driver) has its
+    TensorBoard scalars at the env steps, as its plots; a resume purges from the kept row's env steps on."""
+    with MetricsLogger(tmp_path, tb_step_key="env_steps") as log:
+        for step in (1, 2, 3):
+            log.log(step, {"loss": 1.0 / 2 ** step, "env_steps": 512.0 * step})
+    assert _tb_scalars(tmp_path / "tb")["loss"] == [(512, 0.5), (1024, 0.25), (1536, 0.125)]
+    with MetricsLogger(tmp_path, resume_step=2, tb_step_key="env_steps") as log:
+        log.log(3, {"loss": 0.75, "env_steps": 1536.0})
+    events = _tb_events(tmp_path / "tb")
+    starts = [ev.step for ev in events if ev.HasField("session_log") and ev.session_log.status == event_pb2.SessionLog.START]
+    assert starts == [1025]
+    assert (1536, 0.75) in _tb_scalars(tmp_path / "tb")["loss"]

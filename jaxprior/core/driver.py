@@ -384,7 +384,7 @@ def run_ppo(
             state = initial_state
         done = int(state.update_step)
         total = c.num_updates if stop_after_updates is None else min(c.num_updates, stop_after_updates)
-        logger = MetricsLogger(run_dir, resume_step=done if metadata is not None else None)
+        logger = MetricsLogger(run_dir, resume_step=done if metadata is not None else None, tb_step_key="env_steps")
         own_bar = bar is None
         if own_bar:
             bar = progress(c.num_updates, desc=desc, unit="update", disable=None if show_progress else True)

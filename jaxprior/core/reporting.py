@@ -192,6 +192,8 @@ class MetricsLogger:
     Args:
       run_dir: directory of the run (created if missing).
       jsonl, csv, tensorboard: which sinks to write.
+      tb_step_key: a row key whose value is the TensorBoard x-axis (``"env_steps"``: a run's scalars against the
+        env steps it took, as its plots are); rows without it, and ``None``, use ``step``.
       resume_step: for a resumed run, the step of the checkpoint it restarts from. Existing rows with
         ``step > resume_step`` are dropped from the JSONL and CSV files on open, rows with
         ``step <= resume_step`` are kept, so re-running the lost steps does not duplicate rows.
@@ -212,6 +214,7 @@ class MetricsLogger:
         csv: bool = True,
         tensorboard: bool = True,
         resume_step: int | None = None,
+        tb_step_key: str | None = None,
     ) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -249,10 +252,14 @@ class MetricsLogger:
         if self._use_csv:
             self._write_csv(rows)  # rebuilt on open so its columns match the kept rows
             self._csv_fh = open(self.csv_path, "a", newline="")
+        self.tb_step_key = tb_step_key
         if self._use_tb:
             from tensorboardX import SummaryWriter  # imported lazily: only runs that want TB pay for it
 
             purge = resume_step + 1 if resume_step is not None else None
+            if purge is not None and tb_step_key is not None:  # the purge marker in the x-axis' own unit
+                kept_x = [r[tb_step_key] for r in rows if tb_step_key in r]
+                purge = int(kept_x[-1]) + 1 if kept_x else 0
             self._tb = SummaryWriter(logdir=str(self.tb_dir), purge_step=purge, flush_secs=30)
 
     # -- file helpers -------------------------------------------------------------------------------
@@ -331,9 +338,10 @@ class MetricsLogger:
             else:
                 self._cols.extend(k for k in row if k not in self._cols)
             if self._tb is not None:
+                x = int(row[self.tb_step_key]) if self.tb_step_key in row else step
                 for k, v in row.items():
                     if k != "step":
-                        self._tb.add_scalar(k, v, global_step=step)
+                        self._tb.add_scalar(k, v, global_step=x)
         return row
 
     def log_traced(self, step: Any, metrics: Mapping[str, Any]) -> None:
