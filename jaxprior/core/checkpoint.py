@@ -5,8 +5,8 @@ chunks; between two chunks the host hands the complete state to :class:`Checkpoi
 be stopped and resumed without changing its result. "Complete" means every pytree leaf: network
 parameters, optimizer moments, PRNG keys (raw ``uint32`` or typed ``jax.random.key``), counters, the
 running observation statistics, the environment state and replay buffers. JSON metadata (the config,
-library versions, the step, free user info) travels with it so that :func:`check_config` can refuse to
-resume a run whose architecture differs from the one that wrote the checkpoint.
+library versions, the step, free user info) travels with it so that the run driver can refuse to resume a run
+under another config (:func:`jaxprior.core.config.compatible`).
 
 This module is infrastructure; it implements no thesis equation. Design choices, each for a reason:
 
@@ -45,6 +45,7 @@ import pathlib
 import platform
 import re
 import shutil
+import sys
 import threading
 import zlib
 from collections.abc import Mapping, Sequence
@@ -60,11 +61,10 @@ __all__ = [
     "CheckpointNotFoundError",
     "IncompatibleStateError",
     "CorruptCheckpointError",
-    "ConfigMismatchError",
     "InvalidCheckpointInputError",
     "Checkpointer",
-    "check_config",
-    "DEFAULT_CONFIG_IGNORE",
+    "save_file",
+    "load_file",
     "RESERVED_METADATA_KEYS",
 ]
 
@@ -73,25 +73,6 @@ FORMAT = "jaxprior-checkpoint/1"
 
 RESERVED_METADATA_KEYS = ("step", "saved_at", "versions", "checkpoint_path")
 """Keys that :meth:`Checkpointer.save` fills in itself; user metadata may not use them."""
-
-DEFAULT_CONFIG_IGNORE = (
-    "total_steps",
-    "total_timesteps",
-    "log_every",
-    "eval_every",
-    "eval_episodes",
-    "checkpoint_every",
-    "checkpoint_dir",
-    "max_to_keep",
-    "run_name",
-    "log_dir",
-    "num_devices",
-)
-"""Config fields that may change between a run and its resumption (run length, logging/checkpoint cadence
-and paths, the device count of a data-parallel run); none of them changes the shape of the saved state or
-how it is trained. ``num_devices`` is listed because a checkpoint holds whole (global) arrays, restored
-into the layout of the resuming run's mesh. The seed is not: a resumed run takes its PRNG keys from the
-checkpoint, but its evaluations draw from the config's seed, so another seed would be another run."""
 
 _STATE_ITEM = "state"
 _INDEX_ITEM = "index"
@@ -122,10 +103,6 @@ class IncompatibleStateError(CheckpointError):
 
 class CorruptCheckpointError(CheckpointError):
     """Files of a saved checkpoint are missing, truncated or damaged."""
-
-
-class ConfigMismatchError(CheckpointError):
-    """The config stored with a checkpoint differs from the one of the run that wants to resume it."""
 
 
 class InvalidCheckpointInputError(CheckpointError, ValueError):
@@ -303,6 +280,37 @@ def _find_non_json(value: Any, where: str) -> str | None:
     return None
 
 
+def _closed_loop_callback(unraisable: Any) -> bool:
+    """Whether an unraisable exception is asyncio's ``RuntimeError('Event loop is closed')`` from
+    ``call_soon_threadsafe``: tensorstore finishing a read that orbax had already given up on (a damaged array
+    failed first and orbax closed its event loop), which has nothing left to report."""
+    exc = getattr(unraisable, "exc_value", None)
+    if not (isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"):
+        return False
+    tb = getattr(unraisable, "exc_traceback", None)
+    frames = []
+    while tb is not None:
+        frames.append((pathlib.Path(tb.tb_frame.f_code.co_filename).name, tb.tb_frame.f_code.co_name))
+        tb = tb.tb_next
+    return ("base_events.py", "call_soon_threadsafe") in frames
+
+
+def _quiet_closed_loop_callbacks() -> None:
+    """Drop (only) the unraisable exceptions of :func:`_closed_loop_callback` from ``sys.unraisablehook``; every
+    other one goes to the hook that was there. Without this a damaged checkpoint's one-line error is buried in
+    hundreds of lines of those tracebacks, printed by tensorstore's threads after the read failed."""
+    previous = sys.unraisablehook
+    if getattr(previous, "jaxprior_closed_loop_filter", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if not _closed_loop_callback(unraisable):
+            previous(unraisable)
+
+    hook.jaxprior_closed_loop_filter = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+
+
 def _versions() -> dict[str, str]:
     from jaxprior.core.version import __version__ as jaxprior_version
 
@@ -418,10 +426,14 @@ class Checkpointer:
         steps = self.all_steps()
         return steps[-1] if steps else None
 
-    def _other_steps_hint(self) -> str:
-        """The end of a corrupt-checkpoint message: which other steps exist and the option that picks one."""
-        return (f"resume from another step with --resume-step N (available: {self.all_steps()}), "
-                f"or delete {self._directory}")
+    def _other_steps_hint(self, damaged: int) -> str:
+        """The end of a corrupt-checkpoint message for step ``damaged``: the other steps and the option that picks
+        one, or, when it is the only one, that nothing is left to resume from."""
+        others = [s for s in self.all_steps() if s != damaged]
+        if not others:
+            return (f"it is the only checkpoint in {self._directory}, so no other one can replace it (nothing to "
+                    "resume from: a run there must start again, in a new --run-dir)")
+        return f"resume from another step with --resume-step N (available: {others}), or delete {self._directory}"
 
     def delete(self, step: int) -> None:
         """Deletes the complete checkpoint ``step`` (e.g. the steps after the one a run is resumed from, which
@@ -488,30 +500,7 @@ class Checkpointer:
             )
         user = _json_roundtrip(dict(user), "metadata")
 
-        leaves, _ = _flatten(state, "state")
-        specs = [_spec_of(path, leaf, what="state", allow_abstract=False) for path, leaf in leaves]
-        host = _to_host(leaves, specs)
-        names = _storage_names([spec.path for spec in specs])
-        index_leaves = []
-        arrays: dict[str, np.ndarray] = {}
-        for spec, name, value, (_, leaf) in zip(specs, names, host, leaves):
-            entry = {
-                "path": spec.path,
-                "name": name,
-                "shape": list(spec.shape),
-                "dtype": spec.dtype,
-                "kind": spec.kind,
-                "weak": spec.weak,
-                "stored_shape": list(value.shape),
-                "stored_dtype": value.dtype.name,
-                "crc32": _crc32(value),
-            }
-            if spec.kind == "prng_key":
-                entry["impl"] = str(jax.random.key_impl(leaf))
-            index_leaves.append(entry)
-            if value.size > 0:
-                arrays[name] = value
-        index = {"format": FORMAT, "leaves": index_leaves}
+        index, arrays = _index_of(state)
         meta = {
             "step": step,
             "saved_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -565,13 +554,14 @@ class Checkpointer:
 
     def _read_json_item(self, step: int, item: str) -> Any:
         path = self.step_path(step)
+        _quiet_closed_loop_callbacks()
         try:
             restored = self._manager.restore(step, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))
             value = restored[item]
         except Exception as err:
             raise CorruptCheckpointError(
                 f"checkpoint {path} is corrupted or incomplete: its {item!r} record cannot be read "
-                f"({_short(err)}); {self._other_steps_hint()}"
+                f"({_short(err)}); {self._other_steps_hint(step)}"
             ) from err
         if not isinstance(value, dict):
             raise CorruptCheckpointError(
@@ -595,39 +585,7 @@ class Checkpointer:
         return meta
 
     def _read_index(self, step: int) -> dict[str, dict[str, Any]]:
-        path = self.step_path(step)
-        index = self._read_json_item(step, _INDEX_ITEM)
-        if index.get("format") != FORMAT:
-            raise CorruptCheckpointError(
-                f"checkpoint {path} was not written by jaxprior's Checkpointer (format "
-                f"{index.get('format')!r}, expected {FORMAT!r})"
-            )
-        try:
-            entries = {}
-            for entry in index["leaves"]:
-                entry["shape"] = tuple(int(d) for d in entry["shape"])
-                entry["stored_shape"] = tuple(int(d) for d in entry["stored_shape"])
-                for key in ("path", "name", "dtype", "kind", "stored_dtype"):
-                    if not isinstance(entry[key], str):
-                        raise TypeError(f"{key} is not a string")
-                int(entry["crc32"])
-                np.dtype(entry["stored_dtype"])
-                if entry["kind"] == "array":
-                    if (entry["shape"], entry["dtype"]) != (entry["stored_shape"], entry["stored_dtype"]):
-                        raise ValueError(f"{entry['path']}: stored shape/dtype disagree with the leaf's")
-                elif entry["kind"] == "prng_key":
-                    if not isinstance(entry["impl"], str):
-                        raise TypeError(f"{entry['path']}: impl is not a string")
-                else:
-                    raise ValueError(f"{entry['path']}: unknown leaf kind {entry['kind']!r}")
-                if entry["path"] in entries:
-                    raise ValueError(f"leaf {entry['path']!r} is listed twice")
-                entries[entry["path"]] = entry
-        except (KeyError, TypeError, ValueError) as err:
-            raise CorruptCheckpointError(
-                f"checkpoint {path} is corrupted: its leaf index is malformed ({_short(err)})"
-            ) from err
-        return entries
+        return _parse_index(self._read_json_item(step, _INDEX_ITEM), self.step_path(step))
 
     def verify(self, step: int | None = None) -> dict[str, Any]:
         """Reads every array of checkpoint ``step`` (default: the latest) and checks it against the index
@@ -643,6 +601,7 @@ class Checkpointer:
     def _read_arrays(self, step: int, wanted: list[dict[str, Any]]) -> list[np.ndarray]:
         """The host arrays of the index entries ``wanted`` of ``step``, each checked against its CRC-32."""
         path = self.step_path(step)
+        _quiet_closed_loop_callbacks()  # a damaged array leaves tensorstore callbacks on a closed loop
         stored = [entry for entry in wanted if math.prod(entry["stored_shape"]) > 0]
         arrays: dict[str, np.ndarray] = {}
         if stored:
@@ -665,38 +624,10 @@ class Checkpointer:
             except Exception as err:
                 raise CorruptCheckpointError(
                     f"checkpoint {path} is corrupted or incomplete: its arrays cannot be read "
-                    f"({_short(err)}); {self._other_steps_hint()}"
+                    f"({_short(err)}); {self._other_steps_hint(step)}"
                 ) from err
 
-        damaged = []
-        values = []
-        for entry in wanted:
-            shape, dtype = entry["stored_shape"], np.dtype(entry["stored_dtype"])
-            if math.prod(shape) == 0:
-                value = np.zeros(shape, dtype)
-            else:
-                value = arrays.get(entry["name"])
-                if value is None:
-                    damaged.append(f"{entry['path']}: missing from the array store")
-                    values.append(None)
-                    continue
-                value = np.asarray(value)
-            if value.shape != shape or value.dtype != dtype:
-                damaged.append(
-                    f"{entry['path']}: read {value.dtype.name}{list(value.shape)}, index says "
-                    f"{dtype.name}{list(shape)}"
-                )
-            elif _crc32(value) != int(entry["crc32"]):
-                damaged.append(f"{entry['path']}: bytes differ from the checksum recorded at save time")
-            values.append(value)
-        if damaged:
-            raise CorruptCheckpointError(
-                f"checkpoint {path} is corrupted: {len(damaged)} leaf(s) are damaged\n"
-                f"{_list_problems(damaged)}\n"
-                f"{self._other_steps_hint()}"
-            )
-
-        return values
+        return _checked_values(wanted, arrays, path, lambda: self._other_steps_hint(step))
 
     def restore(self, target: Any, *, step: int | None = None) -> tuple[Any, dict[str, Any]]:
         """Restores checkpoint ``step`` (default: the latest) into the structure of ``target``.
@@ -761,6 +692,206 @@ class Checkpointer:
         )
 
 
+def _index_of(state: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The ``index`` of a state (``FORMAT`` and, per leaf, its path, storage name, shape, dtype, kind and the CRC-32
+    of its host bytes) and its host arrays by storage name (zero-size leaves are described only)."""
+    leaves, _ = _flatten(state, "state")
+    specs = [_spec_of(path, leaf, what="state", allow_abstract=False) for path, leaf in leaves]
+    host = _to_host(leaves, specs)
+    names = _storage_names([spec.path for spec in specs])
+    index_leaves = []
+    arrays: dict[str, np.ndarray] = {}
+    for spec, name, value, (_, leaf) in zip(specs, names, host, leaves):
+        entry = {
+            "path": spec.path,
+            "name": name,
+            "shape": list(spec.shape),
+            "dtype": spec.dtype,
+            "kind": spec.kind,
+            "weak": spec.weak,
+            "stored_shape": list(value.shape),
+            "stored_dtype": value.dtype.name,
+            "crc32": _crc32(value),
+        }
+        if spec.kind == "prng_key":
+            entry["impl"] = str(jax.random.key_impl(leaf))
+        index_leaves.append(entry)
+        if value.size > 0:
+            arrays[name] = value
+    return {"format": FORMAT, "leaves": index_leaves}, arrays
+
+
+def _parse_index(index: Any, path: pathlib.Path) -> dict[str, dict[str, Any]]:
+    """The checked entries of an ``index`` by leaf path; :class:`CorruptCheckpointError` naming ``path`` for
+    another format or a malformed entry."""
+    if not isinstance(index, Mapping) or index.get("format") != FORMAT:
+        found = index.get("format") if isinstance(index, Mapping) else type(index).__name__
+        raise CorruptCheckpointError(
+            f"checkpoint {path} was not written by jaxprior's Checkpointer (format {found!r}, expected {FORMAT!r})"
+        )
+    try:
+        entries = {}
+        for entry in index["leaves"]:
+            entry["shape"] = tuple(int(d) for d in entry["shape"])
+            entry["stored_shape"] = tuple(int(d) for d in entry["stored_shape"])
+            for key in ("path", "name", "dtype", "kind", "stored_dtype"):
+                if not isinstance(entry[key], str):
+                    raise TypeError(f"{key} is not a string")
+            int(entry["crc32"])
+            np.dtype(entry["stored_dtype"])
+            if entry["kind"] == "array":
+                if (entry["shape"], entry["dtype"]) != (entry["stored_shape"], entry["stored_dtype"]):
+                    raise ValueError(f"{entry['path']}: stored shape/dtype disagree with the leaf's")
+            elif entry["kind"] == "prng_key":
+                if not isinstance(entry["impl"], str):
+                    raise TypeError(f"{entry['path']}: impl is not a string")
+            else:
+                raise ValueError(f"{entry['path']}: unknown leaf kind {entry['kind']!r}")
+            if entry["path"] in entries:
+                raise ValueError(f"leaf {entry['path']!r} is listed twice")
+            entries[entry["path"]] = entry
+    except (KeyError, TypeError, ValueError) as err:
+        raise CorruptCheckpointError(
+            f"checkpoint {path} is corrupted: its leaf index is malformed ({_short(err)})"
+        ) from err
+    return entries
+
+
+def _checked_values(wanted: list[dict[str, Any]], arrays: Mapping[str, Any], path: pathlib.Path,
+                    hint: Any = None) -> list[np.ndarray]:
+    """The arrays of the index entries ``wanted`` (by storage name in ``arrays``), each checked against its shape,
+    dtype and CRC-32; :class:`CorruptCheckpointError` listing every damaged leaf, then ``hint()`` if given."""
+    damaged = []
+    values = []
+    for entry in wanted:
+        shape, dtype = tuple(entry["stored_shape"]), np.dtype(entry["stored_dtype"])
+        if math.prod(shape) == 0:
+            value = np.zeros(shape, dtype)
+        else:
+            value = arrays.get(entry["name"])
+            if value is None:
+                damaged.append(f"{entry['path']}: missing from the array store")
+                values.append(None)
+                continue
+            value = np.asarray(value)
+        if value.shape != shape or value.dtype != dtype:
+            damaged.append(
+                f"{entry['path']}: read {value.dtype.name}{list(value.shape)}, index says "
+                f"{dtype.name}{list(shape)}"
+            )
+        elif _crc32(value) != int(entry["crc32"]):
+            damaged.append(f"{entry['path']}: bytes differ from the checksum recorded at save time")
+        values.append(value)
+    if damaged:
+        raise CorruptCheckpointError(
+            f"checkpoint {path} is corrupted: {len(damaged)} leaf(s) are damaged\n"
+            f"{_list_problems(damaged)}" + (f"\n{hint()}" if hint is not None else "")
+        )
+    return values
+
+
+# ----------------------------------------------------------------------------------------------------
+# One checkpoint as one file
+# ----------------------------------------------------------------------------------------------------
+
+_FILE_INDEX = "__index__"
+_FILE_META = "__meta__"
+_FILE_ARRAY_PREFIX = "a:"
+#: The layout of the reward priors' ``prior.npz`` before it became a checkpoint file (2026-12-25): one ``__meta__``
+#: entry (``{"format", "arrays": {path: {shape, dtype, crc32}}, "meta"}``) and the arrays as ``a:<path>``. Such files
+#: are still read, with the same checks (the CRC-32 is the same, of the C-order bytes).
+_EARLIER_PRIOR_FORMAT = "jaxprior-reward-params/1"
+
+
+def save_file(path: str | pathlib.Path, tree: Mapping[str, Any], metadata: Mapping[str, Any] | None = None
+              ) -> pathlib.Path:
+    """Write ``tree`` (nested dicts of arrays) and JSON ``metadata`` as one checkpoint in one ``.npz`` file: the
+    ``index`` of a :class:`Checkpointer` step (leaf path, shape, dtype, CRC-32), its metadata (plus ``saved_at``
+    and ``versions``) and the arrays; for small frozen models kept as a single file (the reward priors'
+    ``prior.npz``). Atomic: written beside ``path`` and renamed. Read with :func:`load_file`."""
+    path = pathlib.Path(path)
+    if not isinstance(tree, Mapping):
+        raise InvalidCheckpointInputError(f"save_file({path}): expected nested dicts of arrays, got {type(tree).__name__}")
+    user = _json_roundtrip(dict(metadata or {}), "metadata")
+    reserved = sorted(set(user) & set(RESERVED_METADATA_KEYS))
+    if reserved:
+        raise InvalidCheckpointInputError(f"save_file: metadata keys {reserved} are reserved")
+    index, arrays = _index_of(tree)
+    meta = {"saved_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "versions": _versions(), **user}
+    as_bytes = lambda value: np.frombuffer(json.dumps(value).encode(), np.uint8)  # noqa: E731
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **{_FILE_INDEX: as_bytes(index), _FILE_META: as_bytes(meta)},
+                 **{_FILE_ARRAY_PREFIX + name: value for name, value in arrays.items()})
+    tmp.replace(path)
+    return path
+
+
+def load_file(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Read a file of :func:`save_file`: ``(tree as nested dicts of numpy arrays, metadata)``, every array checked
+    against the index (shape, dtype, CRC-32). Files of the reward priors' earlier layout are read too
+    (``_EARLIER_PRIOR_FORMAT``). Raises :class:`CheckpointNotFoundError` for a missing file and
+    :class:`CorruptCheckpointError` naming the path for a truncated, damaged or foreign one."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"no checkpoint file {path}" + (" (it is a directory)" if path.is_dir() else ""))
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            stored = {k: np.array(z[k]) for k in z.files}
+    except Exception as err:  # zipfile, zlib and numpy raise many types for a damaged file
+        why = "not an .npz file of arrays" if "pickle" in str(err) else _short(err)
+        raise CorruptCheckpointError(f"checkpoint file {path} is corrupted or unreadable ({why})") from err
+
+    def json_entry(key: str) -> Any:
+        try:
+            return json.loads(stored.pop(key).tobytes().decode())
+        except (UnicodeDecodeError, ValueError) as err:
+            raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: its {key} entry is not JSON "
+                                         f"({_short(err)})") from err
+
+    if _FILE_INDEX in stored:
+        index, meta = json_entry(_FILE_INDEX), json_entry(_FILE_META) if _FILE_META in stored else None
+    elif _FILE_META in stored:  # the earlier prior layout
+        header = json_entry(_FILE_META)
+        if not isinstance(header, Mapping) or header.get("format") != _EARLIER_PRIOR_FORMAT:
+            found = header.get("format") if isinstance(header, Mapping) else type(header).__name__
+            raise CorruptCheckpointError(f"checkpoint file {path} was not written by jaxprior (format {found!r}, "
+                                         f"expected {FORMAT!r})")
+        try:
+            leaves = [{"path": k, "name": k, "shape": v["shape"], "dtype": v["dtype"], "kind": "array",
+                       "stored_shape": v["shape"], "stored_dtype": v["dtype"], "crc32": v["crc32"]}
+                      for k, v in header["arrays"].items()]
+        except (KeyError, TypeError, AttributeError) as err:
+            raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: its index is malformed "
+                                         f"({_short(err)})") from err
+        index, meta = {"format": FORMAT, "leaves": leaves}, header.get("meta", {})
+    else:
+        raise CorruptCheckpointError(f"checkpoint file {path} was not written by jaxprior (no {_FILE_INDEX} entry)")
+    if not isinstance(meta, Mapping):
+        raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: its metadata is not a JSON object")
+    entries = _parse_index(index, path)
+    arrays = {k[len(_FILE_ARRAY_PREFIX):]: v for k, v in stored.items() if k.startswith(_FILE_ARRAY_PREFIX) and v.size}
+    listed = {e["name"] for e in entries.values() if math.prod(e["stored_shape"]) > 0}
+    if set(arrays) != listed:
+        odd = sorted(set(arrays) ^ listed)
+        raise CorruptCheckpointError(f"checkpoint file {path} is corrupted: arrays {odd[:_MAX_LISTED]} are listed but "
+                                     "absent, or present but unlisted")
+    values = _checked_values(list(entries.values()), arrays, path)
+    tree: dict[str, Any] = {}
+    for entry, value in zip(entries.values(), values):
+        if entry["kind"] != "array":
+            raise CorruptCheckpointError(f"checkpoint file {path}: leaf {entry['path']!r} is a {entry['kind']}; a "
+                                         "checkpoint file holds arrays only")
+        node = tree
+        *parents, leaf = entry["path"].split("/")
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return tree, dict(meta)
+
+
 def _as_step(step: Any) -> int:
     """Accepts Python/numpy/jax integer scalars >= 0."""
     value = None
@@ -799,7 +930,7 @@ def _check_compatible(specs: list[_LeafSpec], saved: dict[str, dict[str, Any]], 
         f"checkpoint {path} does not match the target state ({len(missing)} leaf(s) missing from the "
         f"checkpoint, {len(extra)} not in the target, {len(changed)} with another shape or dtype):\n"
         f"{_list_problems(lines)}\n(a different architecture or config? compare metadata['config'] with "
-        "check_config)"
+        "jaxprior.core.config.compatible)"
     )
 
 
@@ -854,83 +985,3 @@ def _like_target(value: np.ndarray, entry: dict[str, Any], leaf: Any, where: pat
     if isinstance(leaf, np.generic):
         return value[()]
     return type(leaf)(value.item())
-
-
-# ----------------------------------------------------------------------------------------------------
-# Config check
-# ----------------------------------------------------------------------------------------------------
-
-_MISSING = object()
-
-
-def flatten_config(config: Any, prefix: str = "") -> dict[str, Any]:
-    """A nested config dict as ``{dotted.key: value}`` (an empty dict stays a value)."""
-    flat: dict[str, Any] = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and value:
-            flat.update(flatten_config(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
-
-
-def _config_as_dict(config: Any, what: str) -> dict[str, Any]:
-    if dataclasses.is_dataclass(config) and not isinstance(config, type):
-        config = dataclasses.asdict(config)
-    if not isinstance(config, Mapping):
-        raise InvalidCheckpointInputError(
-            f"check_config: {what} must be a dict or a dataclass, got {type(config).__name__}"
-        )
-    return _json_roundtrip(dict(config), what)
-
-
-def check_config(
-    metadata: Mapping[str, Any],
-    config_dict: Any,
-    *,
-    ignore: Sequence[str] = DEFAULT_CONFIG_IGNORE,
-) -> None:
-    """Refuses to resume when the config saved in ``metadata['config']`` differs from ``config_dict``.
-
-    Both configs are compared as they read back from JSON (tuples equal lists), nested dicts key by key
-    (dotted names such as ``model.num_layers``). An entry of ``ignore`` skips a key when it equals the
-    dotted name or its last part (``"total_steps"`` skips ``ppo.total_steps`` too).
-
-    Args:
-      metadata: as returned by :meth:`Checkpointer.restore_metadata` / :meth:`Checkpointer.restore`.
-      config_dict: the config of the run that wants to resume (dict or dataclass instance).
-      ignore: keys allowed to differ; default :data:`DEFAULT_CONFIG_IGNORE`.
-
-    Raises:
-      ConfigMismatchError: naming each differing key with its saved and requested value.
-      CheckpointError: ``metadata`` has no ``config`` entry.
-    """
-    if isinstance(ignore, str):
-        ignore = (ignore,)
-    where = "<unknown path>"
-    if isinstance(metadata, Mapping):
-        where = metadata.get("checkpoint_path", where)
-    if not isinstance(metadata, Mapping) or "config" not in metadata:
-        raise CheckpointError(
-            f"checkpoint {where} holds no 'config' in its metadata; save it with "
-            "metadata={'config': ...} to let check_config compare configs"
-        )
-    saved = flatten_config(_config_as_dict(metadata["config"], "saved config"))
-    requested = flatten_config(_config_as_dict(config_dict, "requested config"))
-    ignored = set(ignore)
-    lines = []
-    for key in sorted(set(saved) | set(requested)):
-        if key in ignored or key.rsplit(".", 1)[-1] in ignored:
-            continue
-        old, new = saved.get(key, _MISSING), requested.get(key, _MISSING)
-        if old == new and isinstance(old, bool) == isinstance(new, bool):
-            continue  # 3 == 3.0 is the same config; True == 1 is not
-        old_text = "<absent>" if old is _MISSING else repr(old)
-        new_text = "<absent>" if new is _MISSING else repr(new)
-        lines.append(f"{key}: saved {old_text}, requested {new_text}")
-    if lines:
-        raise ConfigMismatchError(
-            f"checkpoint {where} was written with another config; {len(lines)} key(s) differ:\n"
-            f"{_list_problems(lines)}\nresume with the saved config, or start a new run directory"
-        )
