@@ -592,10 +592,10 @@ CASES += [
     Case("reward-unknown-verb", lambda r: ["reward", "fly"], ["fly", "score"]),
     Case("dart-unknown-verb", lambda r: ["dart", "fly"], ["fly", "attention"]),
     Case("stride-unknown-verb", lambda r: ["stride", "fly"], ["fly", "surgery"]),
-    # the excavator PPO hung on 2 virtual CPU devices: refused before anything is written or built
+    # the MJX excavator PPO deadlocks on 2 virtual CPU devices: refused before anything is written or built
     Case("reward-several-cpu-devices", lambda r: ["reward", "train", "--run-dir", r / "run", "--no-progress",
                                                    "num_devices=2"],
-         ["num_devices = 2", "expected 1 on the CPU", "hung"], before=("jaxprior.reward.experiment:open_experiment",)),
+         ["num_devices = 2", "expected 1 on the CPU", "deadlocks"], before=("jaxprior.reward.experiment:open_experiment",)),
 ]
 
 

@@ -119,7 +119,7 @@ class RewardExperimentConfig:
                              choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
                              "docs/multi_device.md); ppo.num_envs must be a multiple of it. On the CPU only one device "
-                             "is accepted: the excavator PPO hung on 2 virtual CPU devices (check_devices).", low=0)
+                             "is accepted: the MJX excavator PPO deadlocks on 2 virtual CPU devices (check_devices).", low=0)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -436,14 +436,15 @@ def prior_hook(prior, cfg: RewardExperimentConfig, env, setting: str) -> RewardP
 
 def check_devices(cfg: RewardExperimentConfig) -> None:
     """Refuses ``num_devices`` other than one device on the CPU (a one-line ``ValueError``): the MJX excavator
-    PPO over 2 virtual CPU devices hung (0 % CPU for 14 min, docs/multi_device.md), most likely XLA's CPU
-    thread-pool deadlock between the devices' concurrent batched LAPACK calls (docs/STATUS.md); the C engine
-    (``physics=mujoco``) over several devices is untested. On GPUs the key works as in every trainer."""
+    PPO over 2 virtual CPU devices deadlocks. Both threads of XLA's 2-thread intra-op pool wait inside a batched
+    Cholesky (LAPACK spotrf) for tasks queued on that same pool (gdb backtraces:
+    docs/results/multi_device_reward_cpu_deadlock_20261225.md). The C engine (``physics=mujoco``) over several
+    devices is untested. On GPUs the key works as in every trainer."""
     if jax.default_backend() != "cpu":
         return
     if cfg.num_devices > 1 or (cfg.num_devices == 0 and jax.device_count() > 1):
         raise ValueError(f"num_devices = {cfg.num_devices}: expected 1 on the CPU (the reward chapter's excavator PPO "
-                         "hung on 2 CPU devices, an XLA CPU thread-pool deadlock suspected; docs/multi_device.md); "
+                         "deadlocks on 2 CPU devices: batched Cholesky calls wait on XLA's CPU thread pool; docs/multi_device.md); "
                          "several devices only on GPUs")
 
 
