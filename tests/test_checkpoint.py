@@ -23,11 +23,9 @@ from jaxprior.core.checkpoint import (
     CheckpointError,
     CheckpointNotFoundError,
     Checkpointer,
-    ConfigMismatchError,
     CorruptCheckpointError,
     IncompatibleStateError,
     InvalidCheckpointInputError,
-    check_config,
 )
 
 
@@ -412,49 +410,6 @@ def test_interrupted_save_never_becomes_latest(tmp_path, state, monkeypatch):
         assert_bit_exact(restored, state)
 
 
-@dataclasses.dataclass(frozen=True)
-class Config:
-    hidden: int = 64
-    layers: int = 2
-    lr: float = 3e-4
-    total_steps: int = 1000
-    sizes: tuple = (64, 64)
-
-
-def test_check_config_names_each_differing_key():
-    metadata = {"config": dataclasses.asdict(Config()), "checkpoint_path": "/runs/a/100"}
-    metadata = json.loads(json.dumps(metadata))
-    check_config(metadata, Config(total_steps=5000))  # run length may change (ignored by default)
-    check_config(metadata, dataclasses.asdict(Config(lr=3e-4)))  # dict or dataclass; tuple == list
-    with pytest.raises(ConfigMismatchError) as info:
-        check_config(metadata, Config(hidden=128, sizes=(64, 32), total_steps=7))
-    message = str(info.value)
-    assert "/runs/a/100" in message and "2 key(s) differ" in message
-    assert "hidden: saved 64, requested 128" in message
-    assert "sizes: saved [64, 64], requested [64, 32]" in message
-    assert "total_steps" not in message
-    with pytest.raises(ConfigMismatchError, match=r"total_steps: saved 1000, requested 7"):
-        check_config(metadata, Config(total_steps=7), ignore=())
-    nested = {"config": {"model": {"layers": 2, "heads": 4}, "ppo": {"total_steps": 10}}}
-    check_config(nested, {"model": {"layers": 2, "heads": 4}, "ppo": {"total_steps": 99}})
-    with pytest.raises(ConfigMismatchError) as info:
-        check_config(nested, {"model": {"layers": 3}, "ppo": {"total_steps": 10}, "extra": True})
-    message = str(info.value)
-    assert "model.layers: saved 2, requested 3" in message
-    assert "model.heads: saved 4, requested <absent>" in message
-    assert "extra: saved <absent>, requested True" in message
-    with pytest.raises(CheckpointError, match="holds no 'config'"):
-        check_config({"step": 3}, Config())
-
-
-def test_check_config_with_restored_metadata(saved):
-    with Checkpointer(saved) as ckpt:
-        metadata = ckpt.restore_metadata()
-    check_config(metadata, {"hidden": 8})
-    with pytest.raises(ConfigMismatchError, match=f"(?s){saved / '5'}.*hidden: saved 8, requested 16"):
-        check_config(metadata, {"hidden": 16})
-
-
 _SHARDED_SCRIPT = textwrap.dedent(
     """
     import json, sys
@@ -505,3 +460,75 @@ def test_restore_onto_target_sharding_with_four_devices(tmp_path):
     assert out["same_sharding"] and out["same_values"]
     assert out["moved_sharding"] and out["moved_values"]
     assert out["default_device"]
+
+
+def test_the_closed_loop_filter_drops_only_asyncios_closed_loop_callbacks(monkeypatch):
+    """A damaged array leaves tensorstore callbacks scheduling onto orbax's closed event loop; their unraisable
+    ``RuntimeError('Event loop is closed')`` is dropped, any other unraisable exception still reaches the hook."""
+    import asyncio
+    import sys
+    import types
+
+    from jaxprior.core import checkpoint
+
+    passed = []
+    monkeypatch.setattr(sys, "unraisablehook", passed.append)
+    checkpoint._quiet_closed_loop_callbacks()
+    checkpoint._quiet_closed_loop_callbacks()  # installed once
+    loop = asyncio.new_event_loop()
+    loop.close()
+    try:
+        loop.call_soon_threadsafe(print)
+    except RuntimeError as err:
+        closed = types.SimpleNamespace(exc_value=err, exc_traceback=err.__traceback__)
+    other = RuntimeError("Event loop is closed")  # the same text, not raised by asyncio
+    sys.unraisablehook(closed)
+    sys.unraisablehook(types.SimpleNamespace(exc_value=other, exc_traceback=None))
+    assert [u.exc_value for u in passed] == [other]
+
+
+def test_a_checkpoint_file_round_trips_and_refuses_damage_with_the_checkpoint_errors(tmp_path):
+    """``save_file`` / ``load_file``: one checkpoint in one .npz (the reward prior's format), the same index, CRC-32
+    and error classes as a Checkpointer step; a file of the earlier prior layout is still read, with its checks."""
+    import zlib
+
+    from jaxprior.core.checkpoint import load_file, save_file
+
+    tree = {"net": {"kernel": np.arange(12, dtype=np.float32).reshape(3, 4), "empty": np.zeros((0, 2))},
+            "count": np.int32(7)}
+    path = save_file(tmp_path / "p.npz", tree, {"kind": "test"})
+    loaded, meta = load_file(path)
+    assert meta["kind"] == "test" and "versions" in meta and not (tmp_path / "p.npz.tmp").exists()
+    np.testing.assert_array_equal(loaded["net"]["kernel"], tree["net"]["kernel"])
+    assert loaded["net"]["empty"].shape == (0, 2) and loaded["count"] == 7 and loaded["count"].dtype == np.int32
+    with pytest.raises(CheckpointNotFoundError, match="no checkpoint file"):
+        load_file(tmp_path / "missing.npz")
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CorruptCheckpointError, match=f"checkpoint file {tmp_path / 'cut.npz'} is corrupted"):
+        load_file(tmp_path / "cut.npz")
+    # an array whose stored bytes changed (the zip's own CRC rewritten too): caught by the index's CRC-32
+    kernel = np.arange(12, dtype=np.float32).reshape(3, 4)
+    index = json.loads(np.load(path)["__index__"].tobytes())
+    with open(tmp_path / "edited.npz", "wb") as f:
+        np.savez(f, __index__=np.frombuffer(json.dumps(index).encode(), np.uint8),
+                 __meta__=np.load(path)["__meta__"], **{"a:net.kernel": kernel + 1, "a:count": np.int32(7)})
+    with pytest.raises(CorruptCheckpointError, match="net/kernel: bytes differ from the checksum"):
+        load_file(tmp_path / "edited.npz")
+    np.savez(tmp_path / "foreign.npz", x=np.ones(2))
+    with pytest.raises(CorruptCheckpointError, match="not written by jaxprior"):
+        load_file(tmp_path / "foreign.npz")
+    # the earlier prior layout (every prior.npz written before this format): read, checked the same way
+    flat = {"net/kernel": kernel, "count": np.asarray(np.int32(7))}
+    arrays = {k: {"shape": list(v.shape), "dtype": v.dtype.name, "crc32": zlib.crc32(v.reshape(-1).view(np.uint8))}
+              for k, v in flat.items()}
+    header = json.dumps({"format": "jaxprior-reward-params/1", "arrays": arrays, "meta": {"kind": "old"}})
+    for name, stored in (("old.npz", kernel), ("old-damaged.npz", kernel * 2)):
+        with open(tmp_path / name, "wb") as f:
+            np.savez(f, __meta__=np.frombuffer(header.encode(), np.uint8), **{"a:net/kernel": stored,
+                                                                              "a:count": flat["count"]})
+    old, meta = load_file(tmp_path / "old.npz")
+    assert meta == {"kind": "old"} and old["count"] == 7
+    np.testing.assert_array_equal(old["net"]["kernel"], kernel)
+    with pytest.raises(CorruptCheckpointError, match="net/kernel: bytes differ from the checksum"):
+        load_file(tmp_path / "old-damaged.npz")

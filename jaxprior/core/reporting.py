@@ -35,6 +35,7 @@ __all__ = [
     "MetricsLogger",
     "read_metrics",
     "plot_metrics",
+    "figure_problems",
     "progress",
     "PhaseLines",
     "format_metrics",
@@ -191,6 +192,8 @@ class MetricsLogger:
     Args:
       run_dir: directory of the run (created if missing).
       jsonl, csv, tensorboard: which sinks to write.
+      tb_step_key: a row key whose value is the TensorBoard x-axis (``"env_steps"``: a run's scalars against the
+        env steps it took, as its plots are); rows without it, and ``None``, use ``step``.
       resume_step: for a resumed run, the step of the checkpoint it restarts from. Existing rows with
         ``step > resume_step`` are dropped from the JSONL and CSV files on open, rows with
         ``step <= resume_step`` are kept, so re-running the lost steps does not duplicate rows.
@@ -211,6 +214,7 @@ class MetricsLogger:
         csv: bool = True,
         tensorboard: bool = True,
         resume_step: int | None = None,
+        tb_step_key: str | None = None,
     ) -> None:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -248,10 +252,14 @@ class MetricsLogger:
         if self._use_csv:
             self._write_csv(rows)  # rebuilt on open so its columns match the kept rows
             self._csv_fh = open(self.csv_path, "a", newline="")
+        self.tb_step_key = tb_step_key
         if self._use_tb:
             from tensorboardX import SummaryWriter  # imported lazily: only runs that want TB pay for it
 
             purge = resume_step + 1 if resume_step is not None else None
+            if purge is not None and tb_step_key is not None:  # the purge marker in the x-axis' own unit
+                kept_x = [r[tb_step_key] for r in rows if tb_step_key in r]
+                purge = int(kept_x[-1]) + 1 if kept_x else 0
             self._tb = SummaryWriter(logdir=str(self.tb_dir), purge_step=purge, flush_secs=30)
 
     # -- file helpers -------------------------------------------------------------------------------
@@ -330,9 +338,10 @@ class MetricsLogger:
             else:
                 self._cols.extend(k for k in row if k not in self._cols)
             if self._tb is not None:
+                x = int(row[self.tb_step_key]) if self.tb_step_key in row else step
                 for k, v in row.items():
                     if k != "step":
-                        self._tb.add_scalar(k, v, global_step=step)
+                        self._tb.add_scalar(k, v, global_step=x)
         return row
 
     def log_traced(self, step: Any, metrics: Mapping[str, Any]) -> None:
@@ -390,13 +399,17 @@ def plot_metrics(
     out_png: str | os.PathLike,
     *,
     title: str | None = None,
-    x: str = "step",
+    x: str | None = None,
+    xlabel: str | None = None,
 ) -> Path:
     """Plot each metric in ``keys`` against ``x`` in its own subplot and save a PNG; returns its path.
 
     ``rows_or_path`` is a list of rows (as :func:`read_metrics` returns) or a JSONL file / run
     directory. Rows lacking ``x`` or the key are skipped for that key; NaN values leave gaps. Uses
     matplotlib's Agg canvas directly (no pyplot, no display, no global backend change).
+    ``x`` defaults to ``env_steps`` when every row has it (a run's curve against the env steps it took), else
+    ``step``; the axis is labelled ``xlabel`` (default: ``env steps`` / ``step``), with integer ticks when
+    every ``x`` is an integer (no "epoch 2.5").
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -410,6 +423,8 @@ def plot_metrics(
     keys = list(keys)
     if not keys:
         raise ValueError("plot_metrics: keys must name at least one metric")
+    if x is None:
+        x = "env_steps" if rows and all("env_steps" in r for r in rows) else "step"
     available = [c for c in _columns(rows) if c != x]
     series = {}
     for key in keys:
@@ -428,13 +443,96 @@ def plot_metrics(
         ax.plot(xs, ys, lw=1.2, marker="." if len(xs) < 50 else None)
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel(x)
+    axes[-1].set_xlabel(xlabel or {"env_steps": "env steps"}.get(x, x))
+    if all(float(px).is_integer() for pts in series.values() for px, _ in pts):
+        from matplotlib.ticker import MaxNLocator
+
+        axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
     if title:
         fig.suptitle(title)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100, format="png")
     return out
+
+
+def figure_problems(fig: Any) -> list[str]:
+    """What a matplotlib figure leaves unsaid about what it draws, read from its artist tree (not pixels); empty
+    when it says everything. For each panel (an Axes that is not a colour bar):
+
+    * it draws something (a line with points, a scatter, a bar, a band, an image, or text in an axes that
+      says why it is empty): no empty axes;
+    * it has a title or the figure has one, and both axes are labelled (a heat map's tick labels count);
+    * with more than one line / scatter / band, a legend names every one of them (a dashed threshold line
+      or a shaded band nobody explains is a problem), and every legend entry names something drawn.
+    """
+    from matplotlib.collections import Collection, PolyCollection
+    from matplotlib.image import AxesImage
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
+
+    problems = []
+    suptitle = fig._suptitle.get_text() if getattr(fig, "_suptitle", None) is not None else ""
+    colorbars = {id(ax) for ax in fig.axes if getattr(ax, "_colorbar", None) is not None
+                 or ax.get_label() == "<colorbar>"}
+    for i, ax in enumerate(fig.axes):
+        if id(ax) in colorbars or not ax.get_visible():
+            continue
+        name = ax.get_title() or suptitle or f"panel {i + 1}"
+        lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 0]
+        collections = [c for c in ax.collections if isinstance(c, Collection)
+                       and (len(c.get_offsets()) > 0 if not isinstance(c, PolyCollection) else len(c.get_paths()) > 0)]
+        bars = [b for b in ax.patches if isinstance(b, Rectangle) and np.isfinite(b.get_height()) and b.get_height() != 0]
+        images = [im for im in ax.get_images() if isinstance(im, AxesImage)]
+        notes = [t for t in ax.texts if t.get_text().strip()]
+        if not (lines or collections or bars or images or notes):
+            problems.append(f"{name!r}: draws nothing")
+            continue
+        if not ax.axison:
+            continue  # no axes to label: a dendrogram beside a heat map, a panel saying why it has nothing to draw
+        if not (ax.get_title() or suptitle):
+            problems.append(f"panel {i + 1}: no title")
+        ticks = lambda labels: any(t.get_text().strip() for t in labels)
+        shared = ax.get_shared_x_axes().get_siblings(ax)  # stacked panels: the bottom one names the shared axis
+        if not any(a.get_xlabel() for a in shared) and not (images and ticks(ax.get_xticklabels())):
+            problems.append(f"{name!r}: no x-axis label")
+        if not ax.get_ylabel() and not (images and ticks(ax.get_yticklabels())):
+            problems.append(f"{name!r}: no y-axis label")
+        drawn = lines + collections + ([bars[0]] if bars else [])
+        legend = ax.get_legend()
+        figure_legends = list(getattr(fig, "legends", []))
+        if legend is None and figure_legends:  # one legend for every panel
+            legend = figure_legends[0]
+        if len(drawn) > 1 or legend is not None:
+            entries = {t.get_text() for t in legend.get_texts()} if ax.get_legend() is not None else set()
+            containers = [str(c.get_label()) for c in ax.containers]  # ax.bar labels its container, not its bars
+            labelled = {str(a.get_label()) for a in lines + collections + bars} | set(containers)
+            bars_named = any(not label.startswith("_") for label in containers)
+            def colour(a):  # an unnamed piece in the colour of a named one is that one (a bar chart's segments)
+                from matplotlib.colors import to_hex
+
+                try:
+                    c = a.get_color() if isinstance(a, Line2D) else a.get_facecolor()
+                    c = c[0] if np.ndim(c) == 2 and len(c) else c
+                    return to_hex(c, keep_alpha=False)
+                except (ValueError, TypeError, IndexError):
+                    return None
+
+            named_colours = {colour(a) for a in lines + collections if not str(a.get_label()).startswith("_")}
+            unnamed = [type(a).__name__ for a in lines + collections + ([bars[0]] if bars else [])
+                       if str(a.get_label()).startswith("_")
+                       and not (isinstance(a, Rectangle) and bars_named)
+                       and not (colour(a) is not None and colour(a) in named_colours)]
+            if unnamed:
+                problems.append(f"{name!r}: {len(unnamed)} drawn element(s) not named in a legend ({', '.join(unnamed)})")
+            elif legend is None:
+                problems.append(f"{name!r}: {len(drawn)} elements drawn and no legend")
+            missing = sorted(entries - labelled)
+            if missing:
+                problems.append(f"{name!r}: legend entries that name nothing drawn: {missing}")
+    if not fig.axes:
+        problems.append("the figure has no axes")
+    return problems
 
 
 # --------------------------------------------------------------------------------------------------

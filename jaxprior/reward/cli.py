@@ -26,6 +26,7 @@ VERBS: dict[str, str] = {
     "train": "dataset -> expert priors -> PPO with the four reward settings -> Table 2.6, Fig. 2.12, report",
     "fit-priors": "fit the expert priors alone on a dataset -> prior.npz (for `score`), separation with CIs, ROC/scatter",
     "score": "trainee feedback for one recorded session: per-step reward terms, learned score, mistakes, plot",
+    "sweep": "many `train` runs from a JSON spec, one sub-run dir per cell, resumable; then the frontier report",
     "presets": "list the named presets of `reward train`",
 }
 
@@ -48,7 +49,8 @@ def _score_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="a session CSV in the jaxprior dataset format")
     p.add_argument("--prior", default="runs/reward/prior.npz",
                    help="frozen expert prior (from `reward fit-priors` or `make train-reward`)")
-    p.add_argument("--plot", default=None, help="PNG to write (default: next to the session file)")
+    p.add_argument("--plot", default=None, help="PNG to write (an existing one only with --force; default: "
+                   "feedback/SESSION.feedback.png beside the prior, never in the dataset, replaced on a rerun)")
     p.add_argument("--json", action="store_true", help="last line: the whole feedback as one JSON object")
     p.add_argument("--force", action="store_true", help="overwrite the plot if it already exists")
 
@@ -143,9 +145,33 @@ def make_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def runs_of(saved: Mapping[str, Any]) -> str | None:
+    """The verb whose run saved the config dict ``saved`` (``train``: its ``config.json`` or a PPO sub-run's
+    checkpoint), or None (:func:`commands.register_runs`)."""
+    from jaxprior.reward.experiment import RewardExperimentConfig
+
+    return "train" if set(saved) == {"setting", "ppo"} or commands.fits(RewardExperimentConfig, saved) else None
+
+
+def _saved(args: argparse.Namespace) -> dict | None:
+    """On ``--resume``, the run's ``config.json`` when it reads as a JSON object (:func:`_check_inputs` names what is
+    wrong with one that does not)."""
+    from jaxprior.reward.experiment import RUN_CONFIG
+
+    if not (commands.resume_of(args)["resume"] and args.run_dir):
+        return None
+    path = pathlib.Path(args.run_dir) / RUN_CONFIG
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return saved if isinstance(saved, dict) else None
+
+
 def train(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
-    """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``."""
-    cfg = commands.load_config(args, presets)
+    """``reward train``: the chapter in ``--run-dir``; a started run there continues only with ``--resume``, from
+    its saved ``config.json`` with the resume line's overrides on top."""
+    cfg = commands.load_config(args, presets, saved=_saved(args))
     if _help_config(args, presets, cfg):
         return 0
     run_dir = commands.require_run_dir(args, reusable=("dataset",))  # a dataset there is the run's input
@@ -196,8 +222,15 @@ def score(args: argparse.Namespace) -> int:
     for what, path in (("a session CSV file", args.session), ("a prior .npz file", args.prior)):
         if pathlib.Path(path).is_dir():
             raise commands.UsageError(f"{path} is a directory; expected {what}")
-    png = pathlib.Path(args.plot) if args.plot else pathlib.Path(args.session).with_suffix(".feedback.png")
-    commands.refuse_overwrite([png], args.force, "--plot")
+    from jaxprior.reward.score_tool import default_plot_path
+
+    # The default plot is the score's own output beside the prior (never among the dataset's sessions), so a rerun
+    # replaces it; a plot path the user named is overwritten only with --force.
+    png = pathlib.Path(args.plot) if args.plot else default_plot_path(args.session, args.prior)
+    if args.plot:
+        commands.refuse_overwrite([png], args.force, "--plot")
+    else:
+        commands.check_out_dir("the feedback directory", png.parent)
     from jaxprior.reward.dataset import load_session
 
     load_session(args.session)  # a bad session file is named before a missing prior
@@ -213,6 +246,7 @@ def score(args: argparse.Namespace) -> int:
         if isinstance(e, commands.INPUT_ERRORS):
             raise
         raise commands.UsageError(str(e)) from None
+    png.parent.mkdir(parents=True, exist_ok=True)
     png = plot_feedback(fb, png)
     rate = "" if fb["frames_per_step"] == 1 else f" of {fb['frames_per_step']} frames (the prior's agent rate)"
     print(f"session {fb['session']}: {fb['steps']} steps{rate}, learned score {fb['learned_score']:.1f} "
@@ -230,6 +264,30 @@ def score(args: argparse.Namespace) -> int:
     return 0
 
 
+def sweep(args: argparse.Namespace, presets: Mapping[str, Callable[[], Any]]) -> int:
+    """``reward sweep SPEC --run-dir R [--list]``: :mod:`jaxprior.reward.sweep` (``--list`` runs nothing)."""
+    from jaxprior.reward import sweep as sw
+
+    try:
+        spec = sw.load_spec(args.spec)
+        if args.list:
+            print(sw.format_plan(sw.plan(sw.merge_recorded(pathlib.Path(args.run_dir), spec), args.run_dir, presets)))
+            return 0
+        result = sw.run_sweep(spec, args.run_dir, presets, show_progress=not args.no_progress)
+    except sw.SweepError as e:
+        raise commands.UsageError(str(e)) from None
+    print(f"sweep {args.run_dir}: {sum(c['state'] == 'done' for c in result['cells'])}/{len(result['cells'])} cells "
+          f"done; frontier: {result['frontier']}.md")
+    return 0
+
+
+def _sweep_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help='JSON spec: {"preset": P, "common": ["key=value", ...], "cells": {NAME: [...]}}')
+    p.add_argument("--run-dir", required=True, help="sweep directory: one sub-directory per cell, sweep.json")
+    p.add_argument("--list", action="store_true", help="print every cell with its state and run nothing")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
 def build_parser(presets: Mapping[str, Callable[[], Any]]) -> argparse.ArgumentParser:
     """The parser of every ``jaxprior reward`` verb."""
     parser, sub = commands.verb_parser(PROG, "Thesis chapter 2: reward prior from expert demonstrations.", VERBS)
@@ -238,6 +296,7 @@ def build_parser(presets: Mapping[str, Callable[[], Any]]) -> argparse.ArgumentP
                           default_preset="cpu", default_run_dir="runs/reward")
     _fit_priors_args(sub.add_parser("fit-priors", help=VERBS["fit-priors"], description=VERBS["fit-priors"]), presets)
     _score_args(sub.add_parser("score", help=VERBS["score"], description=VERBS["score"]))
+    _sweep_args(sub.add_parser("sweep", help=VERBS["sweep"], description=VERBS["sweep"]))
     sub.add_parser("presets", help=VERBS["presets"], description=VERBS["presets"])
     return parser
 
@@ -255,6 +314,8 @@ def main(argv: Sequence[str], presets: Mapping[str, Callable[[], Any]]) -> int:
         return commands.run_verb(prog, lambda: train(args, presets))
     if args.verb == "fit-priors":
         return commands.run_verb(prog, lambda: fit_priors(args, presets))
+    if args.verb == "sweep":
+        return commands.run_verb(prog, lambda: sweep(args, presets))
     if args.verb == "score":
         return commands.run_verb(prog, lambda: score(args))
     return commands.run_verb(prog, lambda: commands.list_presets(presets))
