@@ -606,6 +606,22 @@ CASES += [
     Case("reward-several-cpu-devices", lambda r: ["reward", "train", "--run-dir", r / "run", "--no-progress",
                                                    "num_devices=2"],
          ["num_devices = 2", "expected 1 on the CPU", "deadlocks"], before=("jaxprior.reward.experiment:open_experiment",)),
+    # reward sweep: a missing, a non-JSON and a wrong-shaped spec, an unknown preset, a run dir that is a file
+    Case("reward-sweep-missing-spec", lambda r: ["reward", "sweep", r / "spec.json", "--run-dir", r / "sweep"],
+         lambda r: [r / "spec.json", "not found", "expected a JSON file"], before=("jaxprior.reward.sweep:run_sweep",)),
+    Case("reward-sweep-binary-spec", lambda r: ["reward", "sweep", r / "spec.json", "--run-dir", r / "sweep"],
+         ["not valid JSON"], setup=lambda r: write(r / "spec.json", bytes(range(256))),
+         before=("jaxprior.reward.sweep:run_sweep",)),
+    Case("reward-sweep-cells-not-lists", lambda r: ["reward", "sweep", r / "spec.json", "--run-dir", r / "sweep"],
+         ["cell a", "key=value"], setup=lambda r: write(r / "spec.json", '{"preset": "demo", "cells": {"a": 3}}'),
+         before=("jaxprior.reward.sweep:run_sweep",)),
+    Case("reward-sweep-unknown-preset", lambda r: ["reward", "sweep", r / "spec.json", "--run-dir", r / "sweep", "--list"],
+         ["cell a", "'nope'", "expected one of"],
+         setup=lambda r: write(r / "spec.json", '{"preset": "nope", "cells": {"a": ["seed=1"]}}')),
+    Case("reward-sweep-run-dir-is-a-file", lambda r: ["reward", "sweep", r / "spec.json", "--run-dir", r / "sweep"],
+         lambda r: [r / "sweep", "is a file", "expected a directory"],
+         setup=lambda r: (write(r / "spec.json", '{"preset": "demo", "cells": {"a": ["seed=1"]}}'),
+                          write(r / "sweep", "kept\n"))),
 ]
 
 
