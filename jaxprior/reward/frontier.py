@@ -49,7 +49,7 @@ class FrontierInputError(ValueError):
     """An input that holds no per-policy records, or records without a key the frontier needs."""
 
 
-def _summary_of(path: pathlib.Path) -> tuple[pathlib.Path, dict]:
+def summary_of(path: pathlib.Path) -> tuple[pathlib.Path, dict]:
     if path.is_dir():
         path = path / "summary.json"
     if not path.is_file():
@@ -75,7 +75,7 @@ def load_records(path, *, label: str | None = None, expert_iqr: dict | None = No
     same dataset); NaN without either.
     """
     path = pathlib.Path(path)
-    src, data = _summary_of(path)
+    src, data = summary_of(path)
     cfg = data.get("config") or {}
     seeds = list(cfg.get("seeds") or [])
     budget = (cfg.get("ppo") or {}).get("total_env_steps")

@@ -64,7 +64,7 @@ def gather(inputs: list[tuple[str | None, pathlib.Path]], iqr_from: pathlib.Path
     dataset keys, or when either records no config: then the caller's word stands), deduplicated."""
     iqr, iqr_dataset = None, None
     if iqr_from is not None:
-        _, data = frontier._summary_of(iqr_from)
+        _, data = frontier.summary_of(iqr_from)
         if "expert_iqr" not in data:
             raise frontier.FrontierInputError(f"--iqr-from {iqr_from}: records no expert_iqr")
         iqr, iqr_dataset = data["expert_iqr"], _dataset_of(iqr_from)

@@ -2,7 +2,7 @@
 
 Not yet run end to end (``docs/results/ch3_minatar_20261225.md``).
 
-``python -m jaxprior.dart.minatar_study --out DIR --games MinAtar-Breakout MinAtar-Asterix --seeds 0 1 2
+``python -m scripts.ch3.minatar_study --out DIR --games MinAtar-Breakout MinAtar-Asterix --seeds 0 1 2
 [--epochs N] [key=value ...]`` runs, per game and seed:
 
 * **DART**: :func:`jaxprior.dart.experiment.train` at the ``minatar`` preset (``experiments/dart.py``) with the
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     from jaxprior.dart import experiment, jax_env
     from jaxprior.envs import minatar
 
-    ap = argparse.ArgumentParser(prog="python -m jaxprior.dart.minatar_study", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m scripts.ch3.minatar_study", description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True)
     ap.add_argument("--games", nargs="+", default=["MinAtar-Breakout", "MinAtar-Asterix", "MinAtar-Freeway"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
