@@ -50,7 +50,6 @@ def _ppo_figure(run_dir: pathlib.Path, png: pathlib.Path, env: str) -> pathlib.P
 
 def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     import experiments
-    from jaxprior.core.config import to_dict
     from jaxprior.brax_ppo.experiment import build_ppo
     from jaxprior.core.driver import run_ppo
 
@@ -58,8 +57,8 @@ def _ppo_section(out: pathlib.Path, show_progress: bool) -> tuple[str, dict]:
     run_dir = out / "ppo"
     resume = _continue(run_dir)
     _phase(show_progress, f"core: PPO on Brax {cfg.env}: compiling, training, then a compiled evaluation")
-    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=to_dict(cfg), show_progress=show_progress,
-                      resume=resume, budget={"ppo.total_env_steps": "env_steps"})
+    summary = run_ppo(build_ppo(cfg), run_dir=run_dir, seed=cfg.seed, config_dict=cfg, show_progress=show_progress,
+                      resume=resume)
     summary.pop("state")
     png = _ppo_figure(run_dir, out / "ppo_learning_curve.png", cfg.env)
     ev = summary["eval"]

@@ -99,6 +99,9 @@ class RewardExperimentConfig:
                                "against the prior terms by that factor; this weight restores Eq. 2.6's ratio "
                                "(a deviation in form, not in effect).",
                                choices=("one", "start_distance"))
+    prior_weight_value: float = field(0.0, doc="w_D = w_S as a number, in place of prior_weights (issue #35's weight "
+                                      "sweep: 0.03, 0.1, 0.3, 1); 0 = take them from prior_weights. Any value but 1 "
+                                      "is a deviation from Eq. 2.6 (w_D = w_S = 1).", low=0.0)
     task_reward: str = field("normalised", doc="R_G of the PPO env (ExcavatorConfig.task_reward): normalised = "
                              "1 - d/d0 floored at -1 (a deviation: Eq. 2.7 divided by d0 = ||G - B_0|| plus a "
                              "constant), thesis = (1 - d)/d0, literal = 1 - d in metres, Eq. 2.7 as printed.",
@@ -119,7 +122,8 @@ class RewardExperimentConfig:
                              choices=("mode", "sample"))
     num_devices: int = field(1, doc="Devices the PPO worlds are split over (0 = all visible devices, 1 = one device; "
                              "docs/multi_device.md); ppo.num_envs must be a multiple of it. On the CPU only one device "
-                             "is accepted: the excavator PPO hung on 2 virtual CPU devices (check_devices).", low=0)
+                             "is accepted: the MJX excavator PPO deadlocks on 2 virtual CPU devices (check_devices).", low=0,
+                             inert=True)
     ppo: PPOConfig = field(
         factory=lambda: PPOConfig(num_envs=64, rollout_length=32, total_env_steps=200_000, episode_length=280,
                                   num_minibatches=8, update_epochs=4, learning_rate=3e-4, gamma=0.99,
@@ -369,7 +373,7 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
     a resumed run's ``config.json`` must hold ``cfg``. Each violation, and a path that is a file, raises
     :class:`~jaxprior.core.driver.RunDirError`. Writes ``config.json`` and returns the directory.
     """
-    from jaxprior.core.checkpoint import ConfigMismatchError, check_config
+    from jaxprior.core.config import ConfigMismatchError, compatible
     from jaxprior.core.driver import RunDirError
 
     out = pathlib.Path(out_dir)
@@ -385,14 +389,15 @@ def open_experiment(out_dir: str | pathlib.Path, cfg: RewardExperimentConfig, *,
     if resume and (out / RUN_CONFIG).exists():
         saved = json.loads((out / RUN_CONFIG).read_text())
         saved.setdefault("physics", "mjx")  # every run before the C engine (2026-12-25) ran on MJX
+        saved.setdefault("prior_weight_value", 0.0)  # runs before the key took their weight from prior_weights
         if saved["physics"] != config.get("physics", saved["physics"]):
             raise RunDirError(f"cannot resume {out}: it ran on physics={saved['physics']}, this call would run on "
                               f"physics={config['physics']}; pass physics={saved['physics']}")
         try:
-            check_config({"config": saved, "checkpoint_path": str(out / RUN_CONFIG)},
-                         config)
+            compatible(saved, cfg, where=str(out / RUN_CONFIG))
         except ConfigMismatchError as err:
-            raise RunDirError(f"cannot resume {out} under another config: {err}") from None
+            raise RunDirError(f"cannot resume {out} under another config: {err}; resume with the run's own config "
+                              "(a key=value may change only its inert keys), or choose another --run-dir") from None
     out.mkdir(parents=True, exist_ok=True)
     (out / RUN_CONFIG).write_text(json.dumps(config, indent=2) + "\n")
     return out
@@ -435,7 +440,10 @@ def _dataset_env_config(cfg: RewardExperimentConfig):
 
 
 def prior_weight(cfg: RewardExperimentConfig, env) -> float:
-    """w_D = w_S of ``cfg.prior_weights`` on the PPO ``env``: 1, or 1/``env.start_goal_distance``."""
+    """w_D = w_S on the PPO ``env``: ``cfg.prior_weight_value`` when set, else that of ``cfg.prior_weights``: 1, or
+    1/``env.start_goal_distance``."""
+    if cfg.prior_weight_value:
+        return float(cfg.prior_weight_value)
     return 1.0 if cfg.prior_weights == "one" else 1.0 / env.start_goal_distance
 
 
@@ -449,14 +457,15 @@ def prior_hook(prior, cfg: RewardExperimentConfig, env, setting: str) -> RewardP
 
 def check_devices(cfg: RewardExperimentConfig) -> None:
     """Refuses ``num_devices`` other than one device on the CPU (a one-line ``ValueError``): the MJX excavator
-    PPO over 2 virtual CPU devices hung (0 % CPU for 14 min, docs/multi_device.md), most likely XLA's CPU
-    thread-pool deadlock between the devices' concurrent batched LAPACK calls (docs/STATUS.md); the C engine
-    (``physics=mujoco``) over several devices is untested. On GPUs the key works as in every trainer."""
+    PPO over 2 virtual CPU devices deadlocks. Both threads of XLA's 2-thread intra-op pool wait inside a batched
+    Cholesky (LAPACK spotrf) for tasks queued on that same pool (gdb backtraces:
+    docs/results/multi_device_reward_cpu_deadlock_20261225.md). The C engine (``physics=mujoco``) over several
+    devices is untested. On GPUs the key works as in every trainer."""
     if jax.default_backend() != "cpu":
         return
     if cfg.num_devices > 1 or (cfg.num_devices == 0 and jax.device_count() > 1):
         raise ValueError(f"num_devices = {cfg.num_devices}: expected 1 on the CPU (the reward chapter's excavator PPO "
-                         "hung on 2 CPU devices, an XLA CPU thread-pool deadlock suspected; docs/multi_device.md); "
+                         "deadlocks on 2 CPU devices: batched Cholesky calls wait on XLA's CPU thread pool; docs/multi_device.md); "
                          "several devices only on GPUs")
 
 
@@ -526,7 +535,7 @@ def run(cfg: RewardExperimentConfig, out_dir: str | pathlib.Path, *, resume: boo
                 if run_dir.exists():  # stopped before its first checkpoint: its rows would be logged again
                     shutil.rmtree(run_dir)
                 fresh = init(jax.random.PRNGKey(seed)).replace(hook_states=(hook.state_for(setting),))
-            summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": to_dict(cfg.ppo)},
+            summary = run_ppo(ppo, run_dir=run_dir, seed=seed, config_dict={"setting": setting, "ppo": cfg.ppo},
                               resume=sub_resume, resume_step=resume_step if run_dir in at_step else None,
                               show_progress=show_progress, evaluate=False, initial_state=fresh,
                               desc=progress_label(setting, seed))
@@ -718,7 +727,7 @@ def _write_report(out: pathlib.Path, s: dict, cfg: RewardExperimentConfig) -> No
         f"Each final policy: one episode in each of {cfg.eval_envs} worlds, acting by its "
         + ("sampled actions (eval_policy=sample)" if cfg.eval_policy == "sample" else "mode (eval_policy=mode)")
         + f"; the agent acts every {cfg.frames_per_step} frame(s) of 60 Hz for {cfg.ppo.episode_length} steps at most; "
-        + f"prior weights w_D = w_S = {s.get('prior_weight', 1.0):.4g} ({cfg.prior_weights}).\n\n"
+        + f"prior weights w_D = w_S = {s.get('prior_weight', 1.0):.4g} ({'prior_weight_value' if cfg.prior_weight_value else cfg.prior_weights}).\n\n"
         + (out / "table_2_6.md").read_text()
         + ("\n## The thesis' direction (setting − Task, mean over seeds, 95 % Welch interval)\n\n"
            "| quantity | setting | setting − task | thesis' direction shown? |\n|---|---|---|---|\n" + direction
@@ -733,8 +742,8 @@ def config_table(summary: dict) -> str:
     """The ``## Config`` section of ``report.md``: every key the run was made with, one row each (the
     experiment's ``config.*`` and the PPO env's ``env.*``, from ``summary.json``), so that a report can be
     compared key by key with a preset (``scripts/ch2/config_diff.py``)."""
-    from jaxprior.core.checkpoint import flatten_config
+    from jaxprior.core.config import flatten
 
-    flat = flatten_config({k: summary[k] for k in ("config", "env") if k in summary})
+    flat = flatten({k: summary[k] for k in ("config", "env") if k in summary})
     rows = "".join(f"| `{key}` | `{json.dumps(value)}` |\n" for key, value in flat.items())
     return "\n## Config\n\nEvery key of this run (`summary.json`: `config`, `env`).\n\n| key | value |\n|---|---|\n" + rows
