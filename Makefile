@@ -28,7 +28,7 @@ $(STAMP): pyproject.toml constraints.txt requirements-jaxenvs.txt
 setup: $(STAMP) ## create .venv and install jaxprior (editable) with its `jaxprior` command
 	@echo "ready: $(JP)"
 
-test: $(STAMP) ## run the CPU test suite (2 pytest workers, one per core; about 10-11 minutes on an idle 2-core machine with the install)
+test: $(STAMP) ## run the CPU test suite (2 pytest workers, one per core; about 8.5 minutes on an idle 2-core machine with the install)
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 test-fast: $(STAMP) ## the test suite without the learning tests marked slow
